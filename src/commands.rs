@@ -659,7 +659,7 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &crate::publish::reru
     let mut series = Vec::new();
     if let (false, Some(map_path)) = (timestream_files.is_empty(), channel_map) {
         let map = ChannelMap::read(map_path)?;
-        let streams = crate::reduce::load_timestreams(&timestream_files, None)?;
+        let set = crate::instrument::stream::StreamSet::open(&timestream_files, None)?;
         // One channel of each of the first two feeds with converged fits.
         let feeds: Vec<u32> = results
             .iter()
@@ -668,12 +668,16 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &crate::publish::reru
             .take(2)
             .collect();
         for feed in feeds {
-            if let Some(info) = map.channels.iter().find(|c| c.feed == feed && streams.channels.contains(&c.channel)) {
-                let j = streams.channels.iter().position(|c| c == &info.channel).expect("checked");
-                let step = (streams.samples() / 100_000).max(1);
-                let times: Vec<f64> = streams.times.iter().step_by(step).copied().collect();
-                let values: Vec<f32> = streams.data.column(j).iter().step_by(step).copied().collect();
-                series.push((feed, info.channel.clone(), times, values));
+            let column = map
+                .channels
+                .iter()
+                .filter(|c| c.feed == feed)
+                .find_map(|c| set.channels.iter().position(|n| n == &c.channel));
+            if let Some(j) = column {
+                let step = (set.frames() / 100_000).max(1);
+                let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
+                let values: Vec<f32> = set.read(0..set.frames(), &[j])?.iter().step_by(step).copied().collect();
+                series.push((feed, set.channels[j].clone(), times, values));
             }
         }
     }
@@ -744,11 +748,12 @@ pub fn reduce_report_publish(
     let rrd = inputs.out.join("beammap.rrd");
     let published = publish(&inputs.out, Some(&inputs.run), &crate::publish::rerun_log::RerunTarget::Save(rrd))?;
     Ok(format!(
-        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged); clock offset {:+.4} s; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
         outcome.channels_used,
         outcome.channels_flagged,
+        outcome.blocks,
         outcome.clock_offset,
         outcome.tie_scatter.map_or_else(|| "n/a".to_string(), |s| format!("{:.2} %", s * 100.0)),
         outcome.maps,

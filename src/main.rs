@@ -351,6 +351,12 @@ struct ReduceArgs {
     /// Pixel DX,DY (m) for plans without a grid.
     #[arg(long, value_parser = parse_point)]
     pixel: Option<Point>,
+    /// Co-add both polarisations of a feed into one map (labelled pol 2).
+    #[arg(long)]
+    combine_pols: bool,
+    /// Memory budget (MB) for one block of streamed samples.
+    #[arg(long, default_value_t = 1024.0)]
+    memory_mb: f64,
     /// Predicted beams to compare the fits with.
     #[arg(long)]
     predicted: Option<PathBuf>,
@@ -372,6 +378,8 @@ impl ReduceArgs {
             clock_offset,
             drift: !self.no_drift,
             pixel: self.pixel,
+            combine_pols: self.combine_pols,
+            memory_mb: self.memory_mb,
             progress: true,
             ..ReduceConfig::default()
         };

@@ -322,6 +322,13 @@ fn lockin_amplitudes_are_unbiased_and_100_sigma_spikes_move_them_below_one_perce
     assert!((spiky_ratio - 1.0).abs() < 0.01, "with 100 σ spikes: bias {}", spiky_ratio - 1.0);
 }
 
+/// Time the chop has been on between 0 and `t` (on during the first `duty` of each period).
+fn on_time(t: f64, chop_hz: f64, duty: f64) -> f64 {
+    let period = 1.0 / chop_hz;
+    let cycles = (t / period).floor();
+    cycles * duty * period + (t - cycles * period).clamp(0.0, duty * period)
+}
+
 /// Many independent dwells of a 0/`step` square wave chopped at 5 Hz for 10 periods, sampled
 /// at 100 Hz on a detector clock unrelated to the chop, with 5 % of frames dropped, a
 /// sloping baseline and white noise of `noise` per sample. Returns (I, |Z|, reported σ) per dwell.
@@ -332,7 +339,7 @@ fn lockin_trials(step: f64, noise: f64, trials: usize, seed: u64) -> Vec<(f64, f
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
     let gauss = Normal::new(0.0, noise).unwrap();
     let (chop_hz, periods, duty) = (5.0, 10.0, 0.5);
-    let spec = FitSpec { omega: 2.0 * std::f64::consts::PI * chop_hz, t_on: 0.0, order: 1, duty, third: false };
+    let spec = FitSpec { omega: 2.0 * std::f64::consts::PI * chop_hz, t_on: 0.0, order: 1, duty, harmonics: 9 };
     (0..trials)
         .map(|_| {
             let first_frame: f64 = rng.random_range(0.0..0.01);
@@ -340,10 +347,12 @@ fn lockin_trials(step: f64, noise: f64, trials: usize, seed: u64) -> Vec<(f64, f
             let mut time = first_frame;
             while time < periods / chop_hz {
                 if rng.random::<f64>() > 0.05 {
-                    let on = (time * chop_hz).fract() < duty;
+                    // Each sample integrates the source over the 10 ms around it, as a
+                    // detector does; edges then show at their true, not quantised, times.
+                    let lit = (on_time(time + 0.005, chop_hz, duty) - on_time(time - 0.005, chop_hz, duty)) / 0.01;
                     let baseline = 3.0 + 0.4 * time;
                     t.push(time);
-                    y.push((baseline + if on { step } else { 0.0 } + gauss.sample(&mut rng)) as f32);
+                    y.push((baseline + step * lit + gauss.sample(&mut rng)) as f32);
                 }
                 time += 0.01;
             }
@@ -364,7 +373,26 @@ fn in_phase_amplitudes_are_unbiased_at_per_dwell_snr_10_and_their_sigma_is_hones
     let snr = 1.0 / scatter;
     assert!((8.0..12.0).contains(&snr), "per-dwell SNR {snr}");
     assert!((mean_i - 1.0).abs() < 0.01, "amplitude bias {:+.4} (± {:.4})", mean_i - 1.0, scatter / n.sqrt());
-    assert!((reported / scatter - 1.0).abs() < 0.1, "reported σ {reported} vs scatter {scatter}");
+    assert!((reported / scatter - 1.0).abs() < 0.05, "reported σ {reported} vs scatter {scatter}");
+}
+
+#[test]
+fn at_bright_dwells_sigma_is_the_noise_not_the_square_wave_harmonics() {
+    // Per-dwell SNR ≈ 300: the square wave's power beyond its fundamental (0.22 of the
+    // step, rms) is 11× the noise; fitted as harmonics it leaves σ to the noise alone, so
+    // σ matches that of noise-only dwells, whose scatter it reproduces.
+    let mean = |values: &[f64]| values.iter().sum::<f64>() / values.len() as f64;
+    let bright = lockin_trials(1.0, 0.02, 1000, 47);
+    let dark = lockin_trials(0.0, 0.02, 1000, 48);
+    let sigma_bright = mean(&bright.iter().map(|t| t.2).collect::<Vec<_>>());
+    let sigma_dark = mean(&dark.iter().map(|t| t.2).collect::<Vec<_>>());
+    let scatter_dark = (mean(&dark.iter().map(|t| t.0 * t.0).collect::<Vec<_>>())).sqrt();
+    assert!((sigma_bright / sigma_dark - 1.0).abs() < 0.03, "σ bright {sigma_bright} vs dark {sigma_dark}");
+    assert!((sigma_dark / scatter_dark - 1.0).abs() < 0.05, "σ {sigma_dark} vs scatter {scatter_dark}");
+    // The 10 ms integration passes the 5 Hz fundamental with sinc(π·5 Hz·10 ms).
+    let x = std::f64::consts::PI * 5.0 * 0.01;
+    let mean_i = mean(&bright.iter().map(|t| t.0).collect::<Vec<_>>());
+    assert!((mean_i - x.sin() / x).abs() < 1e-3, "in-phase mean {mean_i} vs {}", x.sin() / x);
 }
 
 #[test]
@@ -377,4 +405,234 @@ fn at_low_snr_the_modulus_is_biased_and_the_in_phase_value_is_not() {
     let sigma = trials.iter().map(|t| t.2).sum::<f64>() / n;
     assert!((mean_i - 1.0).abs() < 4.0 * sigma / n.sqrt(), "in-phase mean {mean_i} ± {}", sigma / n.sqrt());
     assert!(mean_modulus > 1.0 + 0.25 * sigma * sigma, "|Z| mean {mean_modulus} with σ {sigma}");
+}
+
+/// Eight beams inside the 7 × 5 snake's area, for statistics over many maps.
+const PULL_BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.26,0.22,0.10,0.08,0.4\n1,*,0.30,0.24,0.09,0.09,0\n2,*,0.28,0.21,0.11,0.09,1.0\n3,*,0.31,0.22,0.10,0.085,2.0\n4,*,0.27,0.25,0.095,0.08,0.7\n5,*,0.29,0.23,0.12,0.10,1.4\n6,*,0.32,0.24,0.10,0.09,2.6\n7,*,0.28,0.24,0.105,0.08,0.1\n";
+
+fn mean_and_spread(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+}
+
+#[test]
+fn at_the_papers_snr_the_errors_match_the_reported_uncertainties() {
+    // Per-sample SNR 1 at the beam peak (the paper's regime), with 1/f noise, lag, drift,
+    // spikes and dropped frames; 8 feeds × 2 pols × 4 noise realisations = 64 maps.
+    let dir = tempfile::tempdir().unwrap();
+    let run = run_dir(dir.path());
+    let beams = dir.path().join("pull_beams.csv");
+    std::fs::write(&beams, PULL_BEAMS).unwrap();
+    let (mut centroid, mut width, mut pixels) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 1..=4 {
+        let data = dir.path().join(format!("synth{seed}"));
+        let seed = seed.to_string();
+        let args = [
+            "--feeds",
+            "0-7",
+            "--specs",
+            "0-2",
+            "--pols",
+            "0,1",
+            "--format",
+            "parquet",
+            "--snr",
+            "1",
+            "--tau",
+            "0.01",
+            "--knee",
+            "0.1",
+            "--drift",
+            "0.05",
+            "--spikes",
+            "1e-4",
+            "--dropped-frames",
+            "30",
+            "--seed",
+            &seed,
+        ];
+        common::synthesize(&run, &beams, &data, &args);
+        let out = data.join("reduced");
+        let output =
+            reduce(&run, &data, &out, &["--clock-offset", "0", "--predicted", path_str(&data.join("truth.csv"))]);
+        assert!(output.status.success(), "{}", stderr(&output));
+        let fits = std::fs::read_to_string(out.join("fits.csv")).unwrap();
+        let header: Vec<&str> = fits.lines().next().unwrap().split(',').collect();
+        let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        for line in fits.lines().skip(1) {
+            let row: Vec<&str> = line.split(',').collect();
+            assert_eq!(row[at("status")], "converged", "{line}");
+            centroid.extend([row[at("dx_sig")], row[at("dy_sig")]].map(|v| v.parse::<f64>().unwrap()));
+            width.extend([row[at("fwhm_major_sig")], row[at("fwhm_minor_sig")]].map(|v| v.parse::<f64>().unwrap()));
+        }
+        // Every map pixel against the true beam (best scale per map), in units of its σ.
+        let maps = read_frame(&out.join("maps.parquet"));
+        let truth = read_beam_table(&data.join("truth.csv")).unwrap();
+        let (feeds, pols) = (f64s(&maps, "feed"), f64s(&maps, "pol"));
+        let (x, y, v, s) = (f64s(&maps, "x_m"), f64s(&maps, "y_m"), f64s(&maps, "value"), f64s(&maps, "sigma"));
+        for feed in 0..8u32 {
+            let beam = truth.iter().find(|b| b.feed == feed).unwrap().beam;
+            for pol in [0.0, 1.0] {
+                let rows: Vec<usize> =
+                    (0..feeds.len()).filter(|&k| feeds[k] as u32 == feed && pols[k] == pol).collect();
+                let model: Vec<f64> = rows
+                    .iter()
+                    .map(|&k| {
+                        let at = hotspot::geometry::Point::new(x[k], y[k]);
+                        lit_emitters(1).iter().map(|o| beam.response(at + o)).sum::<f64>()
+                    })
+                    .collect();
+                let w: Vec<f64> = rows.iter().map(|&k| s[k].powi(-2)).collect();
+                let scale = rows.iter().zip(&model).zip(&w).map(|((&k, m), w)| w * v[k] * m).sum::<f64>()
+                    / model.iter().zip(&w).map(|(m, w)| w * m * m).sum::<f64>();
+                pixels.extend(rows.iter().zip(&model).map(|(&k, m)| (v[k] - scale * m) / s[k]));
+            }
+        }
+    }
+    for (name, pulls) in [("centroid", &centroid), ("FWHM", &width), ("map pixel", &pixels)] {
+        let (mean, spread) = mean_and_spread(pulls);
+        let n = pulls.len() as f64;
+        assert!((0.8..1.25).contains(&spread), "{name} pulls: spread {spread} over {n}");
+        assert!(mean.abs() < 2.0 * spread / n.sqrt(), "{name} pulls: mean {mean} ± {}", spread / n.sqrt());
+        println!("{name}: {n} pulls, mean {mean:+.3}, spread {spread:.3}");
+    }
+}
+
+#[test]
+fn streaming_in_small_blocks_reproduces_the_single_block_reduction() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = run_dir(dir.path());
+    let data =
+        synth(dir.path(), &run, "synth", &["--snr", "20", "--tau", "0.01", "--clock-offset", "0.2", "--seed", "9"]);
+    let whole = dir.path().join("whole");
+    let output = reduce(&run, &data, &whole, &[]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(String::from_utf8_lossy(&output.stdout).contains(" in 1 blocks;"));
+    let blocks = dir.path().join("blocks");
+    let output = reduce(&run, &data, &blocks, &["--memory-mb", "0.05"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let provenance: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(blocks.join("provenance.json")).unwrap()).unwrap();
+    let count = provenance["results"]["blocks"].as_u64().unwrap();
+    assert!(count >= 8, "{count} blocks");
+    let offsets: Vec<f64> = [&whole, &blocks]
+        .iter()
+        .map(|d| {
+            let p: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(d.join("provenance.json")).unwrap()).unwrap();
+            p["results"]["clock_offset_s"].as_f64().unwrap()
+        })
+        .collect();
+    assert!((offsets[0] - 0.2).abs() < 5e-3 && (offsets[1] - offsets[0]).abs() < 1e-4, "{offsets:?}");
+    let (a, b) = (read_frame(&whole.join("lockin.parquet")), read_frame(&blocks.join("lockin.parquet")));
+    let (ia, ib) = (f64s(&a, "i"), f64s(&b, "i"));
+    assert_eq!(ia.len(), ib.len());
+    let peak = ia.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let worst = ia.iter().zip(&ib).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-3 * peak, "lock-ins differ by {worst} (peak {peak})");
+    assert_eq!(f64s(&a, "n_masked"), f64s(&b, "n_masked"));
+}
+
+/// Rows of a map keyed by position (mm, rounded) → (value, σ).
+fn pixels_by_position(maps: &DataFrame, feed: u32, pol: u32) -> std::collections::BTreeMap<(i64, i64), (f64, f64)> {
+    let (feeds, pols) = (f64s(maps, "feed"), f64s(maps, "pol"));
+    let (x, y, v, s) = (f64s(maps, "x_m"), f64s(maps, "y_m"), f64s(maps, "value"), f64s(maps, "sigma"));
+    (0..feeds.len())
+        .filter(|&k| feeds[k] as u32 == feed && pols[k] as u32 == pol)
+        .map(|k| (((x[k] * 1e3).round() as i64, (y[k] * 1e3).round() as i64), (v[k], s[k])))
+        .collect()
+}
+
+#[test]
+fn plans_without_a_grid_are_binned_to_the_pixel_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = run_dir(dir.path());
+    let data = synth(dir.path(), &run, "synth", &["--snr", "5", "--seed", "12"]);
+    let gridded = dir.path().join("gridded");
+    assert!(reduce(&run, &data, &gridded, &["--clock-offset", "0", "--no-drift"]).status.success());
+    // The same run with its grid indices removed (as a free-form plan would log them).
+    let free = dir.path().join("free_run");
+    std::fs::create_dir_all(&free).unwrap();
+    std::fs::copy(run.join("chop_edges.csv"), free.join("chop_edges.csv")).unwrap();
+    let dwells = std::fs::read_to_string(run.join("dwells.csv")).unwrap();
+    let mut lines = dwells.lines();
+    let mut text = format!("{}\n", lines.next().unwrap());
+    for line in lines {
+        let mut fields: Vec<&str> = line.split(',').collect();
+        if fields[1] == "grid" {
+            (fields[2], fields[3]) = ("-1", "-1");
+        }
+        text.push_str(&fields.join(","));
+        text.push('\n');
+    }
+    std::fs::write(free.join("dwells.csv"), text).unwrap();
+    let refused = reduce(&free, &data, &dir.path().join("refused"), &["--clock-offset", "0", "--no-drift"]);
+    common::assert_exit(&refused, 2, "--pixel");
+    // At the plan's own 40 mm spacing every dwell is its own pixel, as in the gridded map.
+    let fine = dir.path().join("fine");
+    let output = reduce(&free, &data, &fine, &["--clock-offset", "0", "--no-drift", "--pixel", "0.04,0.04"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let reference = pixels_by_position(&read_frame(&gridded.join("maps.parquet")), 0, 0);
+    let fine_map = pixels_by_position(&read_frame(&fine.join("maps.parquet")), 0, 0);
+    assert_eq!(fine_map.len(), reference.len());
+    for (key, (v, s)) in &reference {
+        let (fv, fs) = fine_map[key];
+        assert!((fv - v).abs() < 1e-9 * v.abs().max(1.0) && (fs / s - 1.0).abs() < 1e-12, "{key:?}");
+    }
+    // At 120 mm, each pixel is the inverse-variance mean of the dwells nearest its centre.
+    let coarse = dir.path().join("coarse");
+    let output = reduce(&free, &data, &coarse, &["--clock-offset", "0", "--no-drift", "--pixel", "0.12,0.12"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let binned = pixels_by_position(&read_frame(&coarse.join("maps.parquet")), 0, 0);
+    let (x_min, y_min) = (reference.keys().map(|k| k.0).min().unwrap(), reference.keys().map(|k| k.1).min().unwrap());
+    let mut expected: std::collections::BTreeMap<(i64, i64), (f64, f64)> = std::collections::BTreeMap::new();
+    for (&(x, y), &(v, s)) in &reference {
+        let centre = (
+            x_min + ((x - x_min) as f64 / 120.0).round() as i64 * 120,
+            y_min + ((y - y_min) as f64 / 120.0).round() as i64 * 120,
+        );
+        let entry = expected.entry(centre).or_insert((0.0, 0.0));
+        entry.0 += v / (s * s);
+        entry.1 += 1.0 / (s * s);
+    }
+    assert_eq!(binned.len(), expected.len(), "{binned:?}");
+    for (key, (sum, weight)) in expected {
+        let (v, s) = binned[&key];
+        assert!((v - sum / weight).abs() < 1e-9 * v.abs().max(1.0), "{key:?}: {v} vs {}", sum / weight);
+        assert!((s * weight.sqrt() - 1.0).abs() < 1e-12, "{key:?}: σ {s} vs {}", weight.sqrt().recip());
+    }
+}
+
+#[test]
+fn combined_polarisations_add_their_information() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = run_dir(dir.path());
+    let data = dir.path().join("synth");
+    let args =
+        ["--feeds", "0,5", "--specs", "0-2", "--pols", "0,1", "--format", "parquet", "--snr", "10", "--seed", "4"];
+    common::synthesize(&run, &dir.path().join("beams.csv"), &data, &args);
+    let separate = dir.path().join("separate");
+    assert!(reduce(&run, &data, &separate, &["--clock-offset", "0"]).status.success());
+    let combined = dir.path().join("combined");
+    let truth = data.join("truth.csv");
+    let output =
+        reduce(&run, &data, &combined, &["--clock-offset", "0", "--combine-pols", "--predicted", path_str(&truth)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let (maps_separate, maps_combined) =
+        (read_frame(&separate.join("maps.parquet")), read_frame(&combined.join("maps.parquet")));
+    assert!(f64s(&maps_combined, "pol").iter().all(|&p| p == 2.0));
+    let (pol0, pol1) = (pixels_by_position(&maps_separate, 0, 0), pixels_by_position(&maps_separate, 0, 1));
+    let both = pixels_by_position(&maps_combined, 0, 2);
+    assert_eq!(both.len(), 35);
+    for (key, (_, s)) in &both {
+        let expected = (pol0[key].1.powi(-2) + pol1[key].1.powi(-2)).sqrt().recip();
+        assert!((s / expected - 1.0).abs() < 0.05, "{key:?}: σ {s} vs {expected}");
+    }
+    let fits = std::fs::read_to_string(combined.join("fits.csv")).unwrap();
+    let header: Vec<&str> = fits.lines().next().unwrap().split(',').collect();
+    let row: Vec<&str> = fits.lines().nth(1).unwrap().split(',').collect();
+    let value = |name: &str| -> f64 { row[header.iter().position(|h| *h == name).unwrap()].parse().unwrap() };
+    assert_eq!((row[0], row[1]), ("0", "2"));
+    assert!(value("dx_m").hypot(value("dy_m")) < 1e-3, "{row:?}");
 }

@@ -87,11 +87,18 @@ pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
         .collect()
 }
 
-/// The beam of (feed, pol): an exact pol match first, then a `*` row.
+/// The `pol` label of maps that co-add every polarisation of a feed.
+pub const COMBINED_POL: u32 = 2;
+
+/// The beam of (feed, pol): an exact pol match first, then a `*` row; for a combined
+/// map ([`COMBINED_POL`]), the feed's beam when all its polarisations predict the same.
 pub fn beam_for(entries: &[BeamEntry], feed: u32, pol: u32) -> Option<GaussianBeam> {
-    entries
-        .iter()
-        .find(|e| e.feed == feed && e.pol == Some(pol))
-        .or_else(|| entries.iter().find(|e| e.feed == feed && e.pol.is_none()))
-        .map(|e| e.beam)
+    let exact = entries.iter().find(|e| e.feed == feed && e.pol == Some(pol));
+    let any = || entries.iter().find(|e| e.feed == feed && e.pol.is_none());
+    let shared = || {
+        let mut beams = entries.iter().filter(|e| e.feed == feed).map(|e| e.beam);
+        let first = beams.next()?;
+        beams.all(|b| b == first).then_some(first)
+    };
+    exact.or_else(any).map(|e| e.beam).or_else(|| if pol == COMBINED_POL { shared() } else { None })
 }

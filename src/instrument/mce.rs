@@ -359,6 +359,11 @@ impl FlatFile {
             .collect()
     }
 
+    /// Word `offset` of frame `index`'s data block.
+    pub fn data_word(&self, index: usize, offset: usize) -> i32 {
+        read_word(&self.map, index * self.layout.frame_words() + HEADER_WORDS + offset)
+    }
+
     /// Decodes channel `channel` of frame `index` with its card's default field.
     pub fn value(&self, index: usize, channel: usize) -> f64 {
         let (offset, card) = self.layout.position(channel);

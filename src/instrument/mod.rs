@@ -6,6 +6,7 @@ pub mod channels;
 pub mod mce;
 pub mod parquet;
 pub mod runfile;
+pub mod stream;
 pub mod synth;
 
 use std::path::Path;
@@ -33,21 +34,19 @@ impl Timestreams {
 
     /// Checks the time axis is strictly increasing; names the first offending sample.
     pub fn check_monotonic(&self, source: &Path) -> Result<()> {
-        if let Some(i) =
-            self.times.windows(2).position(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
-        {
-            return Err(Error::input(
-                Location::file(source).at_column("t"),
-                format!(
-                    "sample times must increase: sample {} at {} follows {}",
-                    i + 1,
-                    self.times[i + 1],
-                    self.times[i]
-                ),
-            ));
-        }
-        Ok(())
+        check_increasing(&self.times, source)
     }
+}
+
+/// Checks sample times strictly increase; names the first offending sample of `source`.
+pub fn check_increasing(times: &[f64], source: &Path) -> Result<()> {
+    if let Some(i) = times.windows(2).position(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater)) {
+        return Err(Error::input(
+            Location::file(source).at_column("t"),
+            format!("sample times must increase: sample {} at {} follows {}", i + 1, times[i + 1], times[i]),
+        ));
+    }
+    Ok(())
 }
 
 /// Where frame times come from.
@@ -82,17 +81,42 @@ fn interpolate(table: &[(f64, f64)], x: f64) -> f64 {
     y0 + (y1 - y0) * (x - x0) / (x1 - x0)
 }
 
-/// An MCE flat file decoded into timestreams, with what was left out.
-pub struct DecodedMce {
-    pub timestreams: Timestreams,
+/// An MCE flat file opened for decoding: its good frames with their times, and what was
+/// left out.
+pub struct OpenedMce {
+    pub file: FlatFile,
+    /// Frame indices of the good frames, in file order.
+    pub frames: Vec<usize>,
+    pub times: Vec<f64>,
+    pub channels: Vec<String>,
+    decoders: Vec<(usize, mce::BitField)>,
     pub bad: BadFrames,
     pub sample_rate: f64,
-    pub frames_total: usize,
 }
 
-/// Decodes every good frame of a flat file. Times follow the frame counter, so dropped
-/// frames are gaps, not shifts.
-pub fn read_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index: usize) -> Result<DecodedMce> {
+impl OpenedMce {
+    /// Decodes good frames `rows` (indices into [`OpenedMce::frames`]) of the given
+    /// channels into `[rows, columns]`, frames in parallel.
+    pub fn decode(&self, rows: std::ops::Range<usize>, columns: &[usize]) -> Array2<f32> {
+        use rayon::prelude::*;
+        let width = columns.len().max(1);
+        let mut data = vec![0f32; rows.len() * columns.len()];
+        let decoders: Vec<(usize, mce::BitField)> = columns.iter().map(|&c| self.decoders[c]).collect();
+        data.par_chunks_mut(width * 256).enumerate().for_each(|(chunk, out)| {
+            for (k, row) in out.chunks_mut(width).enumerate() {
+                let frame = self.frames[rows.start + chunk * 256 + k];
+                for (value, (offset, field)) in row.iter_mut().zip(&decoders) {
+                    *value = field.value(self.file.data_word(frame, *offset)) as f32;
+                }
+            }
+        });
+        Array2::from_shape_vec((rows.len(), columns.len()), data).expect("shape matches the buffer")
+    }
+}
+
+/// Opens a flat file: scans its frames and gives every good one its time. Times follow
+/// the frame counter, so dropped frames are gaps, not shifts.
+pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index: usize) -> Result<OpenedMce> {
     let file = FlatFile::open(path, runfile)?;
     if file.layout.data_modes.iter().any(|&m| mce::is_raw_mode(m)) {
         return Err(Error::input(
@@ -122,19 +146,30 @@ pub fn read_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
         })
         .collect();
     let channels = file.layout.channel_names(mce_index);
-    let mut data = Array2::<f32>::zeros((good.len(), channels.len()));
     let decoders = file.decoders();
-    for (mut row, &(index, _)) in data.rows_mut().into_iter().zip(&good) {
-        let words = file.data_words(index);
-        for (value, (offset, field)) in row.iter_mut().zip(&decoders) {
-            *value = field.value(words[*offset]) as f32;
-        }
-    }
+    let frames = good.iter().map(|g| g.0).collect();
+    Ok(OpenedMce { file, frames, times, channels, decoders, bad, sample_rate: rate })
+}
+
+/// An MCE flat file decoded into timestreams, with what was left out.
+pub struct DecodedMce {
+    pub timestreams: Timestreams,
+    pub bad: BadFrames,
+    pub sample_rate: f64,
+    pub frames_total: usize,
+}
+
+/// Decodes every good frame of a flat file.
+pub fn read_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index: usize) -> Result<DecodedMce> {
+    let opened = open_mce(path, runfile, timing, mce_index)?;
+    let columns: Vec<usize> = (0..opened.channels.len()).collect();
+    let data = opened.decode(0..opened.frames.len(), &columns);
+    let frames_total = opened.file.frame_count();
     Ok(DecodedMce {
-        timestreams: Timestreams { times, channels, data },
-        bad,
-        sample_rate: rate,
-        frames_total: file.frame_count(),
+        timestreams: Timestreams { times: opened.times, channels: opened.channels, data },
+        bad: opened.bad,
+        sample_rate: opened.sample_rate,
+        frames_total,
     })
 }
 

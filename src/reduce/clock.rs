@@ -13,21 +13,19 @@
 
 use rayon::prelude::*;
 
-use crate::reduce::lockin::{demodulate, FitSpec};
-use crate::reduce::{lockin_channel, DwellWindow};
+use crate::reduce::block::ChannelBlock;
+use crate::reduce::lockin::LockIn;
+use crate::reduce::DwellWindow;
 
-/// Summed |Z|² over the given channels and dwells at one offset.
-fn power(times: &[f64], channels: &[(Vec<f32>, Vec<bool>)], windows: &[DwellWindow], offset: f64) -> f64 {
-    channels
-        .par_iter()
-        .map(|(series, mask)| {
-            lockin_channel(times, series, mask, windows, offset, 1)
-                .iter()
-                .flatten()
-                .map(|l| l.amplitude().powi(2))
-                .sum::<f64>()
-        })
-        .sum()
+/// Lock-ins of every channel (inner) at every window (outer) placed at `offset`.
+fn lockins(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> Vec<Vec<Option<LockIn>>> {
+    let rate = block.sample_rate();
+    windows.par_iter().map(|w| block.lockin(w, offset, 1, rate)).collect()
+}
+
+/// Summed |Z|² over the block's channels and the windows at one offset.
+fn power(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
+    lockins(block, windows, offset).iter().flatten().flatten().map(|l| l.amplitude().powi(2)).sum()
 }
 
 /// Left corner c of the least-squares trapezoid A − B·max(0, c − x, x − c − width).
@@ -67,41 +65,29 @@ fn wrap(angle: f64) -> f64 {
 
 /// One refinement of the offset from the fundamental and third-harmonic phases, with
 /// windows placed at `offset`; returns the corrected offset.
-fn refine(times: &[f64], channels: &[(Vec<f32>, Vec<bool>)], windows: &[DwellWindow], offset: f64) -> f64 {
+fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
     let omega = windows[0].omega;
     let period = 2.0 * std::f64::consts::PI / omega;
-    // The brightest dwells and channels at the offset offset.
-    let lockins: Vec<Vec<Option<crate::reduce::lockin::LockIn>>> =
-        channels.par_iter().map(|(series, mask)| lockin_channel(times, series, mask, windows, offset, 1)).collect();
-    let mut dwell_power: Vec<(usize, f64)> = (0..windows.len())
-        .map(|k| (k, lockins.iter().map(|l| l[k].map_or(0.0, |z| z.amplitude().powi(2))).sum()))
-        .collect();
+    // The brightest dwells at this offset.
+    let results = lockins(block, windows, offset);
+    let mut dwell_power: Vec<(usize, f64)> =
+        results.iter().enumerate().map(|(k, l)| (k, l.iter().flatten().map(|z| z.amplitude().powi(2)).sum())).collect();
     dwell_power.sort_by(|a, b| b.1.total_cmp(&a.1));
     let bright: Vec<usize> = dwell_power.iter().take(40).map(|d| d.0).collect();
     // Per channel: fundamental and third-harmonic phases with their σ.
-    let phases: Vec<[(f64, f64); 2]> = channels
-        .par_iter()
-        .filter_map(|(series, mask)| {
-            let (mut z1, mut z3, mut var1, mut var3) = ((0.0, 0.0), (0.0, 0.0), 0.0, 0.0);
-            for &k in &bright {
-                let w = &windows[k];
-                let (a, b) =
-                    (times.partition_point(|&x| x < w.start + offset), times.partition_point(|&x| x < w.end + offset));
-                let keep: Vec<usize> = (a..b).filter(|&i| !mask[i]).collect();
-                let t: Vec<f64> = keep.iter().map(|&i| times[i]).collect();
-                let y: Vec<f32> = keep.iter().map(|&i| series[i]).collect();
-                let spec = FitSpec { omega: w.omega, t_on: w.t_on + offset, order: 1, duty: w.duty, third: true };
-                if let Some(l) = demodulate(&t, &y, &spec, 0) {
-                    let (i3, q3) = l.third.expect("fitted");
-                    let a = l.amplitude();
-                    z1 = (z1.0 + a * l.i, z1.1 + a * l.q);
-                    z3 = (z3.0 + a * i3, z3.1 + a * q3);
-                    var1 += (a * l.sigma).powi(2);
-                    var3 += (a * l.sigma).powi(2);
-                }
+    let phases: Vec<[(f64, f64); 2]> = (0..block.data.nrows())
+        .filter_map(|c| {
+            let (mut z1, mut z3, mut variance) = ((0.0, 0.0), (0.0, 0.0), 0.0);
+            for l in bright.iter().filter_map(|&k| results[k][c]) {
+                let (i3, q3) = l.third?;
+                let a = l.amplitude();
+                z1 = (z1.0 + a * l.i, z1.1 + a * l.q);
+                z3 = (z3.0 + a * i3, z3.1 + a * q3);
+                variance += (a * l.sigma).powi(2);
             }
             let (m1, m3) = (z1.0.hypot(z1.1), z3.0.hypot(z3.1));
-            (m1 > 0.0 && m3 > 0.0).then(|| [(z1.1.atan2(z1.0), var1.sqrt() / m1), (z3.1.atan2(z3.0), var3.sqrt() / m3)])
+            (m1 > 0.0 && m3 > 0.0)
+                .then(|| [(z1.1.atan2(z1.0), variance.sqrt() / m1), (z3.1.atan2(z3.0), variance.sqrt() / m3)])
         })
         .collect();
     if phases.is_empty() {
@@ -136,8 +122,10 @@ fn refine(times: &[f64], channels: &[(Vec<f32>, Vec<bool>)], windows: &[DwellWin
     offset + best.1
 }
 
-/// Estimates the detector − mapper clock offset within ±`range` seconds.
-pub fn estimate_offset(times: &[f64], channels: &[(Vec<f32>, Vec<bool>)], windows: &[DwellWindow], range: f64) -> f64 {
+/// Estimates the detector − mapper clock offset within ±`range` seconds from the
+/// block's channels at the given windows (the block must hold every sample within
+/// `range` of each window).
+pub fn estimate_offset(block: &ChannelBlock, windows: &[DwellWindow], range: f64) -> f64 {
     let Some(first) = windows.first() else { return 0.0 };
     let (omega, duty) = (first.omega, first.duty);
     let period = 2.0 * std::f64::consts::PI / omega;
@@ -146,7 +134,7 @@ pub fn estimate_offset(times: &[f64], channels: &[(Vec<f32>, Vec<bool>)], window
     let scan: Vec<(f64, f64)> = (0..=n)
         .map(|k| {
             let x = -range + k as f64 * coarse_step;
-            (x, power(times, channels, windows, x))
+            (x, power(block, windows, x))
         })
         .collect();
     let peak = scan.iter().copied().fold((0.0, f64::NEG_INFINITY), |best, p| if p.1 > best.1 { p } else { best }).0;
@@ -155,6 +143,6 @@ pub fn estimate_offset(times: &[f64], channels: &[(Vec<f32>, Vec<bool>)], window
 
     // The windows must hold whole chop periods of the signal for the phases to be clean,
     // so refine twice: the second pass starts within a fraction of a sample.
-    let once = refine(times, channels, windows, coarse);
-    refine(times, channels, windows, once)
+    let once = refine(block, windows, coarse);
+    refine(block, windows, once)
 }

@@ -1,15 +1,25 @@
 //! The complex lock-in: per dwell and channel, a least-squares fit of a polynomial
-//! baseline plus sin/cos at the chop frequency to the unmasked samples inside the dwell's
-//! chop window (a whole number of periods), using the sample times themselves, so dropped
-//! frames are gaps, not shifts.
+//! baseline plus sin/cos at the chop frequency and its harmonics to the unmasked samples
+//! inside the dwell's chop window (a whole number of periods), using the sample times
+//! themselves, so dropped frames are gaps, not shifts.
 //!
 //! Phase reference: the first ON edge. A square wave switching between 0 and A with 50 %
 //! duty has a fundamental of amplitude (2/π)·A in phase with sin(ω(t − t_on)); the fitted
 //! sin/cos coefficients are multiplied by π/2, so I (in phase) and Q (quadrature) are in
 //! units of the on–off step: a lag-free detector gives I = A, Q = 0. (For other duties the
 //! factor is π / (2 sin(π·duty)).)
+//!
+//! Why harmonics: a chopped source is a square wave, whose power beyond the fundamental
+//! (0.22 A rms) would otherwise sit in the residuals and inflate σ several-fold at bright
+//! dwells; with gaps in the sampling it would also leak into I and Q. Every harmonic below
+//! Nyquist (up to the 9th) is fitted as a nuisance, so σ is the noise alone.
+//!
+//! Speed: the samples' times are shared by every channel of a dwell, so the design matrix
+//! and its normal matrix are built once per dwell; the channels' projections onto it are one
+//! matrix product, and a channel with masked samples only downdates the normal matrix.
 
 use nalgebra::{DMatrix, DVector};
+use ndarray::{Array2, ArrayView2};
 
 /// One dwell's result for one channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,9 +49,19 @@ pub fn square_wave_factor(duty: f64) -> f64 {
     std::f64::consts::PI / (2.0 * (std::f64::consts::PI * duty).sin())
 }
 
+/// Highest harmonic fitted by default.
+const MAX_HARMONIC: usize = 9;
+
+/// Harmonics of the chop that lie safely below the Nyquist frequency of the sampling
+/// (at most the 9th, beyond which a square wave holds < 1 % of its power).
+pub fn harmonics_below_nyquist(omega: f64, sample_rate: f64) -> usize {
+    let nyquist = std::f64::consts::PI * sample_rate;
+    ((0.95 * nyquist / omega).floor() as usize).clamp(1, MAX_HARMONIC)
+}
+
 /// What to fit: the chop's angular frequency and first ON edge (the phase reference),
-/// the baseline polynomial order, the duty cycle, and whether to fit the third harmonic
-/// too (its phase, against the fundamental's, separates a detector lag from a clock
+/// the baseline polynomial order, the duty cycle, and the highest harmonic fitted (the
+/// third's phase, against the fundamental's, separates a detector lag from a clock
 /// offset).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitSpec {
@@ -49,70 +69,140 @@ pub struct FitSpec {
     pub t_on: f64,
     pub order: usize,
     pub duty: f64,
-    pub third: bool,
+    pub harmonics: usize,
 }
 
-/// Fits samples `(t, y)` (already restricted to the window and unmasked); `n_masked`
-/// is recorded with the result.
-pub fn demodulate(t: &[f64], y: &[f32], spec: &FitSpec, n_masked: usize) -> Option<LockIn> {
-    let FitSpec { omega, t_on, order, duty, third } = *spec;
-    let n = t.len();
-    let harmonics = if third { 4 } else { 2 };
-    let p = order + 1 + harmonics;
-    if n <= p + 2 {
-        return None;
+impl FitSpec {
+    fn parameters(&self) -> usize {
+        2 * self.harmonics.max(1) + self.order + 1
     }
-    let mid = (t[0] + t[n - 1]) / 2.0;
-    let half = ((t[n - 1] - t[0]) / 2.0).max(1e-9);
-    let mut normal = DMatrix::<f64>::zeros(p, p);
-    let mut rhs = DVector::<f64>::zeros(p);
-    let mut row = vec![0.0; p];
-    for (&ti, &yi) in t.iter().zip(y) {
-        let phase = omega * (ti - t_on);
-        row[0] = phase.sin();
-        row[1] = phase.cos();
-        if third {
-            row[2] = (3.0 * phase).sin();
-            row[3] = (3.0 * phase).cos();
+}
+
+/// Design matrix `[n, p]`: sin/cos of each harmonic (by angle addition from the
+/// fundamental), then the baseline powers of time scaled to [−1, 1].
+fn design(times: &[f64], spec: &FitSpec) -> Array2<f64> {
+    let harmonics = spec.harmonics.max(1);
+    let p = spec.parameters();
+    let n = times.len();
+    let mid = (times[0] + times[n - 1]) / 2.0;
+    let half = ((times[n - 1] - times[0]) / 2.0).max(1e-9);
+    let mut x = Array2::<f64>::zeros((n, p));
+    for (mut row, &t) in x.rows_mut().into_iter().zip(times) {
+        let (s1, c1) = (spec.omega * (t - spec.t_on)).sin_cos();
+        let (mut s, mut c) = (s1, c1);
+        for k in 0..harmonics {
+            row[2 * k] = s;
+            row[2 * k + 1] = c;
+            (s, c) = (s * c1 + c * s1, c * c1 - s * s1);
         }
-        let x = (ti - mid) / half;
+        let u = (t - mid) / half;
         let mut power = 1.0;
-        for slot in row.iter_mut().skip(harmonics) {
+        for slot in row.iter_mut().skip(2 * harmonics) {
             *slot = power;
-            power *= x;
+            power *= u;
         }
-        for a in 0..p {
-            rhs[a] += row[a] * f64::from(yi);
-            for b in a..p {
-                normal[(a, b)] += row[a] * row[b];
+    }
+    x
+}
+
+fn to_nalgebra(a: &Array2<f64>) -> DMatrix<f64> {
+    DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[[i, j]])
+}
+
+/// Fits every channel of a block over one window: `times` `[n]` and `data` `[channels,
+/// n]`; `mask` (true = unusable) alongside, if any. One result per channel, None where
+/// too few samples remain.
+pub fn demodulate_block(
+    times: &[f64],
+    data: ArrayView2<f32>,
+    mask: Option<ArrayView2<bool>>,
+    spec: &FitSpec,
+) -> Vec<Option<LockIn>> {
+    let n = times.len();
+    let p = spec.parameters();
+    let channels = data.nrows();
+    if n <= p + 2 {
+        return vec![None; channels];
+    }
+    let x = design(times, spec);
+    let normal = to_nalgebra(&x.t().dot(&x));
+    let Some(full_inverse) = normal.clone().cholesky().map(|c| c.inverse()) else {
+        return vec![None; channels];
+    };
+    // Centred samples (masked ones zeroed, so they drop out of the projection); centring
+    // on the window mean keeps Σy² − bᵀc free of cancellation for large DC levels.
+    let masked_at = |c: usize, i: usize| mask.as_ref().is_some_and(|m| m[[c, i]]);
+    let mut centred = Array2::<f64>::zeros((channels, n));
+    let mut sum_squares = vec![0.0; channels];
+    let mut masked_lists: Vec<Vec<usize>> = vec![Vec::new(); channels];
+    for c in 0..channels {
+        let row = data.row(c);
+        let (mut sum, mut count) = (0.0, 0usize);
+        for (i, &v) in row.iter().enumerate() {
+            if masked_at(c, i) || !v.is_finite() {
+                masked_lists[c].push(i);
+            } else {
+                sum += f64::from(v);
+                count += 1;
             }
         }
-    }
-    for a in 0..p {
-        for b in 0..a {
-            normal[(a, b)] = normal[(b, a)];
+        let mean = if count > 0 { sum / count as f64 } else { 0.0 };
+        let mut out = centred.row_mut(c);
+        let mut skip = masked_lists[c].iter().peekable();
+        for (i, (&v, slot)) in row.iter().zip(out.iter_mut()).enumerate() {
+            if skip.peek() == Some(&&i) {
+                skip.next();
+                continue;
+            }
+            let y = f64::from(v) - mean;
+            *slot = y;
+            sum_squares[c] += y * y;
         }
     }
-    let inverse = normal.clone().try_inverse()?;
-    let coefficients = &inverse * &rhs;
-    let mut rss = 0.0;
-    for (&ti, &yi) in t.iter().zip(y) {
-        let phase = omega * (ti - t_on);
-        let x = (ti - mid) / half;
-        let mut model = coefficients[0] * phase.sin() + coefficients[1] * phase.cos();
-        if third {
-            model += coefficients[2] * (3.0 * phase).sin() + coefficients[3] * (3.0 * phase).cos();
-        }
-        let mut power = 1.0;
-        for k in 0..=order {
-            model += coefficients[harmonics + k] * power;
-            power *= x;
-        }
-        rss += (f64::from(yi) - model).powi(2);
-    }
-    let variance = rss / (n - p) as f64;
-    let factor = square_wave_factor(duty);
-    let sigma = (variance * (inverse[(0, 0)] + inverse[(1, 1)]) / 2.0).sqrt() * factor;
-    let third = third.then(|| (coefficients[2] * factor, coefficients[3] * factor));
-    Some(LockIn { i: coefficients[0] * factor, q: coefficients[1] * factor, third, sigma, n_used: n, n_masked })
+    let projections = centred.dot(&x);
+    let factor = square_wave_factor(spec.duty);
+    (0..channels)
+        .map(|c| {
+            let masked = &masked_lists[c];
+            let used = n - masked.len();
+            if used <= p + 2 {
+                return None;
+            }
+            let inverse = if masked.is_empty() {
+                full_inverse.clone()
+            } else {
+                let mut downdated = normal.clone();
+                for &i in masked {
+                    let row = x.row(i);
+                    for a in 0..p {
+                        for b in 0..p {
+                            downdated[(a, b)] -= row[a] * row[b];
+                        }
+                    }
+                }
+                downdated.cholesky()?.inverse()
+            };
+            let b = DVector::from_iterator(p, projections.row(c).iter().copied());
+            let coefficients = &inverse * &b;
+            let rss = (sum_squares[c] - b.dot(&coefficients)).max(0.0);
+            let variance = rss / (used - p) as f64;
+            let sigma = (variance * (inverse[(0, 0)] + inverse[(1, 1)]) / 2.0).sqrt() * factor;
+            let third = (spec.harmonics >= 3).then(|| (coefficients[4] * factor, coefficients[5] * factor));
+            Some(LockIn {
+                i: coefficients[0] * factor,
+                q: coefficients[1] * factor,
+                third,
+                sigma,
+                n_used: used,
+                n_masked: masked.len(),
+            })
+        })
+        .collect()
+}
+
+/// Fits one channel's samples `(t, y)` (already restricted to the window and unmasked);
+/// `n_masked` is recorded with the result.
+pub fn demodulate(t: &[f64], y: &[f32], spec: &FitSpec, n_masked: usize) -> Option<LockIn> {
+    let data = ArrayView2::from_shape((1, y.len()), y).ok()?;
+    demodulate_block(t, data, None, spec)[0].map(|l| LockIn { n_masked, ..l })
 }

@@ -3,10 +3,12 @@
 //! pol) → maps. Writes `lockin.parquet`, `maps.parquet`, `qa.csv`, `phases.csv` and
 //! `provenance.json` (DESIGN.md contracts).
 //!
-//! Channels are processed in parallel (rayon); each worker holds one channel's series
-//! and mask. The timestreams themselves are loaded whole for the selected channels
-//! (streaming them in bounded memory is still to do).
+//! The timestreams are streamed in blocks of frames sized by a memory budget, overlapping
+//! by a whole chop window so each dwell's window lies inside one block; with an automatic
+//! clock offset a light first pass over a few channels finds it. Within a block, channels
+//! (QA, despiking) and dwells (lock-in) run in parallel (rayon).
 
+pub mod block;
 pub mod calibrate;
 pub mod clock;
 pub mod coadd;
@@ -21,15 +23,15 @@ use indicatif::{ProgressBar, ProgressStyle};
 use polars::prelude::*;
 use rayon::prelude::*;
 
+use crate::beam::COMBINED_POL;
 use crate::error::{Error, Location, Result};
 use crate::executive::run_dir::{read_run_log, sha256_file, RunLog};
 use crate::geometry::Point;
 use crate::instrument::channels::ChannelMap;
-use crate::instrument::parquet::read_parquet;
-use crate::instrument::runfile::Runfile;
-use crate::instrument::{read_mce, FrameTiming, Timestreams};
-use lockin::{demodulate, FitSpec, LockIn};
-use qa::{check_channel, flag_noisy, ChannelQa, Flag};
+use crate::instrument::stream::StreamSet;
+use block::{median_rate, ChannelBlock};
+use lockin::LockIn;
+use qa::{flag_noisy, ChannelQa, Flag, QaAccumulator};
 
 /// Where the clock offset comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,6 +59,10 @@ pub struct ReduceConfig {
     pub phase_snr_min: f64,
     /// Pixel size for plans without a grid.
     pub pixel: Option<Point>,
+    /// Co-add a feed's polarisations into one map labelled [`COMBINED_POL`].
+    pub combine_pols: bool,
+    /// Memory (MB) a block of samples may take; the run is streamed in such blocks.
+    pub memory_mb: f64,
     pub progress: bool,
 }
 
@@ -73,6 +79,8 @@ impl Default for ReduceConfig {
             drift: true,
             phase_snr_min: 5.0,
             pixel: None,
+            combine_pols: false,
+            memory_mb: 1024.0,
             progress: false,
         }
     }
@@ -119,39 +127,6 @@ pub fn dwell_windows(log: &RunLog) -> Vec<DwellWindow> {
         .collect()
 }
 
-/// Lock-in of one channel at every dwell, windows shifted by `offset` (detector − mapper).
-pub fn lockin_channel(
-    times: &[f64],
-    series: &[f32],
-    mask: &[bool],
-    windows: &[DwellWindow],
-    offset: f64,
-    order: usize,
-) -> Vec<Option<LockIn>> {
-    let mut t = Vec::new();
-    let mut y = Vec::new();
-    windows
-        .iter()
-        .map(|w| {
-            let (a, b) =
-                (times.partition_point(|&x| x < w.start + offset), times.partition_point(|&x| x < w.end + offset));
-            t.clear();
-            y.clear();
-            let mut masked = 0;
-            for i in a..b {
-                if mask[i] {
-                    masked += 1;
-                } else {
-                    t.push(times[i]);
-                    y.push(series[i]);
-                }
-            }
-            let spec = FitSpec { omega: w.omega, t_on: w.t_on + offset, order, duty: w.duty, third: false };
-            demodulate(&t, &y, &spec, masked)
-        })
-        .collect()
-}
-
 /// Inputs of a reduction.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReduceInputs {
@@ -172,6 +147,8 @@ pub struct ReduceOutcome {
     pub dwells_flagged: usize,
     pub tie_scatter: Option<f64>,
     pub maps: usize,
+    /// Blocks the timestreams were streamed in.
+    pub blocks: usize,
 }
 
 fn stage(progress: bool, len: usize, name: &str) -> ProgressBar {
@@ -184,53 +161,198 @@ fn stage(progress: bool, len: usize, name: &str) -> ProgressBar {
     bar
 }
 
-/// MCE index of a flat file: the digits after "mce" in its name, else its position.
-fn mce_index(path: &Path, position: usize) -> usize {
-    let name = path.file_stem().map(|s| s.to_string_lossy().to_lowercase()).unwrap_or_default();
-    name.rfind("mce")
-        .and_then(|i| name[i + 3..].chars().take_while(char::is_ascii_digit).collect::<String>().parse().ok())
-        .unwrap_or(position)
+/// How the run's frames are cut into blocks: the cores tile the frames; a block reads
+/// its core plus `overlap` frames either side, so a window that starts in the core lies
+/// wholly inside the block and a flux jump near a core's edge has its context.
+#[derive(Debug, Clone, Copy)]
+struct Segments {
+    core: usize,
+    overlap: usize,
+    frames: usize,
 }
 
-/// Loads timestream files (MCE or Parquet) into one set on a common time axis.
-pub fn load_timestreams(paths: &[PathBuf], runfile: Option<&Path>) -> Result<Timestreams> {
-    let mut all: Option<Timestreams> = None;
-    for (k, path) in paths.iter().enumerate() {
-        let streams = if path.extension().is_some_and(|e| e == "parquet") {
-            read_parquet(path)?
-        } else {
-            let runfile_path =
-                runfile.map_or_else(|| PathBuf::from(format!("{}.run", path.display())), Path::to_path_buf);
-            let runfile = Runfile::read(&runfile_path)?;
-            let decoded = read_mce(path, &runfile, &FrameTiming::Ctime, mce_index(path, k))?;
-            decoded.timestreams.check_monotonic(path)?;
-            decoded.timestreams
-        };
-        all = Some(match all {
-            None => streams,
-            Some(mut acc) => {
-                if acc.times != streams.times {
-                    return Err(Error::input(
-                        Location::file(path).at_column("t"),
-                        "timestream files must share one time axis (same frames) to be reduced together",
-                    ));
-                }
-                acc.channels.extend(streams.channels);
-                acc.data = ndarray::concatenate(ndarray::Axis(1), &[acc.data.view(), streams.data.view()])
-                    .map_err(|e| Error::Runtime(e.to_string()))?;
-                acc
-            }
-        });
+/// Bytes held per frame and channel while a block is reduced: the frame-major block as
+/// read (f32), its channel-major copy (f32), the spike mask, and the despiking scratch.
+const BYTES_PER_SAMPLE: f64 = 16.0;
+
+impl Segments {
+    fn plan(frames: usize, channels: usize, overlap: usize, memory_mb: f64) -> Segments {
+        let affordable = (memory_mb * 1e6 / (BYTES_PER_SAMPLE * channels.max(1) as f64)) as usize;
+        // Below a few overlaps per core the re-read margins would dominate.
+        let core = affordable.saturating_sub(2 * overlap).max(2 * overlap).max(1);
+        Segments { core, overlap, frames }
     }
-    all.ok_or_else(|| Error::Rejected("no timestream files given".into()))
+
+    fn count(&self) -> usize {
+        self.frames.div_ceil(self.core).max(1)
+    }
+
+    fn core_range(&self, segment: usize) -> std::ops::Range<usize> {
+        segment * self.core..((segment + 1) * self.core).min(self.frames)
+    }
+
+    fn extended(&self, segment: usize) -> std::ops::Range<usize> {
+        let core = self.core_range(segment);
+        core.start.saturating_sub(self.overlap)..(core.end + self.overlap).min(self.frames)
+    }
+
+    fn of_frame(&self, frame: usize) -> usize {
+        (frame / self.core).min(self.count() - 1)
+    }
+}
+
+/// Reads one block (`segment`'s extended range) of the given columns.
+fn read_block(
+    set: &StreamSet,
+    segments: &Segments,
+    segment: usize,
+    columns: &[usize],
+    config: &ReduceConfig,
+) -> Result<ChannelBlock> {
+    let rows = segments.extended(segment);
+    let frames = set.read(rows.clone(), columns)?;
+    Ok(ChannelBlock::from_frames(set.times[rows].to_vec(), frames, config.spike_threshold, config.spike_dilate))
+}
+
+/// Adds a block's core samples to each channel's QA.
+fn accumulate_qa(accumulators: &mut [QaAccumulator], block: &ChannelBlock, segments: &Segments, segment: usize) {
+    let (rows, core) = (segments.extended(segment), segments.core_range(segment));
+    let local = core.start - rows.start..core.end - rows.start;
+    accumulators.par_iter_mut().zip(block.channel_rows()).for_each(|(q, row)| q.add(row, local.clone()));
+}
+
+/// Windows grouped by the segment whose core holds their first sample (each window
+/// widened by `margin` s either side and placed at `offset`).
+fn assign_windows(
+    times: &[f64],
+    segments: &Segments,
+    windows: &[DwellWindow],
+    offset: f64,
+    margin: f64,
+) -> Vec<Vec<usize>> {
+    let mut assigned = vec![Vec::new(); segments.count()];
+    for (k, w) in windows.iter().enumerate() {
+        let first = times.partition_point(|&t| t < w.start + offset - margin);
+        assigned[segments.of_frame(first)].push(k);
+    }
+    assigned
+}
+
+/// Up to [`CLOCK_CANDIDATES`] mapped channels for the clock search, taken in turn from
+/// each (feed, pol) so every beam contributes; returns their set columns.
+fn clock_candidates(selected: &[&crate::instrument::channels::ChannelInfo], columns: &[usize]) -> Vec<usize> {
+    let mut groups: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
+    for (k, c) in selected.iter().enumerate().filter(|(_, c)| c.good) {
+        groups.entry((c.feed, c.pol)).or_default().push(columns[k]);
+    }
+    let mut chosen = Vec::new();
+    let deepest = groups.values().map(Vec::len).max().unwrap_or(0);
+    for depth in 0..deepest {
+        chosen.extend(groups.values().filter_map(|g| g.get(depth)));
+    }
+    chosen.truncate(CLOCK_CANDIDATES);
+    chosen.sort_unstable();
+    chosen
+}
+
+/// Dwells kept for the clock search: the brightest, as many as this.
+const CLOCK_DWELLS: usize = 60;
+/// Channels read for the clock search, and how many of the quietest good ones are used.
+const CLOCK_CANDIDATES: usize = 96;
+const CLOCK_CHANNELS: usize = 48;
+
+/// The clock offset from a first, light pass: up to 96 mapped channels spread over the
+/// feeds are streamed, QA'd, and the samples around the brightest 60 dwells (widened by
+/// the search range) are kept — bounded memory whatever the run length — for the search
+/// over the 48 quietest good channels.
+fn clock_pass(
+    set: &StreamSet,
+    segments: &Segments,
+    windows: &[DwellWindow],
+    candidates: &[usize],
+    range: f64,
+    config: &ReduceConfig,
+) -> Result<f64> {
+    let widened: Vec<DwellWindow> =
+        windows.iter().map(|w| DwellWindow { start: w.start - range, end: w.end + range, ..w.clone() }).collect();
+    let assigned = assign_windows(&set.times, segments, &widened, 0.0, 0.0);
+    let mut quality = vec![QaAccumulator::default(); candidates.len()];
+    // (score, dwell, first frame of its samples, the samples)
+    let mut kept: Vec<(f64, usize, usize, ChannelBlock)> = Vec::new();
+    let rate = median_rate(&set.times);
+    let bar = stage(config.progress, segments.frames, "clock");
+    for (segment, assigned) in assigned.iter().enumerate() {
+        let block = read_block(set, segments, segment, candidates, config)?;
+        let (rows, core) = (segments.extended(segment), segments.core_range(segment));
+        accumulate_qa(&mut quality, &block, segments, segment);
+        for &k in assigned {
+            let score: f64 = block
+                .lockin(&widened[k], 0.0, 1, rate)
+                .iter()
+                .flatten()
+                .filter(|l| l.sigma > 0.0)
+                .map(|l| (l.amplitude() / l.sigma).powi(2))
+                .sum();
+            let span = block.span(widened[k].start, widened[k].end);
+            let samples = ChannelBlock {
+                times: block.times[span.clone()].to_vec(),
+                data: block.data.slice(ndarray::s![.., span.clone()]).to_owned(),
+                mask: block.mask.slice(ndarray::s![.., span.clone()]).to_owned(),
+            };
+            kept.push((score, k, rows.start + span.start, samples));
+        }
+        kept.sort_by(|a, b| b.0.total_cmp(&a.0));
+        kept.truncate(CLOCK_DWELLS);
+        bar.inc(core.len() as u64);
+    }
+    bar.finish_and_clear();
+    let mut qa: Vec<ChannelQa> = quality.iter().map(QaAccumulator::finish).collect();
+    flag_noisy(&mut qa);
+    let mut quiet: Vec<usize> = (0..qa.len()).filter(|&c| qa[c].flag.is_none()).collect();
+    quiet.sort_by(|&a, &b| qa[a].sigma.total_cmp(&qa[b].sigma));
+    quiet.truncate(CLOCK_CHANNELS);
+    if quiet.is_empty() || kept.is_empty() {
+        return Err(Error::Rejected(
+            "no usable channel or dwell to estimate the clock offset from: give --clock-offset SECONDS".into(),
+        ));
+    }
+    // The kept stretches, merged on their frame numbers (neighbouring dwells overlap).
+    let mut frames: BTreeMap<usize, (f64, Vec<f32>, Vec<bool>)> = BTreeMap::new();
+    for (_, _, first, samples) in &kept {
+        for i in 0..samples.times.len() {
+            frames.entry(first + i).or_insert_with(|| {
+                let column = samples.data.column(i);
+                let mask = samples.mask.column(i);
+                (samples.times[i], quiet.iter().map(|&c| column[c]).collect(), quiet.iter().map(|&c| mask[c]).collect())
+            });
+        }
+    }
+    let n = frames.len();
+    let times: Vec<f64> = frames.values().map(|f| f.0).collect();
+    let mut data = ndarray::Array2::<f32>::zeros((quiet.len(), n));
+    let mut mask = ndarray::Array2::<bool>::from_elem((quiet.len(), n), false);
+    for (i, (_, values, masked)) in frames.values().enumerate() {
+        data.column_mut(i).assign(&ndarray::ArrayView1::from(values));
+        mask.column_mut(i).assign(&ndarray::ArrayView1::from(masked));
+    }
+    let mut bright: Vec<DwellWindow> = kept.iter().map(|k| windows[k.1].clone()).collect();
+    bright.sort_by(|a, b| a.start.total_cmp(&b.start));
+    Ok(clock::estimate_offset(&ChannelBlock { times, data, mask }, &bright, range))
 }
 
 /// Runs the whole reduction and writes its outputs.
 pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutcome> {
     let log = read_run_log(&inputs.run)?;
     let windows = dwell_windows(&log);
+    let ungridded = windows.iter().any(|w| w.role != "tie" && (w.row < 0 || w.col < 0));
+    if config.pixel.is_none() && ungridded {
+        return Err(Error::input(
+            Location::file(&inputs.run.join("dwells.csv")).at_column("row"),
+            "the plan has points without a grid row/col: give --pixel DX,DY to bin them to a regular grid",
+        ));
+    }
     let map = ChannelMap::read(&inputs.channels)?;
-    let streams = load_timestreams(&inputs.timestreams, inputs.runfile.as_deref())?;
+    let set = StreamSet::open(&inputs.timestreams, inputs.runfile.as_deref())?;
     let source = inputs.timestreams.first().cloned().unwrap_or_default();
     let selected: Vec<&crate::instrument::channels::ChannelInfo> = map
         .channels
@@ -239,11 +361,14 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
         .filter(|c| config.pols.as_ref().is_none_or(|p| p.contains(&c.pol)))
         .collect();
     ChannelMap { channels: selected.iter().map(|c| (*c).clone()).collect() }.check_against(
-        &streams.channels,
+        &set.channels,
         &inputs.channels,
         &source,
     )?;
-    let (t_first, t_last) = (streams.times[0], streams.times[streams.times.len() - 1]);
+    if set.frames() < 2 {
+        return Err(Error::input(Location::file(&source), "fewer than two samples: nothing to reduce"));
+    }
+    let (t_first, t_last) = (set.times[0], set.times[set.frames() - 1]);
     let overlap = windows.iter().filter(|w| w.end > t_first - 5.0 && w.start < t_last + 5.0).count();
     if overlap == 0 {
         return Err(Error::input(
@@ -254,23 +379,50 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
             ),
         ));
     }
-    let index: BTreeMap<&str, usize> = streams.channels.iter().enumerate().map(|(i, c)| (c.as_str(), i)).collect();
+    let index: BTreeMap<&str, usize> = set.channels.iter().enumerate().map(|(i, c)| (c.as_str(), i)).collect();
     let columns: Vec<usize> = selected.iter().map(|c| index[c.channel.as_str()]).collect();
 
-    // QA and spike masks, per channel.
-    let bar = stage(config.progress, columns.len(), "QA + spikes");
-    let prepared: Vec<(Vec<f32>, Vec<bool>, ChannelQa)> = columns
-        .par_iter()
-        .map(|&j| {
-            let series: Vec<f32> = streams.data.column(j).to_vec();
-            let quality = check_channel(&series);
-            let (mask, _) = despike::spike_mask(&series, config.spike_threshold, config.spike_dilate);
-            bar.inc(1);
-            (series, mask, quality)
-        })
-        .collect();
+    // Blocks: long enough for the memory budget, overlapping by a whole (widened) window
+    // and by the flux-jump context.
+    let rate = median_rate(&set.times);
+    let range = match config.clock_offset {
+        ClockOffset::Auto { range } => range,
+        ClockOffset::Fixed(_) => 0.0,
+    };
+    let longest = windows.iter().map(|w| w.end - w.start).fold(0.0, f64::max);
+    let overlap_frames = (((longest + 2.0 * range + 1.0) * rate).ceil() as usize).max(qa::JUMP_WINDOW + 2);
+    let segments = Segments::plan(set.frames(), columns.len(), overlap_frames, config.memory_mb);
+
+    // Clock offset: a light first pass over a few channels.
+    let offset = match config.clock_offset {
+        ClockOffset::Fixed(s) => s,
+        ClockOffset::Auto { range } => {
+            let candidates = clock_candidates(&selected, &columns);
+            clock_pass(&set, &segments, &windows, &candidates, range, config)?
+        }
+    };
+
+    // The main pass: QA, spike masks and the lock-in of every channel at every dwell,
+    // block by block.
+    let assigned = assign_windows(&set.times, &segments, &windows, offset, 0.0);
+    let mut accumulators = vec![QaAccumulator::default(); columns.len()];
+    let mut lockins: Vec<Vec<Option<LockIn>>> = vec![vec![None; windows.len()]; columns.len()];
+    let bar = stage(config.progress, segments.frames, "lock-in");
+    for (segment, assigned) in assigned.iter().enumerate() {
+        let block = read_block(&set, &segments, segment, &columns, config)?;
+        let core = segments.core_range(segment);
+        accumulate_qa(&mut accumulators, &block, &segments, segment);
+        let results: Vec<(usize, Vec<Option<LockIn>>)> =
+            assigned.par_iter().map(|&k| (k, block.lockin(&windows[k], offset, config.baseline_order, rate))).collect();
+        for (k, per_channel) in results {
+            for (channel, l) in lockins.iter_mut().zip(per_channel) {
+                channel[k] = l;
+            }
+        }
+        bar.inc(core.len() as u64);
+    }
     bar.finish_and_clear();
-    let mut quality: Vec<ChannelQa> = prepared.iter().map(|p| p.2.clone()).collect();
+    let mut quality: Vec<ChannelQa> = accumulators.iter().map(QaAccumulator::finish).collect();
     flag_noisy(&mut quality);
     for (q, c) in quality.iter_mut().zip(&selected) {
         if q.flag.is_none() && !c.good {
@@ -285,30 +437,6 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
         }
         return Err(Error::Rejected(format!("every selected channel was flagged by QA: {counts:?}")));
     }
-
-    // Clock offset.
-    let offset = match config.clock_offset {
-        ClockOffset::Fixed(s) => s,
-        ClockOffset::Auto { range } => {
-            let mut by_noise: Vec<usize> = good.clone();
-            by_noise.sort_by(|&a, &b| quality[a].sigma.total_cmp(&quality[b].sigma));
-            let subset: Vec<(Vec<f32>, Vec<bool>)> =
-                by_noise.iter().take(48).map(|&k| (prepared[k].0.clone(), prepared[k].1.clone())).collect();
-            clock::estimate_offset(&streams.times, &subset, &windows, range)
-        }
-    };
-
-    // Lock-in of every channel at every dwell.
-    let bar = stage(config.progress, prepared.len(), "lock-in");
-    let lockins: Vec<Vec<Option<LockIn>>> = prepared
-        .par_iter()
-        .map(|(series, mask, _)| {
-            let result = lockin_channel(&streams.times, series, mask, &windows, offset, config.baseline_order);
-            bar.inc(1);
-            result
-        })
-        .collect();
-    bar.finish_and_clear();
     let flagged_dwell = |l: &LockIn| l.n_masked as f64 > config.max_masked_fraction * (l.n_used + l.n_masked) as f64;
     let dwells_flagged = (0..windows.len())
         .filter(|&k| {
@@ -381,7 +509,8 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
     let grid_dwells: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
     let mut groups: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
     for &k in &good {
-        groups.entry((selected[k].feed, selected[k].pol)).or_default().push(k);
+        let pol = if config.combine_pols { COMBINED_POL } else { selected[k].pol };
+        groups.entry((selected[k].feed, pol)).or_default().push(k);
     }
     let mut map_rows = Vec::new();
     for (&(feed, pol), members) in &groups {
@@ -414,6 +543,7 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
         dwells_flagged,
         tie_scatter,
         maps: groups.len(),
+        blocks: segments.count(),
     };
     write_provenance(&inputs.out.join("provenance.json"), inputs, config, &outcome)?;
     Ok(outcome)
@@ -528,11 +658,14 @@ fn write_provenance(path: &Path, inputs: &ReduceInputs, config: &ReduceConfig, o
             "baseline_order": config.baseline_order, "max_masked_fraction": config.max_masked_fraction,
             "clock_offset": match config.clock_offset { ClockOffset::Auto { range } => format!("auto (±{range} s)"), ClockOffset::Fixed(s) => format!("{s} s") },
             "drift_correction": config.drift, "phase_snr_min": config.phase_snr_min,
+            "combine_pols": config.combine_pols, "memory_mb": config.memory_mb,
+            "pixel_m": config.pixel.map(|p| [p.x, p.y]),
         },
         "results": {
             "clock_offset_s": outcome.clock_offset, "channels_used": outcome.channels_used,
             "channels_flagged": outcome.channels_flagged, "dwells": outcome.dwells,
             "dwells_flagged": outcome.dwells_flagged, "tie_point_gain_scatter": outcome.tie_scatter, "maps": outcome.maps,
+            "blocks": outcome.blocks,
         },
     });
     let text = serde_json::to_string_pretty(&document).map_err(|e| Error::Runtime(e.to_string()))?;

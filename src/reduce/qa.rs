@@ -42,49 +42,101 @@ pub struct ChannelQa {
 /// Samples per side of the level comparison used to find flux jumps: 3 s at 100 Hz,
 /// longer than a whole chop sequence, so a dwell's chopped source cannot pass for a
 /// persistent step.
-const JUMP_WINDOW: usize = 300;
+pub const JUMP_WINDOW: usize = 300;
 
-/// Single-channel checks (the array-wide noise check comes after).
-pub fn check_channel(series: &[f32]) -> ChannelQa {
-    let n = series.len().max(1);
-    let nan = series.iter().filter(|v| !v.is_finite()).count();
-    let finite: Vec<f32> = series.iter().copied().filter(|v| v.is_finite()).collect();
-    let sigma = per_sample_sigma(&finite);
-    let (lo, hi) = finite.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-    let at_rail = finite.iter().filter(|&&v| v == lo || v == hi).count();
-    let railed_fraction = at_rail as f64 / n as f64;
-    // A flux jump is a one-sample step whose new level persists; a chop edge is a step
-    // too, but over a few chop periods the level averages back (ratio ~0 inside a
-    // sequence, ~0.5 at its start), so require the mean level to follow the step.
-    let mut jumps = 0;
-    if finite.len() > 2 * JUMP_WINDOW + 2 && sigma > 0.0 {
-        let mean = |slice: &[f32]| slice.iter().map(|&v| f64::from(v)).sum::<f64>() / slice.len() as f64;
-        let mut i = JUMP_WINDOW + 1;
-        while i + JUMP_WINDOW < finite.len() {
-            let step = f64::from(finite[i]) - f64::from(finite[i - 1]);
-            if step.abs() > 30.0 * sigma {
-                let shift = mean(&finite[i..i + JUMP_WINDOW]) - mean(&finite[i - JUMP_WINDOW..i]);
-                if (shift / step) > 0.8 {
-                    jumps += 1;
-                    i += JUMP_WINDOW;
-                    continue;
-                }
-            }
-            i += 1;
+/// QA numbers gathered block by block over a streamed channel. Each block contributes
+/// its core samples once; the context around the core (at least [`JUMP_WINDOW`] samples
+/// either side where the run has them) lets a flux jump near a block edge be judged.
+/// The noise σ is the median of the blocks' σ (robust to a block with a glitch).
+#[derive(Debug, Clone, Default)]
+pub struct QaAccumulator {
+    samples: usize,
+    nan: usize,
+    block_sigmas: Vec<f64>,
+    /// Lowest and highest finite values with how often each occurred.
+    extremes: Option<((f32, usize), (f32, usize))>,
+    jumps: usize,
+}
+
+impl QaAccumulator {
+    /// Adds the samples `core` of `series`; the rest of `series` is context.
+    pub fn add(&mut self, series: &[f32], core: std::ops::Range<usize>) {
+        let block = &series[core.clone()];
+        self.samples += block.len();
+        self.nan += block.iter().filter(|v| !v.is_finite()).count();
+        let finite: Vec<f32> = block.iter().copied().filter(|v| v.is_finite()).collect();
+        let sigma = per_sample_sigma(&finite);
+        if sigma.is_finite() {
+            self.block_sigmas.push(sigma);
         }
+        for &v in &finite {
+            let ((lo, n_lo), (hi, n_hi)) = self.extremes.get_or_insert(((v, 0), (v, 0)));
+            if v < *lo {
+                (*lo, *n_lo) = (v, 0);
+            }
+            if v > *hi {
+                (*hi, *n_hi) = (v, 0);
+            }
+            *n_lo += usize::from(v == *lo);
+            *n_hi += usize::from(v == *hi);
+        }
+        self.jumps += flux_jumps(series, core, sigma);
     }
-    let flag = if finite.is_empty() || hi == lo || sigma == 0.0 {
-        Some(Flag::Dead)
-    } else if nan > 0 {
-        Some(Flag::NanBearing)
-    } else if railed_fraction > 0.2 {
-        Some(Flag::Railed)
-    } else if jumps > 0 {
-        Some(Flag::FluxJumps)
-    } else {
-        None
-    };
-    ChannelQa { sigma, nan_fraction: nan as f64 / n as f64, railed_fraction, jumps, flag }
+
+    pub fn finish(&self) -> ChannelQa {
+        let n = self.samples.max(1);
+        let mut sigmas = self.block_sigmas.clone();
+        sigmas.sort_by(f64::total_cmp);
+        let sigma = sigmas.get(sigmas.len() / 2).copied().unwrap_or(f64::NAN);
+        let ((lo, n_lo), (hi, n_hi)) = self.extremes.unwrap_or(((0.0, 0), (0.0, 0)));
+        let at_rail = if lo == hi { n_lo } else { n_lo + n_hi };
+        let railed_fraction = at_rail as f64 / n as f64;
+        let flag = if self.extremes.is_none() || hi == lo || sigma == 0.0 || sigma.is_nan() {
+            Some(Flag::Dead)
+        } else if self.nan > 0 {
+            Some(Flag::NanBearing)
+        } else if railed_fraction > 0.2 {
+            Some(Flag::Railed)
+        } else if self.jumps > 0 {
+            Some(Flag::FluxJumps)
+        } else {
+            None
+        };
+        ChannelQa { sigma, nan_fraction: self.nan as f64 / n as f64, railed_fraction, jumps: self.jumps, flag }
+    }
+}
+
+/// Flux jumps starting inside `core`. A flux jump is a one-sample step whose new level
+/// persists; a chop edge is a step too, but over a few chop periods the level averages
+/// back (ratio ~0 inside a sequence, ~0.5 at its start), so the mean level must follow
+/// the step.
+fn flux_jumps(series: &[f32], core: std::ops::Range<usize>, sigma: f64) -> usize {
+    if sigma.is_nan() || sigma <= 0.0 {
+        return 0;
+    }
+    let mean = |slice: &[f32]| slice.iter().map(|&v| f64::from(v)).sum::<f64>() / slice.len() as f64;
+    let mut jumps = 0;
+    let mut i = core.start.max(JUMP_WINDOW + 1);
+    while i < core.end && i + JUMP_WINDOW < series.len() {
+        let step = f64::from(series[i]) - f64::from(series[i - 1]);
+        if step.abs() > 30.0 * sigma {
+            let shift = mean(&series[i..i + JUMP_WINDOW]) - mean(&series[i - JUMP_WINDOW..i]);
+            if (shift / step) > 0.8 {
+                jumps += 1;
+                i += JUMP_WINDOW;
+                continue;
+            }
+        }
+        i += 1;
+    }
+    jumps
+}
+
+/// Single-channel checks of a whole series (the array-wide noise check comes after).
+pub fn check_channel(series: &[f32]) -> ChannelQa {
+    let mut accumulator = QaAccumulator::default();
+    accumulator.add(series, 0..series.len());
+    accumulator.finish()
 }
 
 /// Flags channels whose σ is a robust outlier across the array: log σ more than 5 MADs

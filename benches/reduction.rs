@@ -1,0 +1,184 @@
+//! Reduction throughput on a full-size synthetic mirror: 1920 channels (16 feeds × 2 pols
+//! × 60 spectral channels, two MCE flat files), a 25 × 25 dwell map, 100 Hz — about 0.5 G
+//! samples. Prints, as medians of fresh processes, the time merely to read (decode) the
+//! input block by block, the reduction's wall time with a fixed and with an automatic clock
+//! offset, samples per second, peak RSS, and the ratio reduction ÷ read.
+//!
+//! `cargo bench --bench reduction`. `HOTSPOT_BENCH_SIDE` sets the map side (default 25),
+//! `HOTSPOT_BENCH_REPEATS` the repeats (default 3), `HOTSPOT_BENCH_DIR` where the synthetic
+//! data are kept between runs (default: the system temporary directory).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use hotspot::csvio::{fmt_f64, write_csv};
+use hotspot::executive::run_dir::{DWELL_COLUMNS, EDGE_COLUMNS};
+use hotspot::instrument::stream::StreamSet;
+use hotspot::instrument::synth::{synthesize, SynthConfig, SynthFormat};
+use hotspot::reduce::{reduce, ClockOffset, ReduceConfig, ReduceInputs};
+
+/// Seconds between dwell starts (move + settle + a 10-flash 5 Hz chop), as in the paper's
+/// ~42 min for 625 points.
+const DWELL_SPACING: f64 = 4.0;
+const T0: f64 = 1_780_000_000.0;
+
+fn env_usize(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+/// A run directory for a `side` × `side` snake over the K1 mirror, chopped at 5 Hz.
+fn write_run(dir: &Path, side: usize) {
+    std::fs::create_dir_all(dir).unwrap();
+    let (center, span) = ((0.29, 0.23), 0.24);
+    let mut dwells = Vec::new();
+    let mut edges = Vec::new();
+    for k in 0..side * side {
+        let (row, col_in_row) = (k / side, k % side);
+        let col = if row % 2 == 0 { col_in_row } else { side - 1 - col_in_row };
+        let step = span / (side - 1) as f64;
+        let (x, y) = (center.0 - span / 2.0 + col as f64 * step, center.1 - span / 2.0 + row as f64 * step);
+        let start = T0 + 1.5 + k as f64 * DWELL_SPACING;
+        edges.push(vec![k.to_string(), fmt_f64(start), "0".into()]);
+        for flash in 0..10 {
+            let on = start + flash as f64 * 0.2 + 0.1;
+            edges.push(vec![k.to_string(), fmt_f64(on), "1".into()]);
+            edges.push(vec![k.to_string(), fmt_f64(on + 0.1), "0".into()]);
+        }
+        let mut fields = vec![k.to_string(), "grid".into(), row.to_string(), col.to_string(), fmt_f64(x), fmt_f64(y)];
+        fields.extend(["1".into(), fmt_f64(start + 0.1), fmt_f64(start + 2.0), "5".into(), "10".into(), "0.5".into()]);
+        fields.extend(["0".into(), "0".into(), "0".into(), "0".into()]);
+        dwells.push(fields);
+    }
+    write_csv(&dir.join("dwells.csv"), &DWELL_COLUMNS, dwells).unwrap();
+    write_csv(&dir.join("chop_edges.csv"), &EDGE_COLUMNS, edges).unwrap();
+}
+
+/// Sixteen beams on a 4 × 4 pattern across the mapped area.
+fn write_beams(path: &Path) {
+    let mut text = String::from("feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n");
+    for feed in 0..16 {
+        let (i, j) = (feed % 4, feed / 4);
+        let (x, y) = (0.20 + 0.06 * i as f64, 0.14 + 0.06 * j as f64);
+        text.push_str(&format!("{feed},*,{x},{y},0.05,0.045,0.3\n"));
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+fn prepare(dir: &Path, side: usize) -> (PathBuf, PathBuf) {
+    let (run, data) = (dir.join(format!("run{side}")), dir.join(format!("data{side}")));
+    if !data.join("channels.csv").exists() {
+        let start = Instant::now();
+        write_run(&run, side);
+        write_beams(&dir.join("beams.csv"));
+        let config =
+            SynthConfig { format: SynthFormat::Mce, snr: 1.0, knee: 0.1, spikes: 1e-5, dead: 20, ..Default::default() };
+        synthesize(&run, &dir.join("beams.csv"), &data, &config).unwrap();
+        eprintln!("generated {} in {:.1} s", data.display(), start.elapsed().as_secs_f64());
+    }
+    (run, data)
+}
+
+fn inputs(run: &Path, data: &Path, out: &Path) -> ReduceInputs {
+    ReduceInputs {
+        timestreams: vec![data.join("mce0.dat"), data.join("mce1.dat")],
+        runfile: None,
+        channels: data.join("channels.csv"),
+        run: run.to_path_buf(),
+        out: out.to_path_buf(),
+    }
+}
+
+fn peak_rss_mb() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// One measurement in this (fresh) process; prints `seconds samples rss_mb`.
+fn measure(phase: &str, run: &Path, data: &Path) {
+    let inputs = inputs(run, data, &std::env::temp_dir().join(format!("hotspot-bench-out-{}", std::process::id())));
+    let start = Instant::now();
+    let samples = match phase {
+        "read" => {
+            // Decode every sample of the mapped channels in the reduction's block size.
+            let set = StreamSet::open(&inputs.timestreams, None).unwrap();
+            let map = hotspot::instrument::channels::ChannelMap::read(&inputs.channels).unwrap();
+            let columns: Vec<usize> =
+                map.channels.iter().map(|c| set.channels.iter().position(|n| n == &c.channel).unwrap()).collect();
+            let block = (1e9 / (16.0 * columns.len() as f64)) as usize;
+            let mut checksum = 0.0f64;
+            for first in (0..set.frames()).step_by(block) {
+                let frames = set.read(first..(first + block).min(set.frames()), &columns).unwrap();
+                checksum += f64::from(frames.sum());
+            }
+            std::hint::black_box(checksum);
+            set.frames() * columns.len()
+        }
+        "fixed" | "auto" => {
+            let clock_offset =
+                if phase == "fixed" { ClockOffset::Fixed(0.0) } else { ClockOffset::Auto { range: 1.5 } };
+            let outcome = reduce(&inputs, &ReduceConfig { clock_offset, ..Default::default() }).unwrap();
+            assert!(outcome.maps >= 32, "{outcome:?}");
+            let set = StreamSet::open(&inputs.timestreams, None).unwrap();
+            set.frames() * (outcome.channels_used + outcome.channels_flagged.values().sum::<usize>())
+        }
+        other => panic!("unknown phase {other}"),
+    };
+    println!("{} {} {}", start.elapsed().as_secs_f64(), samples, peak_rss_mb());
+    let _ = std::fs::remove_dir_all(&inputs.out);
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let side = env_usize("HOTSPOT_BENCH_SIDE", 25);
+    let dir =
+        std::env::var("HOTSPOT_BENCH_DIR").map_or_else(|_| std::env::temp_dir().join("hotspot-bench"), PathBuf::from);
+    if let Ok(phase) = std::env::var("HOTSPOT_BENCH_PHASE") {
+        let (run, data) = (dir.join(format!("run{side}")), dir.join(format!("data{side}")));
+        measure(&phase, &run, &data);
+        return;
+    }
+    std::fs::create_dir_all(&dir).unwrap();
+    prepare(&dir, side);
+    let repeats = env_usize("HOTSPOT_BENCH_REPEATS", 3);
+    let exe = std::env::current_exe().unwrap();
+    let mut results = Vec::new();
+    for phase in ["read", "fixed", "auto"] {
+        let runs: Vec<(f64, f64, f64)> = (0..repeats)
+            .map(|_| {
+                let output = Command::new(&exe)
+                    .env("HOTSPOT_BENCH_PHASE", phase)
+                    .env("HOTSPOT_BENCH_SIDE", side.to_string())
+                    .env("HOTSPOT_BENCH_DIR", &dir)
+                    .output()
+                    .unwrap();
+                assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+                let text = String::from_utf8_lossy(&output.stdout);
+                let v: Vec<f64> = text.split_whitespace().map(|x| x.parse().unwrap()).collect();
+                (v[0], v[1], v[2])
+            })
+            .collect();
+        let seconds = median(runs.iter().map(|r| r.0).collect());
+        let samples = runs[0].1;
+        let rss = median(runs.iter().map(|r| r.2).collect());
+        println!(
+            "{phase:>6}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB",
+            runs.iter().map(|r| (r.0 * 100.0).round() / 100.0).collect::<Vec<_>>(),
+            samples / seconds / 1e6
+        );
+        results.push(seconds);
+    }
+    println!(
+        "{side}x{side} dwells, 1920 channels: reduction / read = {:.2} (fixed clock offset), {:.2} (automatic)",
+        results[1] / results[0],
+        results[2] / results[0]
+    );
+}

@@ -1,0 +1,77 @@
+//! A block of samples of many channels on one stretch of the time axis, in channel-major
+//! order with each channel's spike mask: the unit the streamed reduction works on, and the
+//! lock-in of a dwell's chop window over every channel of it at once.
+
+use ndarray::{s, Array2};
+use rayon::prelude::*;
+
+use crate::reduce::despike::spike_mask;
+use crate::reduce::lockin::{demodulate_block, harmonics_below_nyquist, FitSpec, LockIn};
+use crate::reduce::DwellWindow;
+
+/// Median sample rate (Hz) of a time axis (robust to dropped frames).
+pub fn median_rate(times: &[f64]) -> f64 {
+    let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    if steps.is_empty() {
+        return f64::NAN;
+    }
+    let middle = steps.len() / 2;
+    1.0 / *steps.select_nth_unstable_by(middle, f64::total_cmp).1
+}
+
+/// Samples `[channels, n]` at `times` `[n]`, with their masks (true = unusable).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelBlock {
+    pub times: Vec<f64>,
+    pub data: Array2<f32>,
+    pub mask: Array2<bool>,
+}
+
+impl ChannelBlock {
+    /// Transposes a frame-major block `[n, channels]` and masks spikes channel by channel.
+    pub fn from_frames(times: Vec<f64>, frames: Array2<f32>, spike_threshold: f64, dilate: usize) -> ChannelBlock {
+        let data = frames.t().as_standard_layout().into_owned();
+        let n = times.len();
+        let masks: Vec<Vec<bool>> = data
+            .as_slice()
+            .expect("standard layout")
+            .par_chunks(n.max(1))
+            .map(|row| spike_mask(row, spike_threshold, dilate).0)
+            .collect();
+        let mask = Array2::from_shape_vec((data.nrows(), n), masks.concat()).expect("one mask per channel");
+        ChannelBlock { times, data, mask }
+    }
+
+    /// Each channel's samples, for parallel work over channels.
+    pub fn channel_rows(&self) -> rayon::slice::Chunks<'_, f32> {
+        self.data.as_slice().expect("standard layout").par_chunks(self.times.len().max(1))
+    }
+
+    /// Median sample rate (Hz) from the spacing of the times.
+    pub fn sample_rate(&self) -> f64 {
+        median_rate(&self.times)
+    }
+
+    /// Sample index range of a time interval.
+    pub fn span(&self, from: f64, to: f64) -> std::ops::Range<usize> {
+        self.times.partition_point(|&t| t < from)..self.times.partition_point(|&t| t < to)
+    }
+
+    /// Lock-in of every channel over `window` placed at `offset` (detector − mapper).
+    pub fn lockin(&self, window: &DwellWindow, offset: f64, order: usize, rate: f64) -> Vec<Option<LockIn>> {
+        let range = self.span(window.start + offset, window.end + offset);
+        let spec = FitSpec {
+            omega: window.omega,
+            t_on: window.t_on + offset,
+            order,
+            duty: window.duty,
+            harmonics: harmonics_below_nyquist(window.omega, rate),
+        };
+        demodulate_block(
+            &self.times[range.clone()],
+            self.data.slice(s![.., range.clone()]),
+            Some(self.mask.slice(s![.., range])),
+            &spec,
+        )
+    }
+}
