@@ -1,4 +1,4 @@
-//! CSV reading and writing for the file contracts in DESIGN.md.
+//! CSV (and TOML) reading and writing for the file contracts in DESIGN.md.
 //!
 //! Readers locate columns by header name (extra columns are ignored, as the contracts
 //! require) and report problems with the file, line and column. Writers go through a
@@ -193,4 +193,16 @@ pub fn write_csv(path: &Path, header: &[&str], rows: impl IntoIterator<Item = Ve
 /// Formats a float so that it reads back to the identical value (shortest round trip).
 pub fn fmt_f64(value: f64) -> String {
     format!("{value}")
+}
+
+/// Parses a TOML document into `T`; errors name the file and the line.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(source: &Path, text: &str) -> Result<T> {
+    toml::from_str(text).map_err(|e| {
+        let mut location = Location::file(source);
+        if let Some(span) = e.span() {
+            let line = text[..span.start].matches('\n').count() as u64 + 1;
+            location = location.at_line(line);
+        }
+        Error::input(location, e.message().to_string())
+    })
 }

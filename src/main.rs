@@ -190,6 +190,22 @@ enum Command {
         #[arg(long)]
         predicted: Option<PathBuf>,
     },
+    /// Predicted beam on a mirror: a Zemax POP field (ZBF) propagated by Rayleigh-Sommerfeld
+    /// summation onto the surface in a TOML file, as gridded intensity (feed,pol,x_m,y_m,intensity).
+    Predict {
+        /// Zemax beam file (format version 1).
+        #[arg(long)]
+        source: PathBuf,
+        /// Surface TOML: [source] and [target] placements, target grid and sag, [output] feed/pol/mirror frame.
+        #[arg(long)]
+        surface: PathBuf,
+        /// Output CSV (predicted_grid.csv).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the intensity with its half-intensity contour as OUT.png.
+        #[arg(long)]
+        png: bool,
+    },
     /// Synthetic TIME timestreams for a run directory from known beams.
     Synth(Box<SynthArgs>),
     /// Build the full TIME channel map from the one-MCE layout file.
@@ -776,6 +792,9 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         }
         Command::Fit { maps, predicted, snr_min, out } => {
             println!("{}", commands::fit(&maps, predicted.as_deref(), snr_min, &out)?)
+        }
+        Command::Predict { source, surface, out, png } => {
+            println!("{}", hotspot::beam::optics::predict::predict(&source, &surface, &out, png, true)?)
         }
         Command::Synth(args) => println!("{}", synthesize(&args.run, &args.beams, &args.out, &args.config())?),
         Command::Channels { layout, out } => println!("{}", commands::channel_map(&layout, &out)?),

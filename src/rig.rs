@@ -174,14 +174,7 @@ impl Rig {
     }
 
     pub fn from_toml_str(source: &Path, text: &str) -> Result<Rig> {
-        let rig: Rig = toml::from_str(text).map_err(|e| {
-            let mut location = Location::file(source);
-            if let Some(span) = e.span() {
-                let line = text[..span.start].matches('\n').count() as u64 + 1;
-                location = location.at_line(line);
-            }
-            Error::input(location, e.message().to_string())
-        })?;
+        let rig: Rig = crate::csvio::parse_toml(source, text)?;
         rig.validate().map_err(|m| Error::input(Location::file(source), m))?;
         Ok(rig)
     }

@@ -4,6 +4,7 @@
 //! the angle of the major axis from +x toward +y, in [0, π); FWHM = 2√(2 ln 2) σ.
 
 pub mod fit;
+pub mod optics;
 pub mod predicted;
 pub mod results;
 

@@ -8,36 +8,55 @@ const HALF: usize = 2;
 /// MAD → σ for a Gaussian.
 const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
 
-/// Median of a small slice (copied and sorted).
+/// Median of a small slice (copied and sorted): the shortened windows at the ends.
 fn median(values: &mut [f32]) -> f32 {
     values.sort_by(f32::total_cmp);
     values[values.len() / 2]
 }
 
+fn median3(x: f32, y: f32, z: f32) -> f32 {
+    x.min(y).max(x.max(y).min(z))
+}
+
+/// Median of five by min/max alone (branch-free, so the loop vectorises): the median of
+/// e and the two middle candidates left after discarding each pair's extremes.
+fn median5(w: &[f32]) -> f32 {
+    let (a, b, c, d, e) = (w[0], w[1], w[2], w[3], w[4]);
+    median3(e, a.min(b).max(c.min(d)), a.max(b).min(c.max(d)))
+}
+
 /// High-passed residual: sample minus the median of its 5-sample neighbourhood.
 pub fn residual(series: &[f32]) -> Vec<f32> {
     let n = series.len();
+    let mut out = vec![0f32; n];
     let mut window = [0f32; 2 * HALF + 1];
-    (0..n)
-        .map(|i| {
-            let (lo, hi) = (i.saturating_sub(HALF), (i + HALF + 1).min(n));
-            let w = &mut window[..hi - lo];
-            w.copy_from_slice(&series[lo..hi]);
-            series[i] - median(w)
-        })
-        .collect()
+    let mut edge = |i: usize| {
+        let (lo, hi) = (i.saturating_sub(HALF), (i + HALF + 1).min(n));
+        let w = &mut window[..hi - lo];
+        w.copy_from_slice(&series[lo..hi]);
+        series[i] - median(w)
+    };
+    for i in (0..HALF.min(n)).chain(n.saturating_sub(HALF).max(HALF.min(n))..n) {
+        out[i] = edge(i);
+    }
+    if n > 2 * HALF {
+        for (slot, (w, &v)) in out[HALF..n - HALF].iter_mut().zip(series.windows(2 * HALF + 1).zip(&series[HALF..])) {
+            *slot = v - median5(w);
+        }
+    }
+    out
 }
 
 /// Per-sample white-noise σ: MAD of the first differences / √2 (robust to chop edges,
 /// spikes and slow drifts, which are rare or small in the differences).
 pub fn per_sample_sigma(series: &[f32]) -> f64 {
-    let differences: Vec<f32> = series.windows(2).map(|w| w[1] - w[0]).collect();
-    let mut absolute: Vec<f32> = differences.iter().map(|d| d.abs()).collect();
+    let mut absolute: Vec<f32> = series.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
     if absolute.is_empty() {
         return f64::NAN;
     }
-    absolute.sort_by(f32::total_cmp);
-    f64::from(absolute[absolute.len() / 2]) * MAD_TO_SIGMA / std::f64::consts::SQRT_2
+    let middle = absolute.len() / 2;
+    let median = *absolute.select_nth_unstable_by(middle, f32::total_cmp).1;
+    f64::from(median) * MAD_TO_SIGMA / std::f64::consts::SQRT_2
 }
 
 /// Mask (true = bad) of samples beyond `threshold` σ, dilated by `dilate` samples either
@@ -57,4 +76,29 @@ pub fn spike_mask(series: &[f32], threshold: f64, dilate: usize) -> (Vec<bool>, 
         }
     }
     (mask, sigma)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_branch_free_median_of_five_is_the_sorted_median_for_every_ordering() {
+        let values = [1.0f32, 2.0, 3.0, 4.0, 5.0];
+        for p in 0..3125usize {
+            let w: Vec<f32> = (0..5).map(|k| values[(p / 5usize.pow(k)) % 5]).collect();
+            let mut sorted = w.clone();
+            sorted.sort_by(f32::total_cmp);
+            assert_eq!(median5(&w), sorted[2], "{w:?}");
+        }
+    }
+
+    #[test]
+    fn residuals_at_the_ends_use_the_shortened_windows() {
+        let series = [5.0f32, 1.0, 2.0, 9.0, 3.0, 4.0, 0.0];
+        let r = residual(&series);
+        // i = 0: median of [5, 1, 2] = 2; i = 3: median of [1, 2, 9, 3, 4] = 3; i = 6: [3, 4, 0] → 3.
+        assert_eq!((r[0], r[3], r[6]), (3.0, 6.0, -3.0));
+        assert_eq!(residual(&[1.0, 7.0]), vec![-6.0, 0.0]);
+    }
 }

@@ -1,0 +1,278 @@
+//! `hotspot predict`: a ZBF field propagated by Rayleigh–Sommerfeld onto a mirror surface
+//! described in TOML, written as the gridded-intensity predicted-beam contract
+//! (`feed,pol,x_m,y_m,intensity`, peak 1, mapper-frame metres) plus an optional PNG with
+//! the half-intensity contour.
+//!
+//! The surface file:
+//!
+//! ```toml
+//! [source]                       # the ZBF plane (its chief-ray frame) in global coordinates
+//! origin_m = [0.0, 0.0, 0.0]
+//! rotation_deg = [0.0, 0.0, 0.0] # about x, then y, then z
+//!
+//! [target]                       # the mirror: a grid of points in its own (u, v) frame
+//! origin_m = [0.0, 0.0, 0.5]
+//! rotation_deg = [0.0, 30.0, 0.0]
+//! sag = { kind = "plane" }       # or { kind = "conic", radius = 1.2, conic = 0.0 }
+//! points = [81, 81]
+//! pitch_m = [0.002, 0.002]
+//! center_m = [0.0, 0.0]          # (u, v) of the grid's centre
+//!
+//! [output]
+//! feed = 0
+//! pol = 0
+//! mirror_origin_m = [0.29, 0.23] # mapper (x, y) of the mirror's (u, v) = (0, 0)
+//! mirror_rotation_deg = 0.0      # (u, v) axes rotated into the mapper's (x, y)
+//! kernel = "exact"               # or "fresnel"
+//! ```
+//!
+//! The intensity is |E|² at each point (for a polarised file |Ex|² + |Ey|²): by
+//! reciprocity, the coupling of a source at that point of the mirror into the feed.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use ndarray::Array2;
+use plotters::prelude::*;
+use plotters::style::colors::colormaps::ViridisRGB;
+use serde::Deserialize;
+
+use crate::beam::optics::contour::contour_segments;
+use crate::beam::optics::field::{Placement, Sag, SurfaceGrid};
+use crate::beam::optics::rs::{pair_count, propagate, Kernel};
+use crate::beam::optics::zbf::BeamFile;
+use crate::csvio::{fmt_f64, parse_toml, write_csv};
+use crate::error::{Error, Location, Result};
+use crate::publish::png::{drawing_error, mm_chart, render_png};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlaneSpec {
+    origin_m: [f64; 3],
+    #[serde(default)]
+    rotation_deg: [f64; 3],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TargetSpec {
+    origin_m: [f64; 3],
+    #[serde(default)]
+    rotation_deg: [f64; 3],
+    #[serde(default = "plane")]
+    sag: Sag,
+    points: [usize; 2],
+    pitch_m: [f64; 2],
+    #[serde(default)]
+    center_m: [f64; 2],
+}
+
+fn plane() -> Sag {
+    Sag::Plane
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum KernelName {
+    Exact,
+    Fresnel,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OutputSpec {
+    feed: u32,
+    pol: u32,
+    #[serde(default)]
+    mirror_origin_m: [f64; 2],
+    #[serde(default)]
+    mirror_rotation_deg: f64,
+    #[serde(default = "exact")]
+    kernel: KernelName,
+}
+
+fn exact() -> KernelName {
+    KernelName::Exact
+}
+
+/// A parsed surface file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SurfaceSpec {
+    source: PlaneSpec,
+    target: TargetSpec,
+    output: OutputSpec,
+}
+
+fn placement(origin: [f64; 3], degrees: [f64; 3]) -> Placement {
+    Placement::from_angles(origin, degrees.map(f64::to_radians))
+}
+
+impl SurfaceSpec {
+    pub fn read(path: &Path) -> Result<SurfaceSpec> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
+        let spec: SurfaceSpec = parse_toml(path, &text)?;
+        let t = &spec.target;
+        let at = |field: &str| Location::file(path).at_column(field);
+        if t.points.iter().any(|&n| !(2..=4096).contains(&n)) {
+            return Err(Error::input(
+                at("target.points"),
+                format!("{:?}: expected 2 to 4096 points per side", t.points),
+            ));
+        }
+        if t.pitch_m.iter().any(|&d| !(d.is_finite() && d > 0.0)) {
+            return Err(Error::input(at("target.pitch_m"), format!("{:?}: expected positive lengths", t.pitch_m)));
+        }
+        if let Sag::Conic { radius, .. } = t.sag {
+            if !(radius.is_finite() && radius != 0.0) {
+                return Err(Error::input(at("target.sag.radius"), format!("{radius}: expected a nonzero radius (m)")));
+            }
+        }
+        Ok(spec)
+    }
+
+    pub fn source_placement(&self) -> Placement {
+        placement(self.source.origin_m, self.source.rotation_deg)
+    }
+
+    pub fn grid(&self) -> SurfaceGrid {
+        let t = &self.target;
+        SurfaceGrid {
+            placement: placement(t.origin_m, t.rotation_deg),
+            sag: t.sag,
+            nu: t.points[0],
+            nv: t.points[1],
+            du: t.pitch_m[0],
+            dv: t.pitch_m[1],
+            center: (t.center_m[0], t.center_m[1]),
+        }
+    }
+
+    /// Mapper-frame (x, y) of the mirror's local (u, v).
+    pub fn mirror_xy(&self, u: f64, v: f64) -> (f64, f64) {
+        let (s, c) = self.output.mirror_rotation_deg.to_radians().sin_cos();
+        let [x0, y0] = self.output.mirror_origin_m;
+        (x0 + c * u - s * v, y0 + s * u + c * v)
+    }
+}
+
+/// The predicted intensity on the grid, `[nv, nu]`, normalised to a peak of 1.
+pub struct Prediction {
+    pub intensity: Array2<f64>,
+    pub grid: SurfaceGrid,
+    pub pairs: usize,
+    pub seconds: f64,
+}
+
+/// Propagates every component of `beam` onto the surface of `spec`.
+pub fn predict_intensity(beam: &BeamFile, spec: &SurfaceSpec, progress: bool, source: &Path) -> Result<Prediction> {
+    let grid = spec.grid();
+    let points = grid.points();
+    let fields = beam.fields(spec.source_placement());
+    let normal = spec.source_placement().normal();
+    let origin = spec.source_placement().origin;
+    if let Some(k) = points.iter().position(|p| (p - origin).dot(&normal) <= 0.0) {
+        return Err(Error::input(
+            Location::file(source).at_column("target"),
+            format!("target point {k} lies behind the source plane: the field propagates along the source frame's +z"),
+        ));
+    }
+    let kernel = match spec.output.kernel {
+        KernelName::Exact => Kernel::Exact,
+        KernelName::Fresnel => Kernel::Fresnel,
+    };
+    let start = Instant::now();
+    let mut intensity = Array2::<f64>::zeros((grid.nv, grid.nu));
+    let mut pairs = 0;
+    for field in &fields {
+        let bar = if progress { ProgressBar::new(points.len() as u64) } else { ProgressBar::hidden() };
+        bar.set_style(ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {eta}").expect("template"));
+        bar.set_message("RS sum");
+        let values = propagate(field, &points, kernel, &bar);
+        pairs += pair_count(field, points.len());
+        for (slot, value) in intensity.iter_mut().zip(values) {
+            *slot += value.norm_sqr();
+        }
+    }
+    let peak = intensity.iter().copied().fold(0.0, f64::max);
+    if peak.is_nan() || peak <= 0.0 {
+        return Err(Error::Rejected("the propagated field is zero everywhere on the target grid".into()));
+    }
+    intensity.mapv_inplace(|v| v / peak);
+    Ok(Prediction { intensity, grid, pairs, seconds: start.elapsed().as_secs_f64() })
+}
+
+/// Writes the gridded-intensity contract.
+pub fn write_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec) -> Result<()> {
+    let rows = prediction.intensity.indexed_iter().map(|((iv, iu), &value)| {
+        let (u, v) = prediction.grid.local(iu, iv);
+        let (x, y) = spec.mirror_xy(u, v);
+        vec![spec.output.feed.to_string(), spec.output.pol.to_string(), fmt_f64(x), fmt_f64(y), fmt_f64(value)]
+    });
+    write_csv(path, &["feed", "pol", "x_m", "y_m", "intensity"], rows)
+}
+
+/// The intensity in mapper millimetres with its half-intensity contour.
+pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec) -> Result<()> {
+    let grid = &prediction.grid;
+    let mm = |iu: f64, iv: f64| {
+        let u = grid.center.0 + (iu - (grid.nu as f64 - 1.0) / 2.0) * grid.du;
+        let v = grid.center.1 + (iv - (grid.nv as f64 - 1.0) / 2.0) * grid.dv;
+        let (x, y) = spec.mirror_xy(u, v);
+        (x * 1e3, y * 1e3)
+    };
+    let corners = [
+        mm(-0.5, -0.5),
+        mm(grid.nu as f64 - 0.5, -0.5),
+        mm(-0.5, grid.nv as f64 - 0.5),
+        mm(grid.nu as f64 - 0.5, grid.nv as f64 - 0.5),
+    ];
+    let (x0, x1) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.0), b.max(c.0)));
+    let (y0, y1) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.1), b.max(c.1)));
+    let segments = contour_segments(&prediction.intensity, 0.5);
+    render_png(path, (760, 680), |root| {
+        let title =
+            format!("feed {} pol {}: predicted intensity, white = half maximum", spec.output.feed, spec.output.pol);
+        let mut chart = mm_chart(root, &title, x0..x1, y0..y1)?;
+        let cells = prediction.intensity.indexed_iter().map(|((iv, iu), &value)| {
+            let (a, b) = (mm(iu as f64 - 0.5, iv as f64 - 0.5), mm(iu as f64 + 0.5, iv as f64 + 0.5));
+            Rectangle::new([a, b], ViridisRGB.get_color_normalized(value, 0.0, 1.0).filled())
+        });
+        chart.draw_series(cells).map_err(drawing_error)?;
+        for [a, b] in &segments {
+            chart
+                .draw_series(LineSeries::new([mm(a.0, a.1), mm(b.0, b.1)], WHITE.stroke_width(2)))
+                .map_err(drawing_error)?;
+        }
+        Ok(())
+    })
+}
+
+/// The whole command; returns the summary it prints.
+pub fn predict(source: &Path, surface: &Path, out: &Path, png: bool, progress: bool) -> Result<String> {
+    let beam = BeamFile::read(source)?;
+    let spec = SurfaceSpec::read(surface)?;
+    let prediction = predict_intensity(&beam, &spec, progress, surface)?;
+    write_prediction(out, &prediction, &spec)?;
+    let mut text = format!(
+        "propagated {} ({} × {}, λ = {:.1} µm) onto {} × {} points of {}: {:.3e} source×target pairs in {:.2} s ({:.3e} pairs/s)\nwrote {}",
+        source.display(),
+        beam.ex.ncols(),
+        beam.ex.nrows(),
+        beam.wavelength * beam.unit.metres() * 1e6,
+        prediction.grid.nu,
+        prediction.grid.nv,
+        surface.display(),
+        prediction.pairs as f64,
+        prediction.seconds,
+        prediction.pairs as f64 / prediction.seconds.max(1e-9),
+        out.display()
+    );
+    if png {
+        let png_path: PathBuf = out.with_extension("png");
+        plot_prediction(&png_path, &prediction, &spec)?;
+        text.push_str(&format!(", {}", png_path.display()));
+    }
+    Ok(text)
+}
