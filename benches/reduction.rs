@@ -2,7 +2,9 @@
 //! × 60 spectral channels, two MCE flat files), a 25 × 25 dwell map, 100 Hz — about 0.5 G
 //! samples. Prints, as medians of fresh processes, the time merely to read (decode) the
 //! input block by block, the reduction's wall time with a fixed and with an automatic clock
-//! offset, samples per second, peak RSS, and the ratio reduction ÷ read.
+//! offset, samples per second, peak RSS (and of it the heap), and the ratio reduction ÷ read.
+//! Reading includes opening the files: the frame scan with checksums and the SHA-256 the
+//! provenance records.
 //!
 //! `cargo bench --bench reduction`. `HOTSPOT_BENCH_SIDE` sets the map side (default 25),
 //! `HOTSPOT_BENCH_REPEATS` the repeats (default 3), `HOTSPOT_BENCH_DIR` where the synthetic
@@ -89,18 +91,35 @@ fn inputs(run: &Path, data: &Path, out: &Path) -> ReduceInputs {
     }
 }
 
-fn peak_rss_mb() -> f64 {
+fn status_mb(field: &str) -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
     status
         .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .find_map(|l| l.strip_prefix(field))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// Samples the anonymous (heap) resident memory every 20 ms; the peak RSS the kernel keeps
+/// also counts the memory-mapped input's pages, which belong to the page cache.
+fn watch_heap() -> (std::sync::Arc<std::sync::atomic::AtomicBool>, std::thread::JoinHandle<f64>) {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    let handle = std::thread::spawn(move || {
+        let mut peak = 0.0f64;
+        while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+            peak = peak.max(status_mb("RssAnon:"));
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        peak.max(status_mb("RssAnon:"))
+    });
+    (stop, handle)
 }
 
 /// One measurement in this (fresh) process; prints `seconds samples rss_mb`.
 fn measure(phase: &str, run: &Path, data: &Path) {
     let inputs = inputs(run, data, &std::env::temp_dir().join(format!("hotspot-bench-out-{}", std::process::id())));
+    let (stop, heap) = watch_heap();
     let start = Instant::now();
     let samples = match phase {
         "read" => {
@@ -128,7 +147,10 @@ fn measure(phase: &str, run: &Path, data: &Path) {
         }
         other => panic!("unknown phase {other}"),
     };
-    println!("{} {} {}", start.elapsed().as_secs_f64(), samples, peak_rss_mb());
+    let seconds = start.elapsed().as_secs_f64();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let heap = heap.join().unwrap();
+    println!("{seconds} {samples} {} {heap}", status_mb("VmHWM:"));
     let _ = std::fs::remove_dir_all(&inputs.out);
 }
 
@@ -152,7 +174,7 @@ fn main() {
     let exe = std::env::current_exe().unwrap();
     let mut results = Vec::new();
     for phase in ["read", "fixed", "auto"] {
-        let runs: Vec<(f64, f64, f64)> = (0..repeats)
+        let runs: Vec<(f64, f64, f64, f64)> = (0..repeats)
             .map(|_| {
                 let output = Command::new(&exe)
                     .env("HOTSPOT_BENCH_PHASE", phase)
@@ -163,14 +185,15 @@ fn main() {
                 assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
                 let text = String::from_utf8_lossy(&output.stdout);
                 let v: Vec<f64> = text.split_whitespace().map(|x| x.parse().unwrap()).collect();
-                (v[0], v[1], v[2])
+                (v[0], v[1], v[2], v[3])
             })
             .collect();
         let seconds = median(runs.iter().map(|r| r.0).collect());
         let samples = runs[0].1;
         let rss = median(runs.iter().map(|r| r.2).collect());
+        let heap = median(runs.iter().map(|r| r.3).collect());
         println!(
-            "{phase:>6}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB",
+            "{phase:>6}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB (heap {heap:.0} MB; the rest is the mapped input)",
             runs.iter().map(|r| (r.0 * 100.0).round() / 100.0).collect::<Vec<_>>(),
             samples / seconds / 1e6
         );

@@ -186,6 +186,9 @@ pub fn check_plan_file(setup: &Setup, plan: &Path, spool_correction: Option<bool
 }
 
 /// Columns of the `hotspot kinematics` table.
+/// The demo's simulated run starts at this UNIX time (2026-06-01 00:00 UTC).
+const DEMO_START: f64 = 1_780_272_000.0;
+
 pub const KINEMATICS_COLUMNS: [&str; 16] = [
     "point_id", "x_m", "y_m", "l_sw", "l_nw", "l_ne", "l_se", "theta_sw", "theta_nw", "theta_ne", "theta_se",
     "ticks_sw", "ticks_nw", "ticks_ne", "ticks_se", "t_move_s",
@@ -256,6 +259,8 @@ pub struct HardwareChoice {
     pub speedup: Option<f64>,
     pub faults: FaultSpec,
     pub seed: u64,
+    /// The simulator's clock start (UNIX s); None = now.
+    pub sim_start: Option<f64>,
 }
 
 impl HardwareChoice {
@@ -273,6 +278,7 @@ impl HardwareChoice {
                     seed: self.seed,
                 }),
                 speedup: self.speedup,
+                start: self.sim_start,
             }),
             (false, Some(stepper), Some(emitter)) => Ok(HardwareSpec::Serial {
                 stepper_port: stepper.clone(),
@@ -802,6 +808,9 @@ pub fn demo(out_dir: &Path, full: bool) -> Result<String> {
         speedup: None,
         faults: FaultSpec::default(),
         seed: 1,
+        // A fixed start makes the demo reproducible: chop phases against detector frames
+        // follow the clock, so a run started "now" differs from the last one.
+        sim_start: Some(DEMO_START),
     };
     let request = RunRequest {
         plan_path: plan_path.clone(),

@@ -355,6 +355,15 @@ struct ReduceArgs {
     /// Spike threshold (robust σ).
     #[arg(long, default_value_t = 6.0)]
     spike_threshold: f64,
+    /// Samples masked either side of a spike.
+    #[arg(long, default_value_t = 2)]
+    spike_dilate: usize,
+    /// Largest fraction of a dwell's window that may be masked before the dwell is flagged.
+    #[arg(long, default_value_t = 0.2)]
+    max_masked_fraction: f64,
+    /// Per-dwell SNR above which a dwell pins its channel's response phase.
+    #[arg(long, default_value_t = 5.0)]
+    phase_snr_min: f64,
     /// Baseline polynomial order of the lock-in fit.
     #[arg(long, default_value_t = 1)]
     baseline_order: usize,
@@ -390,6 +399,9 @@ impl ReduceArgs {
             specs: self.specs.clone().map(|l| l.0),
             pols: self.pols.clone().map(|l| l.0),
             spike_threshold: self.spike_threshold,
+            spike_dilate: self.spike_dilate,
+            max_masked_fraction: self.max_masked_fraction,
+            phase_snr_min: self.phase_snr_min,
             baseline_order: self.baseline_order,
             clock_offset,
             drift: !self.no_drift,
@@ -397,7 +409,6 @@ impl ReduceArgs {
             combine_pols: self.combine_pols,
             memory_mb: self.memory_mb,
             progress: true,
-            ..ReduceConfig::default()
         };
         let inputs = ReduceInputs {
             timestreams: self.timestreams.clone(),
@@ -556,6 +567,9 @@ struct HardwareArgs {
     /// Simulator random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Simulator clock start, UNIX seconds (default: now); pins a simulated run's times.
+    #[arg(long)]
+    sim_start: Option<f64>,
     /// Simulate gravity sag (elastic cables; see the rig's [sim] table).
     #[arg(long)]
     sim_sag: bool,
@@ -577,6 +591,7 @@ impl HardwareArgs {
             speedup: self.speedup,
             faults: self.sim_faults.unwrap_or_default(),
             seed: self.seed,
+            sim_start: self.sim_start,
         }
     }
 }

@@ -233,7 +233,7 @@ fn homing_finds_every_hard_stop_within_5_ticks() {
     for seed in [1, 7, 42] {
         let config =
             SimConfig { geometry: setup.geometry.clone(), rig: setup.rig.clone(), faults: FaultSpec::default(), seed };
-        let spec = HardwareSpec::Simulator { config: Box::new(config), speedup: None };
+        let spec = HardwareSpec::Simulator { config: Box::new(config), speedup: None, start: None };
         let mut executive = Executive::connect(&spec, &setup.geometry, &setup.rig, true).unwrap();
         let report = executive.home(setup.geometry.default_center(), &mut StderrEvents).unwrap();
         let world = executive.simulator().unwrap();
@@ -429,7 +429,7 @@ fn a_utc_step_during_a_chop_neither_stretches_nor_squeezes_the_flashes() {
     let setup = Setup::load("K1", None).unwrap();
     let config =
         SimConfig { geometry: setup.geometry.clone(), rig: setup.rig.clone(), faults: FaultSpec::default(), seed: 3 };
-    let spec = HardwareSpec::Simulator { config: Box::new(config), speedup: None };
+    let spec = HardwareSpec::Simulator { config: Box::new(config), speedup: None, start: None };
     let mut executive = Executive::connect(&spec, &setup.geometry, &setup.rig, true).unwrap();
     let virtual_clock = executive.clock.clone();
     let timing = setup.rig.timing.clone();

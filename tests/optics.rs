@@ -317,3 +317,39 @@ fn predict_refuses_bad_surfaces_with_exit_code_2() {
     assert_exit(&run(&base.replace("[5, 5]", "[1, 5]")), 2, "target.points");
     assert!(!out.exists(), "nothing written on refusal");
 }
+
+#[test]
+fn on_a_mirror_matching_the_wavefront_curvature_the_phase_is_flat() {
+    // A Gaussian beam's wavefront at z is a sphere of radius R(z) (centre behind it): on a
+    // conic sag of that radius the propagated phase is uniform; on the plane it is not.
+    use hotspot::beam::optics::field::{Sag, SurfaceGrid};
+    let mode = GaussianMode { waist: 0.010, wavelength: LAMBDA };
+    let source = mode.sampled(64, 1e-3, 0.0, Placement::identity());
+    let z = 0.3;
+    let w = mode.radius(z);
+    let spread = |sag: Sag| {
+        let grid = SurfaceGrid {
+            placement: Placement::from_angles([0.0, 0.0, z], [0.0; 3]),
+            sag,
+            nu: 21,
+            nv: 21,
+            du: w / 10.0,
+            dv: w / 10.0,
+            center: (0.0, 0.0),
+        };
+        let field = propagate(&source, &grid.points(), Kernel::Exact, &hidden());
+        let axis = field[10 * 21 + 10].arg();
+        (0..21 * 21)
+            .filter(|&k| {
+                let (u, v) = grid.local(k % 21, k / 21);
+                u.hypot(v) <= w
+            })
+            .map(|k| wrap(field[k].arg() - axis).abs())
+            .fold(0.0, f64::max)
+    };
+    let curved = spread(Sag::Conic { radius: -mode.curvature_radius(z), conic: 0.0 });
+    let flat = spread(Sag::Plane);
+    let expected_flat = 2.0 * PI / LAMBDA * w * w / (2.0 * mode.curvature_radius(z));
+    assert!(curved < 0.02, "phase spread on the matched sphere {curved} rad");
+    assert!((flat / expected_flat - 1.0).abs() < 0.05, "on the plane {flat} vs k w²/2R = {expected_flat}");
+}

@@ -275,6 +275,12 @@ fn bad_inputs_are_refused_with_exit_code_2() {
         path_str(&dir.path().join("r3")),
     ]);
     common::assert_exit(&output, 2, "sample times must increase");
+    // Settings no reduction can use name their option, and nothing is written.
+    for (option, value) in [("--max-masked-fraction", "1.5"), ("--memory-mb", "0"), ("--spike-threshold", "0")] {
+        let out = dir.path().join("r4");
+        common::assert_exit(&reduce(&run, &data, &out, &[option, value]), 2, option);
+        assert!(!out.exists());
+    }
 }
 
 /// Mean of (in-phase value / true on–off step) over the bright dwells of one feed.

@@ -29,7 +29,8 @@ use bus::{BusError, BusTiming, StepperBus};
 #[derive(Debug, Clone)]
 pub enum HardwareSpec {
     /// The in-process simulator on a virtual clock (paced `speedup`× real time if given).
-    Simulator { config: Box<SimConfig>, speedup: Option<f64> },
+    /// `start`: the simulated clock's first UNIX time (default: now), for reproducible runs.
+    Simulator { config: Box<SimConfig>, speedup: Option<f64>, start: Option<f64> },
     /// Real serial ports (or pseudo-terminals of `hotspot sim serve`, with its `speedup`).
     Serial { stepper_port: String, emitter_port: String, speedup: Option<f64> },
 }
@@ -110,8 +111,8 @@ impl Executive {
     /// Connects to the hardware and configures the axes (baud switch, start-up string).
     pub fn connect(spec: &HardwareSpec, geometry: &Geometry, rig: &Rig, spool_correction: bool) -> Result<Executive> {
         let Connection { stepper, emitter, clock, sim } = match spec {
-            HardwareSpec::Simulator { config, speedup } => {
-                let clock: Arc<dyn Clock> = Arc::new(VirtualClock::new(unix_now(), *speedup));
+            HardwareSpec::Simulator { config, speedup, start } => {
+                let clock: Arc<dyn Clock> = Arc::new(VirtualClock::new(start.unwrap_or_else(unix_now), *speedup));
                 let world = Arc::new(Mutex::new(SimWorld::new(config, clock.now())));
                 let stepper = SimTransport::new(world.clone(), clock.clone(), SimPort::Steppers, POWER_UP_BAUD);
                 let emitter = SimTransport::new(world.clone(), clock.clone(), SimPort::Emitter, POWER_UP_BAUD);

@@ -71,7 +71,7 @@ impl EventSink for RunEvents<'_> {
 
 pub fn hardware_meta(spec: &HardwareSpec) -> HardwareMeta {
     match spec {
-        HardwareSpec::Simulator { config, speedup } => {
+        HardwareSpec::Simulator { config, speedup, .. } => {
             HardwareMeta::Simulator { seed: config.seed, faults: config.faults.to_string(), speedup: *speedup }
         }
         HardwareSpec::Serial { stepper_port, emitter_port, speedup } => HardwareMeta::Serial {

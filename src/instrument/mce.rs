@@ -322,8 +322,17 @@ impl FlatFile {
         let mut bad = BadFrames { truncated_tail_bytes: self.map.len() % self.frame_bytes(), ..Default::default() };
         let mut good = Vec::with_capacity(self.frame_count());
         let mut expected: Option<u32> = None;
-        for index in 0..self.frame_count() {
-            let checksum = self.frame(index).fold(0i32, |acc, w| acc ^ w);
+        let frame_bytes = self.frame_bytes();
+        let checksums: Vec<u32> = {
+            use rayon::prelude::*;
+            self.map[..self.frame_count() * frame_bytes]
+                .par_chunks(frame_bytes)
+                .map(|frame| {
+                    frame.chunks_exact(4).fold(0u32, |acc, w| acc ^ u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+                })
+                .collect()
+        };
+        for (index, &checksum) in checksums.iter().enumerate() {
             if checksum != 0 {
                 // Its counter cannot be trusted, but it occupied one counter value.
                 bad.checksum.push(index);
@@ -338,6 +347,12 @@ impl FlatFile {
             good.push((index, counter));
         }
         (good, bad)
+    }
+
+    /// SHA-256 of the whole file (hex), for provenance.
+    pub fn sha256(&self) -> String {
+        use sha2::{Digest, Sha256};
+        Sha256::digest(&self.map[..]).iter().map(|b| format!("{b:02x}")).collect()
     }
 
     /// Per channel: its word offset in the data block and its card's default field.

@@ -92,25 +92,43 @@ pub struct OpenedMce {
     decoders: Vec<(usize, mce::BitField)>,
     pub bad: BadFrames,
     pub sample_rate: f64,
+    /// SHA-256 of the file (hex).
+    pub sha256: String,
 }
 
 impl OpenedMce {
     /// Decodes good frames `rows` (indices into [`OpenedMce::frames`]) of the given
-    /// channels into `[rows, columns]`, frames in parallel.
+    /// channels into `[columns, rows]` (channel-major). Channels are decoded in the order
+    /// of their words in the frame, in groups run in parallel, each group reading one
+    /// contiguous stretch of every frame (the hardware prefetcher does not cross pages,
+    /// and frames are a page long, so short stretches would stall on every frame).
     pub fn decode(&self, rows: std::ops::Range<usize>, columns: &[usize]) -> Array2<f32> {
         use rayon::prelude::*;
-        let width = columns.len().max(1);
-        let mut data = vec![0f32; rows.len() * columns.len()];
-        let decoders: Vec<(usize, mce::BitField)> = columns.iter().map(|&c| self.decoders[c]).collect();
-        data.par_chunks_mut(width * 256).enumerate().for_each(|(chunk, out)| {
-            for (k, row) in out.chunks_mut(width).enumerate() {
-                let frame = self.frames[rows.start + chunk * 256 + k];
-                for (value, (offset, field)) in row.iter_mut().zip(&decoders) {
-                    *value = field.value(self.file.data_word(frame, *offset)) as f32;
+        let n = rows.len();
+        let mut order: Vec<usize> = (0..columns.len()).collect();
+        order.sort_by_key(|&k| self.decoders[columns[k]].0);
+        let decoders: Vec<(usize, mce::BitField)> = order.iter().map(|&k| self.decoders[columns[k]]).collect();
+        let group = (columns.len() / (4 * rayon::current_num_threads())).clamp(16, 256);
+        let mut sorted = vec![0f32; n * columns.len()];
+        if n > 0 {
+            let frames = &self.frames[rows];
+            sorted.par_chunks_mut(n * group).zip(decoders.par_chunks(group)).for_each(|(out, group)| {
+                for (k, &frame) in frames.iter().enumerate() {
+                    for (j, (offset, field)) in group.iter().enumerate() {
+                        out[j * n + k] = field.value(self.file.data_word(frame, *offset)) as f32;
+                    }
                 }
-            }
-        });
-        Array2::from_shape_vec((rows.len(), columns.len()), data).expect("shape matches the buffer")
+            });
+        }
+        let sorted = Array2::from_shape_vec((columns.len(), n), sorted).expect("shape matches the buffer");
+        if order.iter().enumerate().all(|(position, &k)| position == k) {
+            return sorted;
+        }
+        let mut data = Array2::<f32>::zeros((columns.len(), n));
+        for (position, &k) in order.iter().enumerate() {
+            data.row_mut(k).assign(&sorted.row(position));
+        }
+        data
     }
 }
 
@@ -125,7 +143,8 @@ pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
         ));
     }
     let rate = runfile.sample_rate()?;
-    let (good, bad) = file.scan();
+    // The file's hash (for provenance) on one core while the other scans its frames.
+    let ((good, bad), sha256) = rayon::join(|| file.scan(), || file.sha256());
     let first_counter = good.first().map_or(0, |g| g.1);
     let t0 = match timing {
         FrameTiming::Start(t) => Some(*t),
@@ -148,7 +167,7 @@ pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
     let channels = file.layout.channel_names(mce_index);
     let decoders = file.decoders();
     let frames = good.iter().map(|g| g.0).collect();
-    Ok(OpenedMce { file, frames, times, channels, decoders, bad, sample_rate: rate })
+    Ok(OpenedMce { file, frames, times, channels, decoders, bad, sample_rate: rate, sha256 })
 }
 
 /// An MCE flat file decoded into timestreams, with what was left out.
@@ -163,7 +182,7 @@ pub struct DecodedMce {
 pub fn read_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index: usize) -> Result<DecodedMce> {
     let opened = open_mce(path, runfile, timing, mce_index)?;
     let columns: Vec<usize> = (0..opened.channels.len()).collect();
-    let data = opened.decode(0..opened.frames.len(), &columns);
+    let data = opened.decode(0..opened.frames.len(), &columns).reversed_axes();
     let frames_total = opened.file.frame_count();
     Ok(DecodedMce {
         timestreams: Timestreams { times: opened.times, channels: opened.channels, data },

@@ -73,8 +73,14 @@ pub fn parquet_shape(path: &Path) -> Result<(usize, Vec<String>)> {
     Ok((rows, schema.iter_names().map(|n| n.to_string()).collect()))
 }
 
-/// Reads rows `[offset, offset + len)` of the given channels.
-pub fn read_parquet_chunk(path: &Path, channels: &[String], offset: usize, len: usize) -> Result<Timestreams> {
+/// Reads rows `[offset, offset + len)` of the given channels: their times and the
+/// samples as `[channels, rows]` (channel-major, as Parquet stores them).
+pub fn read_parquet_columns(
+    path: &Path,
+    channels: &[String],
+    offset: usize,
+    len: usize,
+) -> Result<(Vec<f64>, Array2<f32>)> {
     let file = File::open(path).map_err(|e| Error::reading(path, e))?;
     let mut wanted = vec!["t".to_string()];
     wanted.extend(channels.iter().cloned());
@@ -87,18 +93,23 @@ pub fn read_parquet_chunk(path: &Path, channels: &[String], offset: usize, len: 
         .column("t")
         .and_then(|c| c.f64().map(|a| a.into_no_null_iter().collect()))
         .map_err(|_| Error::input(Location::file(path).at_column("t"), "expected an f64 column 't' without nulls"))?;
-    let mut data = Array2::<f32>::zeros((times.len(), channels.len()));
-    for (j, name) in channels.iter().enumerate() {
+    let mut data = Vec::with_capacity(times.len() * channels.len());
+    for name in channels {
         let column = frame
             .column(name)
             .map_err(|_| Error::input(Location::file(path).at_column(name.as_str()), "missing channel column"))?;
         let cast = column.cast(&DataType::Float32).map_err(|e| polars_error(path, e))?;
         let values = cast.f32().map_err(|e| polars_error(path, e))?;
-        for (i, v) in values.iter().enumerate() {
-            data[[i, j]] = v.unwrap_or(f32::NAN);
-        }
+        data.extend(values.iter().map(|v| v.unwrap_or(f32::NAN)));
     }
-    Ok(Timestreams { times, channels: channels.to_vec(), data })
+    let data = Array2::from_shape_vec((channels.len(), times.len()), data).expect("one value per row and channel");
+    Ok((times, data))
+}
+
+/// Reads rows `[offset, offset + len)` of the given channels as timestreams.
+pub fn read_parquet_chunk(path: &Path, channels: &[String], offset: usize, len: usize) -> Result<Timestreams> {
+    let (times, data) = read_parquet_columns(path, channels, offset, len)?;
+    Ok(Timestreams { times, channels: channels.to_vec(), data: data.reversed_axes() })
 }
 
 /// Reads a whole Parquet timestream file (every channel column).

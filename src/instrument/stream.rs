@@ -6,10 +6,12 @@
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use ndarray::{concatenate, Array2, Axis};
+use ndarray::Array2;
+use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
-use crate::instrument::parquet::{parquet_shape, read_parquet_chunk};
+use crate::executive::run_dir::sha256_file;
+use crate::instrument::parquet::{parquet_shape, read_parquet_chunk, read_parquet_columns};
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{check_increasing, open_mce, FrameTiming, OpenedMce, Timestreams};
 
@@ -23,7 +25,25 @@ struct Member {
     backing: Backing,
     first_column: usize,
     channels: Vec<String>,
+    path: PathBuf,
+    sha256: String,
 }
+
+impl Member {
+    /// Frames `rows` of this file's channels `columns` (its own indices), channel-major.
+    fn read(&self, rows: Range<usize>, columns: &[usize]) -> Result<Array2<f32>> {
+        match &self.backing {
+            Backing::Mce(opened) => Ok(opened.decode(rows, columns)),
+            Backing::Parquet { path } => {
+                let names: Vec<String> = columns.iter().map(|&c| self.channels[c].clone()).collect();
+                Ok(read_parquet_columns(path, &names, rows.start, rows.len())?.1)
+            }
+        }
+    }
+}
+
+/// A file just opened: how to read it, its times, channel names and SHA-256.
+type Opened = (Backing, Vec<f64>, Vec<String>, String);
 
 /// Timestream files sharing one time axis.
 pub struct StreamSet {
@@ -45,27 +65,37 @@ impl StreamSet {
     /// time axis increases and that all files share it.
     pub fn open(paths: &[PathBuf], runfile: Option<&Path>) -> Result<StreamSet> {
         let mut set: Option<StreamSet> = None;
-        for (k, path) in paths.iter().enumerate() {
-            let (backing, times, channels) = if path.extension().is_some_and(|e| e == "parquet") {
-                let (rows, names) = parquet_shape(path)?;
-                if !names.iter().any(|n| n == "t") {
-                    return Err(Error::input(Location::file(path).at_column("t"), "no time column 't'"));
+        // Files are opened (scanned and hashed) in parallel; they are joined in order.
+        let opened: Vec<Result<Opened>> = paths
+            .par_iter()
+            .enumerate()
+            .map(|(k, path)| {
+                if path.extension().is_some_and(|e| e == "parquet") {
+                    let (rows, names) = parquet_shape(path)?;
+                    if !names.iter().any(|n| n == "t") {
+                        return Err(Error::input(Location::file(path).at_column("t"), "no time column 't'"));
+                    }
+                    let times = read_parquet_chunk(path, &[], 0, rows)?.times;
+                    let channels: Vec<String> = names.into_iter().filter(|n| n != "t").collect();
+                    Ok((Backing::Parquet { path: path.clone() }, times, channels, sha256_file(path)?))
+                } else {
+                    let runfile_path =
+                        runfile.map_or_else(|| PathBuf::from(format!("{}.run", path.display())), Path::to_path_buf);
+                    let runfile = Runfile::read(&runfile_path)?;
+                    let opened = open_mce(path, &runfile, &FrameTiming::Ctime, mce_index(path, k))?;
+                    let (times, channels, sha256) =
+                        (opened.times.clone(), opened.channels.clone(), opened.sha256.clone());
+                    Ok((Backing::Mce(Box::new(opened)), times, channels, sha256))
                 }
-                let times = read_parquet_chunk(path, &[], 0, rows)?.times;
-                let channels: Vec<String> = names.into_iter().filter(|n| n != "t").collect();
-                (Backing::Parquet { path: path.clone() }, times, channels)
-            } else {
-                let runfile_path =
-                    runfile.map_or_else(|| PathBuf::from(format!("{}.run", path.display())), Path::to_path_buf);
-                let runfile = Runfile::read(&runfile_path)?;
-                let opened = open_mce(path, &runfile, &FrameTiming::Ctime, mce_index(path, k))?;
-                let (times, channels) = (opened.times.clone(), opened.channels.clone());
-                (Backing::Mce(Box::new(opened)), times, channels)
-            };
+            })
+            .collect();
+        for (path, opened) in paths.iter().zip(opened) {
+            let (backing, times, channels, sha256) = opened?;
             check_increasing(&times, path)?;
             match &mut set {
                 None => {
-                    let member = Member { backing, first_column: 0, channels: channels.clone() };
+                    let member =
+                        Member { backing, first_column: 0, channels: channels.clone(), path: path.clone(), sha256 };
                     set = Some(StreamSet { times, channels, members: vec![member] });
                 }
                 Some(set) => {
@@ -77,20 +107,28 @@ impl StreamSet {
                     }
                     let first_column = set.channels.len();
                     set.channels.extend(channels.iter().cloned());
-                    set.members.push(Member { backing, first_column, channels });
+                    set.members.push(Member { backing, first_column, channels, path: path.clone(), sha256 });
                 }
             }
         }
         set.ok_or_else(|| Error::Rejected("no timestream files given".into()))
     }
 
+    /// Each file with its SHA-256 (hex), in the order given.
+    pub fn hashes(&self) -> Vec<(PathBuf, String)> {
+        self.members.iter().map(|m| (m.path.clone(), m.sha256.clone())).collect()
+    }
+
     pub fn frames(&self) -> usize {
         self.times.len()
     }
 
-    /// Frames `rows` of the set's channels `columns`, as `[rows, columns]`.
+    /// Frames `rows` of the set's channels `columns`, as `[columns, rows]` (channel-major).
     pub fn read(&self, rows: Range<usize>, columns: &[usize]) -> Result<Array2<f32>> {
-        let mut parts: Vec<(Vec<usize>, Array2<f32>)> = Vec::new();
+        if let [member] = &self.members[..] {
+            return member.read(rows, columns);
+        }
+        let mut out = Array2::<f32>::zeros((columns.len(), rows.len()));
         for member in &self.members {
             let span = member.first_column..member.first_column + member.channels.len();
             let (wanted, local): (Vec<usize>, Vec<usize>) = columns
@@ -102,26 +140,10 @@ impl StreamSet {
             if wanted.is_empty() {
                 continue;
             }
-            let block = match &member.backing {
-                Backing::Mce(opened) => opened.decode(rows.clone(), &local),
-                Backing::Parquet { path } => {
-                    let names: Vec<String> = local.iter().map(|&c| member.channels[c].clone()).collect();
-                    read_parquet_chunk(path, &names, rows.start, rows.len())?.data
-                }
-            };
-            parts.push((wanted, block));
-        }
-        // Members hold disjoint, increasing column spans, so blocks side by side are in
-        // the order asked for whenever `columns` is sorted; otherwise place each column.
-        let in_order = parts.iter().flat_map(|p| p.0.iter()).copied().eq(0..columns.len());
-        if in_order {
-            let views: Vec<_> = parts.iter().map(|p| p.1.view()).collect();
-            return concatenate(Axis(1), &views).map_err(|e| Error::Runtime(e.to_string()));
-        }
-        let mut out = Array2::<f32>::zeros((rows.len(), columns.len()));
-        for (wanted, block) in &parts {
+            let block = member.read(rows.clone(), &local)?;
+            // Rows are contiguous in both, so this is one copy per channel.
             for (from, &to) in wanted.iter().enumerate() {
-                out.column_mut(to).assign(&block.column(from));
+                out.row_mut(to).assign(&block.row(from));
             }
         }
         Ok(out)
@@ -130,7 +152,7 @@ impl StreamSet {
     /// Every frame of every channel.
     pub fn read_all(&self) -> Result<Timestreams> {
         let columns: Vec<usize> = (0..self.channels.len()).collect();
-        let data = self.read(0..self.frames(), &columns)?;
+        let data = self.read(0..self.frames(), &columns)?.reversed_axes();
         Ok(Timestreams { times: self.times.clone(), channels: self.channels.clone(), data })
     }
 }

@@ -5,7 +5,9 @@
 use ndarray::{s, Array2};
 use rayon::prelude::*;
 
-use crate::reduce::despike::spike_mask;
+use std::ops::Range;
+
+use crate::reduce::despike::spike_mask_within;
 use crate::reduce::lockin::{demodulate_block, harmonics_below_nyquist, FitSpec, LockIn};
 use crate::reduce::DwellWindow;
 
@@ -25,21 +27,30 @@ pub struct ChannelBlock {
     pub times: Vec<f64>,
     pub data: Array2<f32>,
     pub mask: Array2<bool>,
+    /// Each channel's per-sample noise σ over the block (from the spike masking).
+    pub sigma: Vec<f64>,
 }
 
 impl ChannelBlock {
-    /// Transposes a frame-major block `[n, channels]` and masks spikes channel by channel.
-    pub fn from_frames(times: Vec<f64>, frames: Array2<f32>, spike_threshold: f64, dilate: usize) -> ChannelBlock {
-        let data = frames.t().as_standard_layout().into_owned();
+    /// A channel-major block `[channels, n]` with each channel's spikes masked inside
+    /// `spans` (the samples the lock-ins will use; sorted, disjoint).
+    pub fn from_channels(
+        times: Vec<f64>,
+        data: Array2<f32>,
+        spans: &[Range<usize>],
+        spike_threshold: f64,
+        dilate: usize,
+    ) -> ChannelBlock {
         let n = times.len();
-        let masks: Vec<Vec<bool>> = data
+        let data = if data.is_standard_layout() { data } else { data.as_standard_layout().into_owned() };
+        let (masks, sigma): (Vec<Vec<bool>>, Vec<f64>) = data
             .as_slice()
             .expect("standard layout")
             .par_chunks(n.max(1))
-            .map(|row| spike_mask(row, spike_threshold, dilate).0)
-            .collect();
+            .map(|row| spike_mask_within(row, spans, spike_threshold, dilate))
+            .unzip();
         let mask = Array2::from_shape_vec((data.nrows(), n), masks.concat()).expect("one mask per channel");
-        ChannelBlock { times, data, mask }
+        ChannelBlock { times, data, mask, sigma }
     }
 
     /// Each channel's samples, for parallel work over channels.
@@ -53,7 +64,7 @@ impl ChannelBlock {
     }
 
     /// Sample index range of a time interval.
-    pub fn span(&self, from: f64, to: f64) -> std::ops::Range<usize> {
+    pub fn span(&self, from: f64, to: f64) -> Range<usize> {
         self.times.partition_point(|&t| t < from)..self.times.partition_point(|&t| t < to)
     }
 

@@ -48,9 +48,17 @@ pub fn residual(series: &[f32]) -> Vec<f32> {
 }
 
 /// Per-sample white-noise σ: MAD of the first differences / √2 (robust to chop edges,
-/// spikes and slow drifts, which are rare or small in the differences).
+/// spikes and slow drifts, which are rare or small in the differences). Differences
+/// touching a non-finite sample are left out.
 pub fn per_sample_sigma(series: &[f32]) -> f64 {
-    let mut absolute: Vec<f32> = series.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+    sigma_of_differences(series, 1)
+}
+
+/// As [`per_sample_sigma`] from every `stride`-th difference: a long block's σ to a
+/// fraction of a per cent at a fraction of the cost.
+fn sigma_of_differences(series: &[f32], stride: usize) -> f64 {
+    let mut absolute: Vec<f32> =
+        series.windows(2).step_by(stride).map(|w| (w[1] - w[0]).abs()).filter(|d| d.is_finite()).collect();
     if absolute.is_empty() {
         return f64::NAN;
     }
@@ -59,19 +67,36 @@ pub fn per_sample_sigma(series: &[f32]) -> f64 {
     f64::from(median) * MAD_TO_SIGMA / std::f64::consts::SQRT_2
 }
 
+/// Differences sampled for a block's σ: every 4th once a block holds this many samples.
+const SUBSAMPLE_ABOVE: usize = 20_000;
+
 /// Mask (true = bad) of samples beyond `threshold` σ, dilated by `dilate` samples either
 /// side; NaN samples are always masked. Returns the mask and the σ used.
 pub fn spike_mask(series: &[f32], threshold: f64, dilate: usize) -> (Vec<bool>, f64) {
-    let r = residual(series);
-    let finite: Vec<f32> = series.iter().copied().filter(|v| v.is_finite()).collect();
-    let sigma = per_sample_sigma(&finite);
+    let whole = 0..series.len();
+    spike_mask_within(series, std::slice::from_ref(&whole), threshold, dilate)
+}
+
+/// [`spike_mask`] evaluated only inside `spans` (sorted, disjoint): the samples a lock-in
+/// will use; σ still comes from the whole series.
+pub fn spike_mask_within(
+    series: &[f32],
+    spans: &[std::ops::Range<usize>],
+    threshold: f64,
+    dilate: usize,
+) -> (Vec<bool>, f64) {
     let n = series.len();
+    let sigma = sigma_of_differences(series, if n > SUBSAMPLE_ABOVE { 4 } else { 1 });
     let mut mask = vec![false; n];
-    for (i, &v) in r.iter().enumerate() {
-        let bad = !v.is_finite() || (sigma > 0.0 && f64::from(v).abs() > threshold * sigma);
-        if bad {
-            for m in &mut mask[i.saturating_sub(dilate)..(i + dilate + 1).min(n)] {
-                *m = true;
+    for span in spans {
+        let r = residual(&series[span.clone()]);
+        for (k, &v) in r.iter().enumerate() {
+            let bad = !v.is_finite() || (sigma > 0.0 && f64::from(v).abs() > threshold * sigma);
+            if bad {
+                let i = span.start + k;
+                for m in &mut mask[i.saturating_sub(dilate).max(span.start)..(i + dilate + 1).min(span.end)] {
+                    *m = true;
+                }
             }
         }
     }

@@ -131,15 +131,16 @@ pub fn demodulate_block(
     };
     // Centred samples (masked ones zeroed, so they drop out of the projection); centring
     // on the window mean keeps Σy² − bᵀc free of cancellation for large DC levels.
-    let masked_at = |c: usize, i: usize| mask.as_ref().is_some_and(|m| m[[c, i]]);
     let mut centred = Array2::<f64>::zeros((channels, n));
     let mut sum_squares = vec![0.0; channels];
     let mut masked_lists: Vec<Vec<usize>> = vec![Vec::new(); channels];
     for c in 0..channels {
         let row = data.row(c);
+        let masked = mask.as_ref().map(|m| m.row(c));
+        let unusable = |i: usize, v: f32| !v.is_finite() || masked.as_ref().is_some_and(|m| m[i]);
         let (mut sum, mut count) = (0.0, 0usize);
         for (i, &v) in row.iter().enumerate() {
-            if masked_at(c, i) || !v.is_finite() {
+            if unusable(i, v) {
                 masked_lists[c].push(i);
             } else {
                 sum += f64::from(v);
@@ -148,16 +149,23 @@ pub fn demodulate_block(
         }
         let mean = if count > 0 { sum / count as f64 } else { 0.0 };
         let mut out = centred.row_mut(c);
-        let mut skip = masked_lists[c].iter().peekable();
-        for (i, (&v, slot)) in row.iter().zip(out.iter_mut()).enumerate() {
-            if skip.peek() == Some(&&i) {
-                skip.next();
-                continue;
+        let mut squares = 0.0;
+        if masked_lists[c].is_empty() {
+            for (slot, &v) in out.iter_mut().zip(row.iter()) {
+                let y = f64::from(v) - mean;
+                *slot = y;
+                squares += y * y;
             }
-            let y = f64::from(v) - mean;
-            *slot = y;
-            sum_squares[c] += y * y;
+        } else {
+            for (i, (slot, &v)) in out.iter_mut().zip(row.iter()).enumerate() {
+                if !unusable(i, v) {
+                    let y = f64::from(v) - mean;
+                    *slot = y;
+                    squares += y * y;
+                }
+            }
         }
+        sum_squares[c] = squares;
     }
     let projections = centred.dot(&x);
     let factor = square_wave_factor(spec.duty);

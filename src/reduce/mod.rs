@@ -86,6 +86,27 @@ impl Default for ReduceConfig {
     }
 }
 
+impl ReduceConfig {
+    /// Refuses settings no reduction can use, naming the option.
+    pub fn validate(&self) -> Result<()> {
+        let checks = [
+            (
+                self.spike_threshold.is_finite() && self.spike_threshold > 0.0,
+                "--spike-threshold must be a positive number of σ",
+            ),
+            ((0.0..=1.0).contains(&self.max_masked_fraction), "--max-masked-fraction must lie in [0, 1]"),
+            (self.phase_snr_min.is_finite() && self.phase_snr_min >= 0.0, "--phase-snr-min must be a non-negative SNR"),
+            (self.memory_mb.is_finite() && self.memory_mb > 0.0, "--memory-mb must be a positive size"),
+            (self.baseline_order <= 5, "--baseline-order must be 0 to 5"),
+            (self.pixel.is_none_or(|p| p.x > 0.0 && p.y > 0.0), "--pixel must be two positive sizes (m)"),
+        ];
+        match checks.iter().find(|(ok, _)| !ok) {
+            Some((_, message)) => Err(Error::Rejected((*message).to_string())),
+            None => Ok(()),
+        }
+    }
+}
+
 /// A dwell's chop window on the mapper clock.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DwellWindow {
@@ -201,24 +222,45 @@ impl Segments {
     }
 }
 
-/// Reads one block (`segment`'s extended range) of the given columns.
+/// Reads one block (`segment`'s extended range) of the given columns, masking spikes in
+/// the spans of `windows` placed at `offset`.
 fn read_block(
     set: &StreamSet,
     segments: &Segments,
     segment: usize,
     columns: &[usize],
+    windows: &[&DwellWindow],
+    offset: f64,
     config: &ReduceConfig,
 ) -> Result<ChannelBlock> {
     let rows = segments.extended(segment);
-    let frames = set.read(rows.clone(), columns)?;
-    Ok(ChannelBlock::from_frames(set.times[rows].to_vec(), frames, config.spike_threshold, config.spike_dilate))
+    let times = &set.times[rows.clone()];
+    let mut spans: Vec<std::ops::Range<usize>> = windows
+        .iter()
+        .map(|w| times.partition_point(|&t| t < w.start + offset)..times.partition_point(|&t| t < w.end + offset))
+        .filter(|s| !s.is_empty())
+        .collect();
+    spans.sort_by_key(|s| s.start);
+    let mut merged: Vec<std::ops::Range<usize>> = Vec::with_capacity(spans.len());
+    for span in spans {
+        match merged.last_mut() {
+            Some(last) if span.start <= last.end => last.end = last.end.max(span.end),
+            _ => merged.push(span),
+        }
+    }
+    let data = set.read(rows, columns)?;
+    Ok(ChannelBlock::from_channels(times.to_vec(), data, &merged, config.spike_threshold, config.spike_dilate))
 }
 
 /// Adds a block's core samples to each channel's QA.
 fn accumulate_qa(accumulators: &mut [QaAccumulator], block: &ChannelBlock, segments: &Segments, segment: usize) {
     let (rows, core) = (segments.extended(segment), segments.core_range(segment));
     let local = core.start - rows.start..core.end - rows.start;
-    accumulators.par_iter_mut().zip(block.channel_rows()).for_each(|(q, row)| q.add(row, local.clone()));
+    accumulators
+        .par_iter_mut()
+        .zip(block.channel_rows())
+        .zip(&block.sigma)
+        .for_each(|((q, row), &sigma)| q.add(row, local.clone(), sigma));
 }
 
 /// Windows grouped by the segment whose core holds their first sample (each window
@@ -282,7 +324,8 @@ fn clock_pass(
     let rate = median_rate(&set.times);
     let bar = stage(config.progress, segments.frames, "clock");
     for (segment, assigned) in assigned.iter().enumerate() {
-        let block = read_block(set, segments, segment, candidates, config)?;
+        let mine: Vec<&DwellWindow> = assigned.iter().map(|&k| &widened[k]).collect();
+        let block = read_block(set, segments, segment, candidates, &mine, 0.0, config)?;
         let (rows, core) = (segments.extended(segment), segments.core_range(segment));
         accumulate_qa(&mut quality, &block, segments, segment);
         for &k in assigned {
@@ -298,6 +341,7 @@ fn clock_pass(
                 times: block.times[span.clone()].to_vec(),
                 data: block.data.slice(ndarray::s![.., span.clone()]).to_owned(),
                 mask: block.mask.slice(ndarray::s![.., span.clone()]).to_owned(),
+                sigma: block.sigma.clone(),
             };
             kept.push((score, k, rows.start + span.start, samples));
         }
@@ -337,11 +381,13 @@ fn clock_pass(
     }
     let mut bright: Vec<DwellWindow> = kept.iter().map(|k| windows[k.1].clone()).collect();
     bright.sort_by(|a, b| a.start.total_cmp(&b.start));
-    Ok(clock::estimate_offset(&ChannelBlock { times, data, mask }, &bright, range))
+    let sigma = quiet.iter().map(|&c| qa[c].sigma).collect();
+    Ok(clock::estimate_offset(&ChannelBlock { times, data, mask, sigma }, &bright, range))
 }
 
 /// Runs the whole reduction and writes its outputs.
 pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutcome> {
+    config.validate()?;
     let log = read_run_log(&inputs.run)?;
     let windows = dwell_windows(&log);
     let ungridded = windows.iter().any(|w| w.role != "tie" && (w.row < 0 || w.col < 0));
@@ -409,7 +455,8 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
     let mut lockins: Vec<Vec<Option<LockIn>>> = vec![vec![None; windows.len()]; columns.len()];
     let bar = stage(config.progress, segments.frames, "lock-in");
     for (segment, assigned) in assigned.iter().enumerate() {
-        let block = read_block(&set, &segments, segment, &columns, config)?;
+        let mine: Vec<&DwellWindow> = assigned.iter().map(|&k| &windows[k]).collect();
+        let block = read_block(&set, &segments, segment, &columns, &mine, offset, config)?;
         let core = segments.core_range(segment);
         accumulate_qa(&mut accumulators, &block, &segments, segment);
         let results: Vec<(usize, Vec<Option<LockIn>>)> =
@@ -545,7 +592,7 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
         maps: groups.len(),
         blocks: segments.count(),
     };
-    write_provenance(&inputs.out.join("provenance.json"), inputs, config, &outcome)?;
+    write_provenance(&inputs.out.join("provenance.json"), inputs, &set.hashes(), config, &outcome)?;
     Ok(outcome)
 }
 
@@ -642,11 +689,17 @@ fn write_phases(
     crate::csvio::write_csv(path, &["channel", "phase_rad", "tau_s", "dwells_used"], rows)
 }
 
-fn write_provenance(path: &Path, inputs: &ReduceInputs, config: &ReduceConfig, outcome: &ReduceOutcome) -> Result<()> {
-    let mut files = Vec::new();
-    let mut listed: Vec<PathBuf> = inputs.timestreams.clone();
-    listed.extend([inputs.channels.clone(), inputs.run.join("dwells.csv"), inputs.run.join("chop_edges.csv")]);
-    for p in listed {
+/// `hashes` are the timestream files' SHA-256s, taken while they were opened.
+fn write_provenance(
+    path: &Path,
+    inputs: &ReduceInputs,
+    hashes: &[(PathBuf, String)],
+    config: &ReduceConfig,
+    outcome: &ReduceOutcome,
+) -> Result<()> {
+    let mut files: Vec<serde_json::Value> =
+        hashes.iter().map(|(p, h)| serde_json::json!({ "path": p.display().to_string(), "sha256": h })).collect();
+    for p in [inputs.channels.clone(), inputs.run.join("dwells.csv"), inputs.run.join("chop_edges.csv")] {
         files.push(serde_json::json!({ "path": p.display().to_string(), "sha256": sha256_file(&p)? }));
     }
     let document = serde_json::json!({

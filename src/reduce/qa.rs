@@ -59,26 +59,38 @@ pub struct QaAccumulator {
 }
 
 impl QaAccumulator {
-    /// Adds the samples `core` of `series`; the rest of `series` is context.
-    pub fn add(&mut self, series: &[f32], core: std::ops::Range<usize>) {
+    /// Adds the samples `core` of `series`, whose per-sample noise is `sigma` (from the
+    /// whole block); the rest of `series` is context.
+    pub fn add(&mut self, series: &[f32], core: std::ops::Range<usize>, sigma: f64) {
         let block = &series[core.clone()];
         self.samples += block.len();
-        self.nan += block.iter().filter(|v| !v.is_finite()).count();
-        let finite: Vec<f32> = block.iter().copied().filter(|v| v.is_finite()).collect();
-        let sigma = per_sample_sigma(&finite);
+        // One pass: NaNs, and the extremes with how often each occurs.
+        let (mut lo, mut hi, mut n_lo, mut n_hi, mut nan) = (f32::INFINITY, f32::NEG_INFINITY, 0, 0, 0);
+        for &v in block {
+            if !v.is_finite() {
+                nan += 1;
+                continue;
+            }
+            if v <= lo {
+                n_lo = if v < lo { 1 } else { n_lo + 1 };
+                lo = v;
+            }
+            if v >= hi {
+                n_hi = if v > hi { 1 } else { n_hi + 1 };
+                hi = v;
+            }
+        }
+        self.nan += nan;
         if sigma.is_finite() {
             self.block_sigmas.push(sigma);
         }
-        for &v in &finite {
-            let ((lo, n_lo), (hi, n_hi)) = self.extremes.get_or_insert(((v, 0), (v, 0)));
-            if v < *lo {
-                (*lo, *n_lo) = (v, 0);
-            }
-            if v > *hi {
-                (*hi, *n_hi) = (v, 0);
-            }
-            *n_lo += usize::from(v == *lo);
-            *n_hi += usize::from(v == *hi);
+        if lo <= hi {
+            self.extremes = Some(match self.extremes {
+                None => ((lo, n_lo), (hi, n_hi)),
+                Some(((l, nl), (h, nh))) => {
+                    (merge_extreme(l, nl, lo, n_lo, f32::lt), merge_extreme(h, nh, hi, n_hi, f32::gt))
+                }
+            });
         }
         self.jumps += flux_jumps(series, core, sigma);
     }
@@ -106,6 +118,17 @@ impl QaAccumulator {
     }
 }
 
+/// The more extreme of two (value, count) pairs, counts added on a tie.
+fn merge_extreme(a: f32, na: usize, b: f32, nb: usize, beyond: fn(&f32, &f32) -> bool) -> (f32, usize) {
+    if beyond(&b, &a) {
+        (b, nb)
+    } else if beyond(&a, &b) {
+        (a, na)
+    } else {
+        (a, na + nb)
+    }
+}
+
 /// Flux jumps starting inside `core`. A flux jump is a one-sample step whose new level
 /// persists; a chop edge is a step too, but over a few chop periods the level averages
 /// back (ratio ~0 inside a sequence, ~0.5 at its start), so the mean level must follow
@@ -115,19 +138,21 @@ fn flux_jumps(series: &[f32], core: std::ops::Range<usize>, sigma: f64) -> usize
         return 0;
     }
     let mean = |slice: &[f32]| slice.iter().map(|&v| f64::from(v)).sum::<f64>() / slice.len() as f64;
+    let threshold = (30.0 * sigma) as f32;
     let mut jumps = 0;
-    let mut i = core.start.max(JUMP_WINDOW + 1);
-    while i < core.end && i + JUMP_WINDOW < series.len() {
+    let (mut i, end) = (core.start.max(JUMP_WINDOW + 1), core.end.min(series.len().saturating_sub(JUMP_WINDOW)));
+    while i < end {
+        // Candidates are rare: find the next large step with a tight scan.
+        let Some(k) = series[i - 1..end].windows(2).position(|w| (w[1] - w[0]).abs() > threshold) else { break };
+        i += k;
         let step = f64::from(series[i]) - f64::from(series[i - 1]);
-        if step.abs() > 30.0 * sigma {
-            let shift = mean(&series[i..i + JUMP_WINDOW]) - mean(&series[i - JUMP_WINDOW..i]);
-            if (shift / step) > 0.8 {
-                jumps += 1;
-                i += JUMP_WINDOW;
-                continue;
-            }
+        let shift = mean(&series[i..i + JUMP_WINDOW]) - mean(&series[i - JUMP_WINDOW..i]);
+        if (shift / step) > 0.8 {
+            jumps += 1;
+            i += JUMP_WINDOW;
+        } else {
+            i += 1;
         }
-        i += 1;
     }
     jumps
 }
@@ -135,7 +160,7 @@ fn flux_jumps(series: &[f32], core: std::ops::Range<usize>, sigma: f64) -> usize
 /// Single-channel checks of a whole series (the array-wide noise check comes after).
 pub fn check_channel(series: &[f32]) -> ChannelQa {
     let mut accumulator = QaAccumulator::default();
-    accumulator.add(series, 0..series.len());
+    accumulator.add(series, 0..series.len(), per_sample_sigma(series));
     accumulator.finish()
 }
 

@@ -52,7 +52,10 @@ pub fn assert_exit(output: &Output, code: i32, needle: &str) {
 pub fn simulated_run(dir: &Path, plan_args: &[&str]) -> PathBuf {
     let plan = plan_file(dir, "plan.csv", plan_args);
     let run = dir.join("run");
-    let output = hotspot(&["run", "--geometry", "K1", "--plan", path_str(&plan), "--sim", "--out", path_str(&run)]);
+    // A fixed simulator start keeps the run, and so every synthetic dataset made from it,
+    // the same from one test run to the next.
+    let run_args = ["run", "--geometry", "K1", "--plan", path_str(&plan), "--sim", "--sim-start", "1780000000"];
+    let output = hotspot(&[&run_args[..], &["--out", path_str(&run)]].concat());
     assert!(output.status.success(), "{}", stderr(&output));
     run
 }

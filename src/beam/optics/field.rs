@@ -137,3 +137,38 @@ impl SurfaceGrid {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spherical_sag_is_the_cap_height_and_a_paraboloid_is_r_squared_over_2r() {
+        let sphere = Sag::Conic { radius: 2.0, conic: 0.0 };
+        let r: f64 = 0.3;
+        assert!((sphere.at(0.3, 0.0) - (2.0 - (4.0 - r * r).sqrt())).abs() < 1e-15);
+        let paraboloid = Sag::Conic { radius: 2.0, conic: -1.0 };
+        assert!((paraboloid.at(0.18, 0.24) - 0.09 / 4.0).abs() < 1e-15);
+        assert_eq!(Sag::Plane.at(1.0, 1.0), 0.0);
+    }
+
+    #[test]
+    fn a_tilted_grid_lies_in_its_plane_and_keeps_its_pitch() {
+        let grid = SurfaceGrid {
+            placement: Placement::from_angles([0.1, 0.0, 0.5], [0.0, 0.3, 0.0]),
+            sag: Sag::Plane,
+            nu: 3,
+            nv: 2,
+            du: 0.01,
+            dv: 0.02,
+            center: (0.0, 0.0),
+        };
+        let points = grid.points();
+        let normal = grid.placement.normal();
+        for p in &points {
+            assert!((p - grid.placement.origin).dot(&normal).abs() < 1e-15);
+        }
+        assert!(((points[1] - points[0]).norm() - 0.01).abs() < 1e-15);
+        assert!(((points[3] - points[0]).norm() - 0.02).abs() < 1e-15);
+    }
+}

@@ -51,7 +51,9 @@ fn kernel(x: f64) -> (f64, f64) {
     }
 }
 
-/// Fills `sin[i]`, `cos[i]` with the sine and cosine of `x[i]`.
+/// Fills `sin[i]`, `cos[i]` with the sine and cosine of `x[i]`. Inlined into its
+/// callers so it takes on their target features (the RS sum's AVX2 build).
+#[inline(always)]
 pub fn sin_cos_batch(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     for ((&x, s), c) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
         (*s, *c) = kernel(x);
