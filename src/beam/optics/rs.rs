@@ -66,6 +66,15 @@ impl Sources {
     }
 }
 
+/// What every target's sum shares.
+#[derive(Clone, Copy)]
+struct Job<'a> {
+    sources: &'a Sources,
+    k: f64,
+    wavelength: f64,
+    kernel: Kernel,
+}
+
 /// Scratch space for one worker.
 struct Scratch {
     r: Vec<f64>,
@@ -122,62 +131,37 @@ fn lane_sum(values: &[f64]) -> f64 {
 /// One target's field: the AVX-512 or AVX2 + FMA build of the same loops where the CPU
 /// has them (1.7× and 1.5× the pairs per second of the baseline x86-64 build measured
 /// here), else the portable one.
-fn field_at(
-    p: &Vector3<f64>,
-    sources: &Sources,
-    k: f64,
-    wavelength: f64,
-    kernel: Kernel,
-    s: &mut Scratch,
-) -> Complex64 {
+fn field_at(p: &Vector3<f64>, job: &Job, s: &mut Scratch) -> Complex64 {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq") {
         // SAFETY: the CPU has just been checked for the features the function is built with.
-        return unsafe { field_at_avx512(p, sources, k, wavelength, kernel, s) };
+        return unsafe { field_at_avx512(p, job, s) };
     }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has just been checked for both features the function is built with.
-        return unsafe { field_at_avx2(p, sources, k, wavelength, kernel, s) };
+        return unsafe { field_at_avx2(p, job, s) };
     }
-    field_at_portable(p, sources, k, wavelength, kernel, s)
+    field_at_portable(p, job, s)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn field_at_avx2(
-    p: &Vector3<f64>,
-    sources: &Sources,
-    k: f64,
-    wavelength: f64,
-    kernel: Kernel,
-    s: &mut Scratch,
-) -> Complex64 {
-    field_at_portable(p, sources, k, wavelength, kernel, s)
+/// The same loops built with more target features (selected at run time in `field_at`).
+macro_rules! field_at_with_features {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        unsafe fn $name(p: &Vector3<f64>, job: &Job, s: &mut Scratch) -> Complex64 {
+            field_at_portable(p, job, s)
+        }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
-unsafe fn field_at_avx512(
-    p: &Vector3<f64>,
-    sources: &Sources,
-    k: f64,
-    wavelength: f64,
-    kernel: Kernel,
-    s: &mut Scratch,
-) -> Complex64 {
-    field_at_portable(p, sources, k, wavelength, kernel, s)
-}
+field_at_with_features!(field_at_avx2, "avx2,fma");
+field_at_with_features!(field_at_avx512, "avx512f,avx512dq,avx2,fma");
 
 #[inline(always)]
-fn field_at_portable(
-    p: &Vector3<f64>,
-    sources: &Sources,
-    k: f64,
-    wavelength: f64,
-    kernel: Kernel,
-    s: &mut Scratch,
-) -> Complex64 {
+fn field_at_portable(p: &Vector3<f64>, job: &Job, s: &mut Scratch) -> Complex64 {
+    let Job { sources, k, wavelength, kernel } = *job;
     let (mut total_re, mut total_im) = (Compensated::default(), Compensated::default());
     let n = sources.normal;
     let mut term_re = [0.0; CHUNK];
@@ -237,15 +221,13 @@ pub fn propagate(
     progress: &ProgressBar,
 ) -> Vec<Complex64> {
     let sources = Sources::of(source);
-    let k = source.wavenumber();
-    let wavelength = source.wavelength;
+    let job = Job { sources: &sources, k: source.wavenumber(), wavelength: source.wavelength, kernel };
     progress.set_length(targets.len() as u64);
     let values: Vec<Complex64> = targets
         .par_chunks(64)
         .flat_map_iter(|chunk| {
             let mut scratch = Scratch::new();
-            let out: Vec<Complex64> =
-                chunk.iter().map(|p| field_at(p, &sources, k, wavelength, kernel, &mut scratch)).collect();
+            let out: Vec<Complex64> = chunk.iter().map(|p| field_at(p, &job, &mut scratch)).collect();
             progress.inc(chunk.len() as u64);
             out
         })
