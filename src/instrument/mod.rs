@@ -103,32 +103,44 @@ impl OpenedMce {
     /// contiguous stretch of every frame (the hardware prefetcher does not cross pages,
     /// and frames are a page long, so short stretches would stall on every frame).
     pub fn decode(&self, rows: std::ops::Range<usize>, columns: &[usize]) -> Array2<f32> {
+        let mut data = vec![0f32; rows.len() * columns.len()];
+        let n = rows.len();
+        self.decode_into(rows, columns, &mut data);
+        Array2::from_shape_vec((columns.len(), n), data).expect("shape matches the buffer")
+    }
+
+    /// [`OpenedMce::decode`] into `out` (`columns.len() × rows.len()`, channel-major), so a
+    /// caller can reuse one buffer for every block. Columns already in frame order (the
+    /// usual case) are decoded in place; others go through a sorted copy.
+    pub fn decode_into(&self, rows: std::ops::Range<usize>, columns: &[usize], out: &mut [f32]) {
         use rayon::prelude::*;
         let n = rows.len();
+        if n == 0 {
+            return;
+        }
         let mut order: Vec<usize> = (0..columns.len()).collect();
         order.sort_by_key(|&k| self.decoders[columns[k]].0);
         let decoders: Vec<(usize, mce::BitField)> = order.iter().map(|&k| self.decoders[columns[k]]).collect();
         let group = (columns.len() / (4 * rayon::current_num_threads())).clamp(16, 256);
-        let mut sorted = vec![0f32; n * columns.len()];
-        if n > 0 {
-            let frames = &self.frames[rows];
-            sorted.par_chunks_mut(n * group).zip(decoders.par_chunks(group)).for_each(|(out, group)| {
+        let frames = &self.frames[rows];
+        let fill = |target: &mut [f32]| {
+            target.par_chunks_mut(n * group).zip(decoders.par_chunks(group)).for_each(|(out, group)| {
                 for (k, &frame) in frames.iter().enumerate() {
                     for (j, (offset, field)) in group.iter().enumerate() {
                         out[j * n + k] = field.value(self.file.data_word(frame, *offset)) as f32;
                     }
                 }
             });
-        }
-        let sorted = Array2::from_shape_vec((columns.len(), n), sorted).expect("shape matches the buffer");
+        };
         if order.iter().enumerate().all(|(position, &k)| position == k) {
-            return sorted;
+            fill(out);
+            return;
         }
-        let mut data = Array2::<f32>::zeros((columns.len(), n));
+        let mut sorted = vec![0f32; out.len()];
+        fill(&mut sorted);
         for (position, &k) in order.iter().enumerate() {
-            data.row_mut(k).assign(&sorted.row(position));
+            out[k * n..(k + 1) * n].copy_from_slice(&sorted[position * n..(position + 1) * n]);
         }
-        data
     }
 }
 

@@ -30,15 +30,18 @@ struct Member {
 }
 
 impl Member {
-    /// Frames `rows` of this file's channels `columns` (its own indices), channel-major.
-    fn read(&self, rows: Range<usize>, columns: &[usize]) -> Result<Array2<f32>> {
+    /// Frames `rows` of this file's channels `columns` (its own indices), channel-major,
+    /// into `out`.
+    fn read_into(&self, rows: Range<usize>, columns: &[usize], out: &mut [f32]) -> Result<()> {
         match &self.backing {
-            Backing::Mce(opened) => Ok(opened.decode(rows, columns)),
+            Backing::Mce(opened) => opened.decode_into(rows, columns, out),
             Backing::Parquet { path } => {
                 let names: Vec<String> = columns.iter().map(|&c| self.channels[c].clone()).collect();
-                Ok(read_parquet_columns(path, &names, rows.start, rows.len())?.1)
+                let (_, data) = read_parquet_columns(path, &names, rows.start, rows.len())?;
+                out.copy_from_slice(data.as_slice().expect("standard layout"));
             }
         }
+        Ok(())
     }
 }
 
@@ -125,10 +128,16 @@ impl StreamSet {
 
     /// Frames `rows` of the set's channels `columns`, as `[columns, rows]` (channel-major).
     pub fn read(&self, rows: Range<usize>, columns: &[usize]) -> Result<Array2<f32>> {
-        if let [member] = &self.members[..] {
-            return member.read(rows, columns);
-        }
-        let mut out = Array2::<f32>::zeros((columns.len(), rows.len()));
+        let mut buffer = Vec::new();
+        self.read_into(rows.clone(), columns, &mut buffer)?;
+        Ok(Array2::from_shape_vec((columns.len(), rows.len()), buffer).expect("shape matches the buffer"))
+    }
+
+    /// [`StreamSet::read`] into a reusable buffer (resized to `columns × rows`). A file whose
+    /// channels occupy consecutive requested columns is decoded straight into its rows.
+    pub fn read_into(&self, rows: Range<usize>, columns: &[usize], buffer: &mut Vec<f32>) -> Result<()> {
+        let n = rows.len();
+        buffer.resize(columns.len() * n, 0.0);
         for member in &self.members {
             let span = member.first_column..member.first_column + member.channels.len();
             let (wanted, local): (Vec<usize>, Vec<usize>) = columns
@@ -137,16 +146,18 @@ impl StreamSet {
                 .filter(|(_, c)| span.contains(*c))
                 .map(|(k, &c)| (k, c - member.first_column))
                 .unzip();
-            if wanted.is_empty() {
+            let Some(&first) = wanted.first() else { continue };
+            if wanted.iter().enumerate().all(|(i, &k)| k == first + i) {
+                member.read_into(rows.clone(), &local, &mut buffer[first * n..(first + wanted.len()) * n])?;
                 continue;
             }
-            let block = member.read(rows.clone(), &local)?;
-            // Rows are contiguous in both, so this is one copy per channel.
+            let mut block = vec![0f32; wanted.len() * n];
+            member.read_into(rows.clone(), &local, &mut block)?;
             for (from, &to) in wanted.iter().enumerate() {
-                out.row_mut(to).assign(&block.row(from));
+                buffer[to * n..(to + 1) * n].copy_from_slice(&block[from * n..(from + 1) * n]);
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Every frame of every channel.

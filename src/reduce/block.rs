@@ -33,24 +33,33 @@ pub struct ChannelBlock {
 
 impl ChannelBlock {
     /// A channel-major block `[channels, n]` with each channel's spikes masked inside
-    /// `spans` (the samples the lock-ins will use; sorted, disjoint).
+    /// `spans` (the samples the lock-ins will use; sorted, disjoint). `mask_buffer` is
+    /// reused for the mask (its old contents are overwritten).
     pub fn from_channels(
         times: Vec<f64>,
         data: Array2<f32>,
+        mut mask_buffer: Vec<bool>,
         spans: &[Range<usize>],
         spike_threshold: f64,
         dilate: usize,
     ) -> ChannelBlock {
         let n = times.len();
         let data = if data.is_standard_layout() { data } else { data.as_standard_layout().into_owned() };
-        let (masks, sigma): (Vec<Vec<bool>>, Vec<f64>) = data
+        mask_buffer.resize(data.len(), false);
+        let sigma: Vec<f64> = data
             .as_slice()
             .expect("standard layout")
             .par_chunks(n.max(1))
-            .map(|row| spike_mask_within(row, spans, spike_threshold, dilate))
-            .unzip();
-        let mask = Array2::from_shape_vec((data.nrows(), n), masks.concat()).expect("one mask per channel");
+            .zip(mask_buffer.par_chunks_mut(n.max(1)))
+            .map(|(row, mask)| spike_mask_within(row, spans, spike_threshold, dilate, mask))
+            .collect();
+        let mask = Array2::from_shape_vec((data.nrows(), n), mask_buffer).expect("one mask per channel");
         ChannelBlock { times, data, mask, sigma }
+    }
+
+    /// Gives back the sample and mask buffers for the next block.
+    pub fn into_buffers(self) -> (Vec<f32>, Vec<bool>) {
+        (self.data.into_raw_vec_and_offset().0, self.mask.into_raw_vec_and_offset().0)
     }
 
     /// Each channel's samples, for parallel work over channels.

@@ -74,20 +74,24 @@ const SUBSAMPLE_ABOVE: usize = 20_000;
 /// side; NaN samples are always masked. Returns the mask and the σ used.
 pub fn spike_mask(series: &[f32], threshold: f64, dilate: usize) -> (Vec<bool>, f64) {
     let whole = 0..series.len();
-    spike_mask_within(series, std::slice::from_ref(&whole), threshold, dilate)
+    let mut mask = vec![false; series.len()];
+    let sigma = spike_mask_within(series, std::slice::from_ref(&whole), threshold, dilate, &mut mask);
+    (mask, sigma)
 }
 
 /// [`spike_mask`] evaluated only inside `spans` (sorted, disjoint): the samples a lock-in
-/// will use; σ still comes from the whole series.
+/// will use; σ still comes from the whole series. Writes `mask` (same length as `series`)
+/// and returns σ.
 pub fn spike_mask_within(
     series: &[f32],
     spans: &[std::ops::Range<usize>],
     threshold: f64,
     dilate: usize,
-) -> (Vec<bool>, f64) {
+    mask: &mut [bool],
+) -> f64 {
     let n = series.len();
     let sigma = sigma_of_differences(series, if n > SUBSAMPLE_ABOVE { 4 } else { 1 });
-    let mut mask = vec![false; n];
+    mask.fill(false);
     for span in spans {
         let r = residual(&series[span.clone()]);
         for (k, &v) in r.iter().enumerate() {
@@ -100,7 +104,7 @@ pub fn spike_mask_within(
             }
         }
     }
-    (mask, sigma)
+    sigma
 }
 
 #[cfg(test)]

@@ -222,34 +222,53 @@ impl Segments {
     }
 }
 
-/// Reads one block (`segment`'s extended range) of the given columns, masking spikes in
-/// the spans of `windows` placed at `offset`.
-fn read_block(
-    set: &StreamSet,
-    segments: &Segments,
-    segment: usize,
-    columns: &[usize],
-    windows: &[&DwellWindow],
-    offset: f64,
-    config: &ReduceConfig,
-) -> Result<ChannelBlock> {
-    let rows = segments.extended(segment);
-    let times = &set.times[rows.clone()];
-    let mut spans: Vec<std::ops::Range<usize>> = windows
-        .iter()
-        .map(|w| times.partition_point(|&t| t < w.start + offset)..times.partition_point(|&t| t < w.end + offset))
-        .filter(|s| !s.is_empty())
-        .collect();
-    spans.sort_by_key(|s| s.start);
-    let mut merged: Vec<std::ops::Range<usize>> = Vec::with_capacity(spans.len());
-    for span in spans {
-        match merged.last_mut() {
-            Some(last) if span.start <= last.end => last.end = last.end.max(span.end),
-            _ => merged.push(span),
+/// One streamed pass over the run: which channels, in which blocks, with which settings.
+struct Pass<'a> {
+    set: &'a StreamSet,
+    segments: &'a Segments,
+    columns: &'a [usize],
+    config: &'a ReduceConfig,
+}
+
+impl Pass<'_> {
+    /// Reads block `segment` (its extended range) into the reused `buffers`, masking
+    /// spikes in the spans of `windows` placed at `offset`.
+    fn read(
+        &self,
+        segment: usize,
+        windows: &[&DwellWindow],
+        offset: f64,
+        buffers: (Vec<f32>, Vec<bool>),
+    ) -> Result<ChannelBlock> {
+        let Pass { set, segments, columns, config } = *self;
+        let rows = segments.extended(segment);
+        let times = &set.times[rows.clone()];
+        let mut spans: Vec<std::ops::Range<usize>> = windows
+            .iter()
+            .map(|w| times.partition_point(|&t| t < w.start + offset)..times.partition_point(|&t| t < w.end + offset))
+            .filter(|s| !s.is_empty())
+            .collect();
+        spans.sort_by_key(|s| s.start);
+        let mut merged: Vec<std::ops::Range<usize>> = Vec::with_capacity(spans.len());
+        for span in spans {
+            match merged.last_mut() {
+                Some(last) if span.start <= last.end => last.end = last.end.max(span.end),
+                _ => merged.push(span),
+            }
         }
+        let (mut samples, masks) = buffers;
+        set.read_into(rows, columns, &mut samples)?;
+        let data = ndarray::Array2::from_shape_vec((columns.len(), times.len()), samples)
+            .map_err(|e| Error::Runtime(e.to_string()))?;
+        Ok(ChannelBlock::from_channels(
+            times.to_vec(),
+            data,
+            masks,
+            &merged,
+            config.spike_threshold,
+            config.spike_dilate,
+        ))
     }
-    let data = set.read(rows, columns)?;
-    Ok(ChannelBlock::from_channels(times.to_vec(), data, &merged, config.spike_threshold, config.spike_dilate))
 }
 
 /// Adds a block's core samples to each channel's QA.
@@ -322,10 +341,12 @@ fn clock_pass(
     // (score, dwell, first frame of its samples, the samples)
     let mut kept: Vec<(f64, usize, usize, ChannelBlock)> = Vec::new();
     let rate = median_rate(&set.times);
+    let pass = Pass { set, segments, columns: candidates, config };
     let bar = stage(config.progress, segments.frames, "clock");
+    let mut buffers = (Vec::new(), Vec::new());
     for (segment, assigned) in assigned.iter().enumerate() {
         let mine: Vec<&DwellWindow> = assigned.iter().map(|&k| &widened[k]).collect();
-        let block = read_block(set, segments, segment, candidates, &mine, 0.0, config)?;
+        let block = pass.read(segment, &mine, 0.0, std::mem::take(&mut buffers))?;
         let (rows, core) = (segments.extended(segment), segments.core_range(segment));
         accumulate_qa(&mut quality, &block, segments, segment);
         for &k in assigned {
@@ -347,6 +368,7 @@ fn clock_pass(
         }
         kept.sort_by(|a, b| b.0.total_cmp(&a.0));
         kept.truncate(CLOCK_DWELLS);
+        buffers = block.into_buffers();
         bar.inc(core.len() as u64);
     }
     bar.finish_and_clear();
@@ -426,6 +448,9 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
         ));
     }
     let index: BTreeMap<&str, usize> = set.channels.iter().enumerate().map(|(i, c)| (c.as_str(), i)).collect();
+    // Channels in file order, so each file's block is decoded straight into its rows.
+    let mut selected = selected;
+    selected.sort_by_key(|c| index[c.channel.as_str()]);
     let columns: Vec<usize> = selected.iter().map(|c| index[c.channel.as_str()]).collect();
 
     // Blocks: long enough for the memory budget, overlapping by a whole (widened) window
@@ -453,10 +478,13 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
     let assigned = assign_windows(&set.times, &segments, &windows, offset, 0.0);
     let mut accumulators = vec![QaAccumulator::default(); columns.len()];
     let mut lockins: Vec<Vec<Option<LockIn>>> = vec![vec![None; windows.len()]; columns.len()];
+    let pass = Pass { set: &set, segments: &segments, columns: &columns, config };
     let bar = stage(config.progress, segments.frames, "lock-in");
+    // One pair of sample and mask buffers serves every block (no fresh pages per block).
+    let mut buffers = (Vec::new(), Vec::new());
     for (segment, assigned) in assigned.iter().enumerate() {
         let mine: Vec<&DwellWindow> = assigned.iter().map(|&k| &windows[k]).collect();
-        let block = read_block(&set, &segments, segment, &columns, &mine, offset, config)?;
+        let block = pass.read(segment, &mine, offset, std::mem::take(&mut buffers))?;
         let core = segments.core_range(segment);
         accumulate_qa(&mut accumulators, &block, &segments, segment);
         let results: Vec<(usize, Vec<Option<LockIn>>)> =
@@ -466,6 +494,7 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
                 channel[k] = l;
             }
         }
+        buffers = block.into_buffers();
         bar.inc(core.len() as u64);
     }
     bar.finish_and_clear();
