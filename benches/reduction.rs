@@ -121,7 +121,7 @@ fn measure(phase: &str, run: &Path, data: &Path) {
     let inputs = inputs(run, data, &std::env::temp_dir().join(format!("hotspot-bench-out-{}", std::process::id())));
     let (stop, heap) = watch_heap();
     let start = Instant::now();
-    let samples = match phase {
+    let (seconds, samples) = match phase {
         "read" => {
             // Decode every sample of the mapped channels in the reduction's block size.
             let set = StreamSet::open(&inputs.timestreams, None).unwrap();
@@ -135,19 +135,20 @@ fn measure(phase: &str, run: &Path, data: &Path) {
                 checksum += f64::from(frames.sum());
             }
             std::hint::black_box(checksum);
-            set.frames() * columns.len()
+            (start.elapsed().as_secs_f64(), set.frames() * columns.len())
         }
         "fixed" | "auto" => {
             let clock_offset =
                 if phase == "fixed" { ClockOffset::Fixed(0.0) } else { ClockOffset::Auto { range: 1.5 } };
             let outcome = reduce(&inputs, &ReduceConfig { clock_offset, ..Default::default() }).unwrap();
+            // The clock stops before the files are opened again just to count the samples.
+            let seconds = start.elapsed().as_secs_f64();
             assert!(outcome.maps >= 32, "{outcome:?}");
             let set = StreamSet::open(&inputs.timestreams, None).unwrap();
-            set.frames() * (outcome.channels_used + outcome.channels_flagged.values().sum::<usize>())
+            (seconds, set.frames() * (outcome.channels_used + outcome.channels_flagged.values().sum::<usize>()))
         }
         other => panic!("unknown phase {other}"),
     };
-    let seconds = start.elapsed().as_secs_f64();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let heap = heap.join().unwrap();
     println!("{seconds} {samples} {} {heap}", status_mb("VmHWM:"));

@@ -3,16 +3,19 @@
 //! inside the dwell's chop window (a whole number of periods), using the sample times
 //! themselves, so dropped frames are gaps, not shifts.
 //!
-//! Phase reference: the first ON edge. A square wave switching between 0 and A with 50 %
-//! duty has a fundamental of amplitude (2/π)·A in phase with sin(ω(t − t_on)); the fitted
-//! sin/cos coefficients are multiplied by π/2, so I (in phase) and Q (quadrature) are in
-//! units of the on–off step: a lag-free detector gives I = A, Q = 0. (For other duties the
-//! factor is π / (2 sin(π·duty)).)
+//! Phase reference: the middle of the first ON pulse. A square wave switching between 0
+//! and A with duty d (ON for the first d of each period from t_on) has a fundamental of
+//! amplitude (2/π)·sin(πd)·A in phase with cos(ω(t − t_on) − πd) — at 50 % duty that is
+//! sin(ω(t − t_on)). The fitted coefficients are multiplied by π / (2 sin(πd)) (π/2 at
+//! 50 %), so I (in phase) and Q (quadrature) are in units of the on–off step: a lag-free
+//! detector gives I = A, Q = 0, and a lag δ gives the phase atan2(Q, I) = −ωδ. The third
+//! harmonic is reported on the same footing (I₃ > 0 for a lag-free detector).
 //!
 //! Why harmonics: a chopped source is a square wave, whose power beyond the fundamental
 //! (0.22 A rms) would otherwise sit in the residuals and inflate σ several-fold at bright
-//! dwells; with gaps in the sampling it would also leak into I and Q. Every harmonic below
-//! Nyquist (up to the 9th) is fitted as a nuisance, so σ is the noise alone.
+//! dwells; with gaps in the sampling it would also leak into I and Q. Every harmonic the
+//! square wave carries below Nyquist (up to the 9th; at 50 % duty the odd ones) is fitted
+//! as a nuisance, so σ is the noise alone.
 //!
 //! Speed: the samples' times are shared by every channel of a dwell, so the design matrix
 //! and its normal matrix are built once per dwell; the channels' projections onto it are one
@@ -73,31 +76,47 @@ pub struct FitSpec {
 }
 
 impl FitSpec {
+    /// The harmonics fitted: those up to `harmonics` that the chop's square wave carries.
+    /// A duty-d square wave has no power at harmonic k where sin(πkd) = 0 — at 50 % duty,
+    /// none at the even ones — and the filters between emitter and samples (emitter and
+    /// detector time constants, sample integration) are linear, so they add none; fitting
+    /// those would only cost time and degrees of freedom. The fundamental is always fitted.
+    fn fitted_harmonics(&self) -> Vec<usize> {
+        (1..=self.harmonics.max(1))
+            .filter(|&k| k == 1 || (std::f64::consts::PI * k as f64 * self.duty).sin().abs() > 0.1)
+            .collect()
+    }
+
     fn parameters(&self) -> usize {
-        2 * self.harmonics.max(1) + self.order + 1
+        2 * self.fitted_harmonics().len() + self.order + 1
     }
 }
 
-/// Design matrix `[n, p]`: sin/cos of each harmonic (by angle addition from the
+/// Design matrix `[n, p]`: sin/cos of each fitted harmonic (by angle addition from the
 /// fundamental), then the baseline powers of time scaled to [−1, 1].
 fn design(times: &[f64], spec: &FitSpec) -> Array2<f64> {
-    let harmonics = spec.harmonics.max(1);
+    let fitted = spec.fitted_harmonics();
     let p = spec.parameters();
     let n = times.len();
     let mid = (times[0] + times[n - 1]) / 2.0;
     let half = ((times[n - 1] - times[0]) / 2.0).max(1e-9);
     let mut x = Array2::<f64>::zeros((n, p));
+    let pulse_centre = std::f64::consts::PI * (0.5 - spec.duty);
     for (mut row, &t) in x.rows_mut().into_iter().zip(times) {
-        let (s1, c1) = (spec.omega * (t - spec.t_on)).sin_cos();
+        let (s1, c1) = (spec.omega * (t - spec.t_on) + pulse_centre).sin_cos();
         let (mut s, mut c) = (s1, c1);
-        for k in 0..harmonics {
-            row[2 * k] = s;
-            row[2 * k + 1] = c;
+        let mut column = 0;
+        for k in 1..=fitted.last().copied().unwrap_or(1) {
+            if fitted.contains(&k) {
+                row[column] = s;
+                row[column + 1] = c;
+                column += 2;
+            }
             (s, c) = (s * c1 + c * s1, c * c1 - s * s1);
         }
         let u = (t - mid) / half;
         let mut power = 1.0;
-        for slot in row.iter_mut().skip(2 * harmonics) {
+        for slot in row.iter_mut().skip(column) {
             *slot = power;
             power *= u;
         }
@@ -125,6 +144,11 @@ pub fn demodulate_block(
         return vec![None; channels];
     }
     let x = design(times, spec);
+    let third_column = spec.fitted_harmonics().iter().position(|&k| k == 3).map(|j| 2 * j);
+    // sin/cos(3θ) of the fundamental's angle θ (which is π/2 past the pulse centre) are
+    // −cos/+sin of three times the angle from the pulse centre; the square wave's third
+    // has the sign of sin(3πd). Together: I₃ > 0 for a lag-free detector at any duty.
+    let third_sign = -(3.0 * std::f64::consts::PI * spec.duty).sin().signum();
     let normal = to_nalgebra(&x.t().dot(&x));
     let Some(full_inverse) = normal.clone().cholesky().map(|c| c.inverse()) else {
         return vec![None; channels];
@@ -195,7 +219,8 @@ pub fn demodulate_block(
             let rss = (sum_squares[c] - b.dot(&coefficients)).max(0.0);
             let variance = rss / (used - p) as f64;
             let sigma = (variance * (inverse[(0, 0)] + inverse[(1, 1)]) / 2.0).sqrt() * factor;
-            let third = (spec.harmonics >= 3).then(|| (coefficients[4] * factor, coefficients[5] * factor));
+            let third = third_column
+                .map(|j| (third_sign * coefficients[j] * factor, third_sign * coefficients[j + 1] * factor));
             Some(LockIn {
                 i: coefficients[0] * factor,
                 q: coefficients[1] * factor,
@@ -213,4 +238,42 @@ pub fn demodulate_block(
 pub fn demodulate(t: &[f64], y: &[f32], spec: &FitSpec, n_masked: usize) -> Option<LockIn> {
     let data = ArrayView2::from_shape((1, y.len()), y).ok()?;
     demodulate_block(t, data, None, spec)[0].map(|l| LockIn { n_masked, ..l })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_harmonics_a_square_wave_carries_are_fitted() {
+        let spec = |duty| FitSpec { omega: 1.0, t_on: 0.0, order: 1, duty, harmonics: 9 };
+        assert_eq!(spec(0.5).fitted_harmonics(), [1, 3, 5, 7, 9]);
+        // sin(πk/4) vanishes at k = 4 and 8 only.
+        assert_eq!(spec(0.25).fitted_harmonics(), [1, 2, 3, 5, 6, 7, 9]);
+        assert_eq!(spec(0.5).parameters(), 12);
+    }
+
+    #[test]
+    fn a_delayed_square_wave_of_any_duty_gives_step_amplitude_and_phases_minus_k_omega_delta() {
+        // Sampled at 1 kHz, far above the fitted harmonics, over ten whole 5 Hz periods.
+        let (omega, delay, step) = (2.0 * std::f64::consts::PI * 5.0, 0.004, 2.5);
+        for duty in [0.5, 0.3, 0.7] {
+            let times: Vec<f64> = (0..2000).map(|i| 0.0005 + i as f64 * 0.001).collect();
+            let values: Vec<f32> = times
+                .iter()
+                .map(|&t| {
+                    let phase = ((t - delay) * 5.0).rem_euclid(1.0);
+                    (1.0 + if phase < duty { step } else { 0.0 }) as f32
+                })
+                .collect();
+            let spec = FitSpec { omega, t_on: 0.0, order: 1, duty, harmonics: 9 };
+            let fit = demodulate(&times, &values, &spec, 0).unwrap();
+            // The fundamental of a shifted square wave is the shifted fundamental.
+            assert!((fit.amplitude() / step - 1.0).abs() < 2e-3, "duty {duty}: |Z| {}", fit.amplitude());
+            assert!((fit.phase() + omega * delay).abs() < 2e-3, "duty {duty}: phase {}", fit.phase());
+            let (i3, q3) = fit.third.unwrap();
+            assert!(i3 > 0.0, "duty {duty}: I₃ {i3}");
+            assert!((q3.atan2(i3) + 3.0 * omega * delay).abs() < 5e-3, "duty {duty}: third phase {}", q3.atan2(i3));
+        }
+    }
 }

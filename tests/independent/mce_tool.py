@@ -32,6 +32,19 @@ def synthetic(frame, channel, count):
     return signed(x, count)
 
 
+def frame_words(status, counter, rows, data, row_len=92, data_rate=45, num_rows=None, sync=0):
+    """One frame as unsigned words: 43 header words, the data block, the XOR checksum."""
+    header = [0] * HEADER
+    header[0], header[1], header[2], header[3], header[4] = status, counter, row_len, rows, data_rate
+    header[6], header[9], header[10] = 6, rows if num_rows is None else num_rows, sync
+    words = [w & 0xFFFFFFFF for w in header + data]
+    checksum = 0
+    for w in words:
+        checksum ^= w
+    words.append(checksum)
+    return words
+
+
 def write(path, mode, nframes, corrupt=None, gap=None, truncate=False):
     start, count, scale, fj = FIELDS[mode]
     status = sum(1 << (10 + i) for i in range(CARDS))  # cards present, 8 columns (0)
@@ -41,9 +54,6 @@ def write(path, mode, nframes, corrupt=None, gap=None, truncate=False):
         for frame in range(nframes):
             if gap is not None and frame == gap:
                 counter += 3  # three frames lost
-            header = [0] * HEADER
-            header[0], header[1], header[2], header[3], header[4] = status, counter, 92, ROWS, 45
-            header[6], header[9], header[10] = 6, ROWS, 500 + frame
             data = []
             for row in range(ROWS):
                 for card in range(CARDS):
@@ -56,11 +66,7 @@ def write(path, mode, nframes, corrupt=None, gap=None, truncate=False):
                         data.append(word)
                         if channel % 37 == 0 and frame != corrupt:
                             expected.append((counter, channel, v * scale))
-            words = [w & 0xFFFFFFFF for w in header + data]
-            checksum = 0
-            for w in words:
-                checksum ^= w
-            words.append(checksum)
+            words = frame_words(status, counter, ROWS, data, sync=500 + frame)
             if frame == corrupt:
                 words[HEADER + 5] ^= 0x10
             out.write(struct.pack("<%dI" % len(words), *words))
@@ -110,4 +116,5 @@ def main():
         read(sys.argv[2], int(sys.argv[3]))
 
 
-main()
+if __name__ == "__main__":
+    main()
