@@ -95,15 +95,22 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
     }
     // Joint least squares: one offset correction d, one lag τ_c ≥ 0 per channel, with
     // φ1 = −ωd − atan ωτ and φ3 = −3ωd − atan 3ωτ. Grid over d; τ_c minimised per channel.
+    // The lag's phase terms (τ from 0 to 100 ms in 0.5 ms steps) are the same for every
+    // offset and channel: computed once.
+    let lags: Vec<(f64, f64)> = (0..=200)
+        .map(|k| {
+            let x = omega * 0.0005 * f64::from(k);
+            (x.atan(), (3.0 * x).atan())
+        })
+        .collect();
     let misfit = |d: f64| -> f64 {
         phases
             .iter()
             .map(|[(p1, s1), (p3, s3)]| {
-                (0..=200)
-                    .map(|k| {
-                        let x = omega * 0.0005 * f64::from(k);
-                        let r1 = wrap(p1 + omega * d + x.atan()) / s1.max(1e-6);
-                        let r3 = wrap(p3 + 3.0 * omega * d + (3.0 * x).atan()) / s3.max(1e-6);
+                lags.iter()
+                    .map(|(lag1, lag3)| {
+                        let r1 = wrap(p1 + omega * d + lag1) / s1.max(1e-6);
+                        let r3 = wrap(p3 + 3.0 * omega * d + lag3) / s3.max(1e-6);
                         r1 * r1 + r3 * r3
                     })
                     .fold(f64::INFINITY, f64::min)
@@ -111,14 +118,13 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
             .sum()
     };
     let half = period / 4.0;
-    let mut best = (f64::INFINITY, 0.0);
-    for k in 0..=1000 {
-        let d = -half + 2.0 * half * f64::from(k) / 1000.0;
-        let m = misfit(d);
-        if m < best.0 {
-            best = (m, d);
-        }
-    }
+    let best = (0..=1000)
+        .into_par_iter()
+        .map(|k| {
+            let d = -half + 2.0 * half * f64::from(k) / 1000.0;
+            (misfit(d), d)
+        })
+        .reduce(|| (f64::INFINITY, 0.0), |a, b| if b.0 < a.0 || (b.0 == a.0 && b.1 < a.1) { b } else { a });
     offset + best.1
 }
 

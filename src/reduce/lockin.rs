@@ -128,6 +128,32 @@ fn to_nalgebra(a: &Array2<f64>) -> DMatrix<f64> {
     DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[[i, j]])
 }
 
+fn usable(value: f32, masked: bool) -> bool {
+    value.is_finite() && !masked
+}
+
+/// Writes each usable sample of `row` minus their mean into `out` (0 for the others) and
+/// returns how many were usable and the sum of squares. Sums run in four independent
+/// lanes without branches: one running sum would chain every sample to the last.
+fn centre_usable(row: &[f32], masked: &[bool], out: &mut [f64]) -> (usize, f64) {
+    const LANES: usize = 4;
+    let (mut sums, mut counts) = ([0f64; LANES], [0usize; LANES]);
+    for (i, (&v, &m)) in row.iter().zip(masked).enumerate() {
+        let ok = usable(v, m);
+        sums[i % LANES] += if ok { f64::from(v) } else { 0.0 };
+        counts[i % LANES] += usize::from(ok);
+    }
+    let used: usize = counts.iter().sum();
+    let mean = if used > 0 { sums.iter().sum::<f64>() / used as f64 } else { 0.0 };
+    let mut squares = [0f64; LANES];
+    for (i, ((slot, &v), &m)) in out.iter_mut().zip(row).zip(masked).enumerate() {
+        let y = if usable(v, m) { f64::from(v) - mean } else { 0.0 };
+        *slot = y;
+        squares[i % LANES] += y * y;
+    }
+    (used, squares.iter().sum())
+}
+
 /// Fits every channel of a block over one window: `times` `[n]` and `data` `[channels,
 /// n]`; `mask` (true = unusable) alongside, if any. One result per channel, None where
 /// too few samples remain.
@@ -158,36 +184,20 @@ pub fn demodulate_block(
     let mut centred = Array2::<f64>::zeros((channels, n));
     let mut sum_squares = vec![0.0; channels];
     let mut masked_lists: Vec<Vec<usize>> = vec![Vec::new(); channels];
+    let none_masked = vec![false; n];
     for c in 0..channels {
         let row = data.row(c);
-        let masked = mask.as_ref().map(|m| m.row(c));
-        let unusable = |i: usize, v: f32| !v.is_finite() || masked.as_ref().is_some_and(|m| m[i]);
-        let (mut sum, mut count) = (0.0, 0usize);
-        for (i, &v) in row.iter().enumerate() {
-            if unusable(i, v) {
-                masked_lists[c].push(i);
-            } else {
-                sum += f64::from(v);
-                count += 1;
-            }
-        }
-        let mean = if count > 0 { sum / count as f64 } else { 0.0 };
+        let row = row.as_slice().map_or_else(|| row.to_vec().into(), std::borrow::Cow::Borrowed);
+        let masks = mask.as_ref().map(|m| m.row(c));
+        let masked: std::borrow::Cow<[bool]> = match &masks {
+            Some(m) => m.as_slice().map_or_else(|| m.to_vec().into(), std::borrow::Cow::Borrowed),
+            None => std::borrow::Cow::Borrowed(&none_masked),
+        };
         let mut out = centred.row_mut(c);
-        let mut squares = 0.0;
-        if masked_lists[c].is_empty() {
-            for (slot, &v) in out.iter_mut().zip(row.iter()) {
-                let y = f64::from(v) - mean;
-                *slot = y;
-                squares += y * y;
-            }
-        } else {
-            for (i, (slot, &v)) in out.iter_mut().zip(row.iter()).enumerate() {
-                if !unusable(i, v) {
-                    let y = f64::from(v) - mean;
-                    *slot = y;
-                    squares += y * y;
-                }
-            }
+        let out = out.as_slice_mut().expect("a fresh standard-layout array");
+        let (used, squares) = centre_usable(&row, &masked, out);
+        if used < n {
+            masked_lists[c] = (0..n).filter(|&i| !usable(row[i], masked[i])).collect();
         }
         sum_squares[c] = squares;
     }

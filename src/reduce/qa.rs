@@ -64,22 +64,8 @@ impl QaAccumulator {
     pub fn add(&mut self, series: &[f32], core: std::ops::Range<usize>, sigma: f64) {
         let block = &series[core.clone()];
         self.samples += block.len();
-        // One pass: NaNs, and the extremes with how often each occurs.
-        let (mut lo, mut hi, mut n_lo, mut n_hi, mut nan) = (f32::INFINITY, f32::NEG_INFINITY, 0, 0, 0);
-        for &v in block {
-            if !v.is_finite() {
-                nan += 1;
-                continue;
-            }
-            if v <= lo {
-                n_lo = if v < lo { 1 } else { n_lo + 1 };
-                lo = v;
-            }
-            if v >= hi {
-                n_hi = if v > hi { 1 } else { n_hi + 1 };
-                hi = v;
-            }
-        }
+        let (nan, lo, hi) = finite_extremes(block);
+        let (n_lo, n_hi) = occurrences(block, lo, hi);
         self.nan += nan;
         if sigma.is_finite() {
             self.block_sigmas.push(sigma);
@@ -118,6 +104,67 @@ impl QaAccumulator {
     }
 }
 
+/// Non-finite samples counted, and the lowest and highest finite values (±∞ when there
+/// are none), in one pass written lane by lane so that it vectorises: QA reads every
+/// sample of every channel, so this loop is a visible share of the reduction.
+fn finite_extremes(values: &[f32]) -> (usize, f32, f32) {
+    const LANES: usize = 16;
+    let (mut lo, mut hi, mut bad) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES], [0u32; LANES]);
+    let mut visit = |j: usize, v: f32| {
+        // False for NaN and ±∞ alike.
+        let finite = v.abs() < f32::INFINITY;
+        bad[j] += u32::from(!finite);
+        let (low, high) = if finite { (v, v) } else { (f32::INFINITY, f32::NEG_INFINITY) };
+        lo[j] = if low < lo[j] { low } else { lo[j] };
+        hi[j] = if high > hi[j] { high } else { hi[j] };
+    };
+    let chunks = values.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for chunk in chunks {
+        for (j, &v) in chunk.iter().enumerate() {
+            visit(j, v);
+        }
+    }
+    for (j, &v) in tail.iter().enumerate() {
+        visit(j, v);
+    }
+    let nan = bad.iter().map(|&n| n as usize).sum();
+    (nan, lo.iter().copied().fold(f32::INFINITY, f32::min), hi.iter().copied().fold(f32::NEG_INFINITY, f32::max))
+}
+
+/// How often `lo` and `hi` occur (a railed channel sits on an extreme): one pass with
+/// 32-bit counters (four to a register where `usize` gives two), over a block still in
+/// cache from [`finite_extremes`].
+fn occurrences(values: &[f32], lo: f32, hi: f32) -> (usize, usize) {
+    values.chunks(1 << 30).fold((0, 0), |(n_lo, n_hi), chunk| {
+        let (mut a, mut b) = (0u32, 0u32);
+        for &v in chunk {
+            a += u32::from(v == lo);
+            b += u32::from(v == hi);
+        }
+        (n_lo + a as usize, n_hi + b as usize)
+    })
+}
+
+/// First `i` in `from..end` (`from` ≥ 1) where the series steps by more than `threshold`:
+/// whole chunks are tested at once (vectorised; steps that large are rare) and only a
+/// chunk holding one is searched.
+fn next_step(series: &[f32], from: usize, end: usize, threshold: f32) -> Option<usize> {
+    const CHUNK: usize = 64;
+    let step = |i: usize| (series[i] - series[i - 1]).abs() > threshold;
+    let mut start = from;
+    while start < end {
+        let stop = (start + CHUNK).min(end);
+        let (before, after) = (&series[start - 1..stop - 1], &series[start..stop]);
+        let large: u32 = before.iter().zip(after).map(|(a, b)| u32::from((b - a).abs() > threshold)).sum();
+        if large > 0 {
+            return (start..stop).find(|&i| step(i));
+        }
+        start = stop;
+    }
+    None
+}
+
 /// The more extreme of two (value, count) pairs, counts added on a tie.
 fn merge_extreme(a: f32, na: usize, b: f32, nb: usize, beyond: fn(&f32, &f32) -> bool) -> (f32, usize) {
     if beyond(&b, &a) {
@@ -142,9 +189,8 @@ fn flux_jumps(series: &[f32], core: std::ops::Range<usize>, sigma: f64) -> usize
     let mut jumps = 0;
     let (mut i, end) = (core.start.max(JUMP_WINDOW + 1), core.end.min(series.len().saturating_sub(JUMP_WINDOW)));
     while i < end {
-        // Candidates are rare: find the next large step with a tight scan.
-        let Some(k) = series[i - 1..end].windows(2).position(|w| (w[1] - w[0]).abs() > threshold) else { break };
-        i += k;
+        let Some(k) = next_step(series, i, end, threshold) else { break };
+        i = k;
         let step = f64::from(series[i]) - f64::from(series[i - 1]);
         let shift = mean(&series[i..i + JUMP_WINDOW]) - mean(&series[i - JUMP_WINDOW..i]);
         if (shift / step) > 0.8 {
@@ -179,6 +225,43 @@ pub fn flag_noisy(qa: &mut [ChannelQa]) {
     for q in qa.iter_mut().filter(|q| q.flag.is_none()) {
         if q.sigma.ln() > median + 5.0 * mad * 1.4826 {
             q.flag = Some(Flag::Noisy);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Samples drawn from a few repeated values, ±∞ and NaN, so ties and rails occur.
+    fn samples() -> impl Strategy<Value = Vec<f32>> {
+        let value = prop_oneof![
+            8 => (-4i32..4).prop_map(|v| v as f32 * 0.5),
+            1 => Just(f32::NAN),
+            1 => Just(f32::INFINITY),
+            1 => Just(f32::NEG_INFINITY),
+        ];
+        proptest::collection::vec(value, 0..200)
+    }
+
+    proptest! {
+        #[test]
+        fn the_lane_wise_extremes_are_the_plain_ones(values in samples()) {
+            let finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+            let (nan, lo, hi) = finite_extremes(&values);
+            prop_assert_eq!(nan, values.len() - finite.len());
+            prop_assert_eq!(lo, finite.iter().copied().fold(f32::INFINITY, f32::min));
+            prop_assert_eq!(hi, finite.iter().copied().fold(f32::NEG_INFINITY, f32::max));
+            let count = |x: f32| values.iter().filter(|&&v| v == x).count();
+            prop_assert_eq!(occurrences(&values, lo, hi), (count(lo), count(hi)));
+        }
+
+        #[test]
+        fn the_chunked_step_search_finds_the_first_large_step(values in samples(), from in 1usize..50) {
+            let end = values.len();
+            let expected = (from..end).find(|&i| (values[i] - values[i - 1]).abs() > 1.2);
+            prop_assert_eq!(next_step(&values, from, end, 1.2), expected);
         }
     }
 }
