@@ -754,13 +754,18 @@ pub fn reduce_report_publish(
     let rrd = inputs.out.join("beammap.rrd");
     let published = publish(&inputs.out, Some(&inputs.run), &crate::publish::rerun_log::RerunTarget::Save(rrd))?;
     Ok(format!(
-        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
         outcome.channels_used,
         outcome.channels_flagged,
         outcome.blocks,
         outcome.clock_offset,
+        outcome.clock_offset_interval.map_or_else(String::new, |(low, high)| format!(
+            " (68 % interval {:+.1} .. {:+.1} ms about it)",
+            (low - outcome.clock_offset) * 1e3,
+            (high - outcome.clock_offset) * 1e3
+        )),
         outcome.tie_scatter.map_or_else(|| "n/a".to_string(), |s| format!("{:.2} %", s * 100.0)),
         outcome.maps,
         inputs.out.display()

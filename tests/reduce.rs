@@ -163,6 +163,13 @@ fn maps_follow_the_true_beams_through_every_nuisance() {
     let gains: serde_json::Value = serde_json::from_str(&provenance).unwrap();
     let scatter = gains["results"]["tie_point_gain_scatter"].as_f64().unwrap();
     assert!(scatter > 0.04, "a 20 % drift shows at the tie points ({scatter})");
+    // The estimated offset comes with its 68 % interval, which brackets it.
+    let interval: Vec<f64> =
+        gains["results"]["clock_offset_interval_s"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(
+        interval[0] <= offset + 5e-5 && offset - 5e-5 <= interval[1] && interval[1] - interval[0] < 5e-3,
+        "{interval:?}"
+    );
 }
 
 #[test]

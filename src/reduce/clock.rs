@@ -10,7 +10,14 @@
 //! (φ₁ = −ωd − atan ωτ) but differ at the third harmonic (φ₃ = −3ωd − atan 3ωτ), so
 //! φ₃ − 3φ₁ = 3 atan ωτ − atan 3ωτ gives τ, and then φ₁ gives d, without the lag biasing
 //! the offset. Phases are vector means over the brightest dwells of the brightest channels.
+//!
+//! Honest limits: 3 atan x − atan 3x ≈ 8x³ for small x = ωτ, so for a fast detector a lag
+//! and a clock offset are nearly the same thing and the data constrain their sum far
+//! better than the offset alone (τ ≥ 0 is then what bounds the offset). The estimate
+//! therefore carries a 68 % interval from resampling the channels, which widens accordingly.
+//! Maps do not depend on it: each channel's own phase absorbs whatever delay is left.
 
+use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
 use crate::reduce::block::ChannelBlock;
@@ -63,9 +70,20 @@ fn wrap(angle: f64) -> f64 {
     angle - two_pi * (angle / two_pi).round()
 }
 
+/// The estimated offset (detector − mapper, s) and its 68 % interval (16th–84th
+/// percentiles of the estimate over channel resamples), where the phases gave one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OffsetEstimate {
+    pub offset: f64,
+    pub interval: Option<(f64, f64)>,
+}
+
+/// Channel resamples for the offset's interval.
+const BOOTSTRAP_RESAMPLES: usize = 200;
+
 /// One refinement of the offset from the fundamental and third-harmonic phases, with
 /// windows placed at `offset`; returns the corrected offset.
-fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
+fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> OffsetEstimate {
     let omega = windows[0].omega;
     let period = 2.0 * std::f64::consts::PI / omega;
     // The brightest dwells at this offset.
@@ -91,7 +109,7 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
         })
         .collect();
     if phases.is_empty() {
-        return offset;
+        return OffsetEstimate { offset, interval: None };
     }
     // Joint least squares: one offset correction d, one lag τ_c ≥ 0 per channel, with
     // φ1 = −ωd − atan ωτ and φ3 = −3ωd − atan 3ωτ. Grid over d; τ_c minimised per channel.
@@ -103,36 +121,67 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
             (x.atan(), (3.0 * x).atan())
         })
         .collect();
-    let misfit = |d: f64| -> f64 {
-        phases
-            .iter()
-            .map(|[(p1, s1), (p3, s3)]| {
-                lags.iter()
-                    .map(|(lag1, lag3)| {
-                        let r1 = wrap(p1 + omega * d + lag1) / s1.max(1e-6);
-                        let r3 = wrap(p3 + 3.0 * omega * d + lag3) / s3.max(1e-6);
-                        r1 * r1 + r3 * r3
-                    })
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .sum()
-    };
     let half = period / 4.0;
-    let best = (0..=1000)
-        .into_par_iter()
-        .map(|k| {
-            let d = -half + 2.0 * half * f64::from(k) / 1000.0;
-            (misfit(d), d)
+    let grid: Vec<f64> = (0..=1000).map(|k| -half + 2.0 * half * f64::from(k) / 1000.0).collect();
+    // Each channel's misfit along the offset grid, its lag profiled out.
+    let costs: Vec<Vec<f64>> = phases
+        .par_iter()
+        .map(|[(p1, s1), (p3, s3)]| {
+            grid.iter()
+                .map(|d| {
+                    lags.iter()
+                        .map(|(lag1, lag3)| {
+                            let r1 = wrap(p1 + omega * d + lag1) / s1.max(1e-6);
+                            let r3 = wrap(p3 + 3.0 * omega * d + lag3) / s3.max(1e-6);
+                            r1 * r1 + r3 * r3
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .collect()
         })
-        .reduce(|| (f64::INFINITY, 0.0), |a, b| if b.0 < a.0 || (b.0 == a.0 && b.1 < a.1) { b } else { a });
-    offset + best.1
+        .collect();
+    // The offset minimising the misfit summed over channels drawn with these weights
+    // (the first of equal minima).
+    let best_offset = |weights: &[u32]| -> f64 {
+        let total = |k: usize| costs.iter().zip(weights).map(|(c, &w)| f64::from(w) * c[k]).sum::<f64>();
+        let (mut best, mut at) = (f64::INFINITY, 0);
+        for k in 0..grid.len() {
+            let m = total(k);
+            if m < best {
+                (best, at) = (m, k);
+            }
+        }
+        grid[at]
+    };
+    let best = best_offset(&vec![1; costs.len()]);
+    // Interval: bootstrap over the channels (each resample draws as many channels with
+    // replacement). The channels' phases scatter for reasons the per-dwell σ does not
+    // know (non-Gaussian phases at low SNR, the lag bound τ ≥ 0, model error), so a Δχ²
+    // interval is too narrow; their spread is what the estimate inherits.
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(0x5eed);
+    let mut resampled: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
+        .map(|_| {
+            let mut weights = vec![0u32; costs.len()];
+            for _ in 0..costs.len() {
+                weights[rng.random_range(0..costs.len())] += 1;
+            }
+            weights
+        })
+        .collect::<Vec<_>>()
+        .par_iter()
+        .map(|w| best_offset(w))
+        .collect();
+    resampled.sort_by(f64::total_cmp);
+    let quantile = |q: f64| resampled[((q * (resampled.len() - 1) as f64).round() as usize).min(resampled.len() - 1)];
+    let (low, high) = (quantile(0.16).min(best), quantile(0.84).max(best));
+    OffsetEstimate { offset: offset + best, interval: Some((offset + low, offset + high)) }
 }
 
 /// Estimates the detector − mapper clock offset within ±`range` seconds from the
 /// block's channels at the given windows (the block must hold every sample within
 /// `range` of each window).
-pub fn estimate_offset(block: &ChannelBlock, windows: &[DwellWindow], range: f64) -> f64 {
-    let Some(first) = windows.first() else { return 0.0 };
+pub fn estimate_offset(block: &ChannelBlock, windows: &[DwellWindow], range: f64) -> OffsetEstimate {
+    let Some(first) = windows.first() else { return OffsetEstimate { offset: 0.0, interval: None } };
     let (omega, duty) = (first.omega, first.duty);
     let period = 2.0 * std::f64::consts::PI / omega;
     let coarse_step = 0.04;
@@ -150,5 +199,5 @@ pub fn estimate_offset(block: &ChannelBlock, windows: &[DwellWindow], range: f64
     // The windows must hold whole chop periods of the signal for the phases to be clean,
     // so refine twice: the second pass starts within a fraction of a sample.
     let once = refine(block, windows, coarse);
-    refine(block, windows, once)
+    refine(block, windows, once.offset)
 }

@@ -162,6 +162,8 @@ pub struct ReduceInputs {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReduceOutcome {
     pub clock_offset: f64,
+    /// 68 % interval of an estimated clock offset (none when it was given).
+    pub clock_offset_interval: Option<(f64, f64)>,
     pub channels_used: usize,
     pub channels_flagged: BTreeMap<String, usize>,
     pub dwells: usize,
@@ -333,7 +335,7 @@ fn clock_pass(
     candidates: &[usize],
     range: f64,
     config: &ReduceConfig,
-) -> Result<f64> {
+) -> Result<clock::OffsetEstimate> {
     let widened: Vec<DwellWindow> =
         windows.iter().map(|w| DwellWindow { start: w.start - range, end: w.end + range, ..w.clone() }).collect();
     let assigned = assign_windows(&set.times, segments, &widened, 0.0, 0.0);
@@ -465,13 +467,14 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
     let segments = Segments::plan(set.frames(), columns.len(), overlap_frames, config.memory_mb);
 
     // Clock offset: a light first pass over a few channels.
-    let offset = match config.clock_offset {
-        ClockOffset::Fixed(s) => s,
+    let estimate = match config.clock_offset {
+        ClockOffset::Fixed(s) => clock::OffsetEstimate { offset: s, interval: None },
         ClockOffset::Auto { range } => {
             let candidates = clock_candidates(&selected, &columns);
             clock_pass(&set, &segments, &windows, &candidates, range, config)?
         }
     };
+    let offset = estimate.offset;
 
     // The main pass: QA, spike masks and the lock-in of every channel at every dwell,
     // block by block.
@@ -613,6 +616,7 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<ReduceOutc
     }
     let outcome = ReduceOutcome {
         clock_offset: offset,
+        clock_offset_interval: estimate.interval,
         channels_used: good.len(),
         channels_flagged: flagged,
         dwells: windows.len(),
@@ -744,7 +748,9 @@ fn write_provenance(
             "pixel_m": config.pixel.map(|p| [p.x, p.y]),
         },
         "results": {
-            "clock_offset_s": outcome.clock_offset, "channels_used": outcome.channels_used,
+            "clock_offset_s": outcome.clock_offset,
+            "clock_offset_interval_s": outcome.clock_offset_interval.map(|(low, high)| [low, high]),
+            "channels_used": outcome.channels_used,
             "channels_flagged": outcome.channels_flagged, "dwells": outcome.dwells,
             "dwells_flagged": outcome.dwells_flagged, "tie_point_gain_scatter": outcome.tie_scatter, "maps": outcome.maps,
             "blocks": outcome.blocks,
