@@ -155,9 +155,10 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> OffsetE
     };
     let best = best_offset(&vec![1; costs.len()]);
     // Interval: bootstrap over the channels (each resample draws as many channels with
-    // replacement). The channels' phases scatter for reasons the per-dwell σ does not
-    // know (non-Gaussian phases at low SNR, the lag bound τ ≥ 0, model error), so a Δχ²
-    // interval is too narrow; their spread is what the estimate inherits.
+    // replacement), rather than Δχ² = 1, which would trust the phases' σ to be Gaussian
+    // and complete; at low SNR they are neither, and the lag bound τ ≥ 0 skews the curve.
+    // What it cannot see is scatter common to all channels (the windows' placement, the
+    // choice of bright dwells): at per-sample SNR 1 it is about 1.5× too narrow.
     let mut rng = rand::rngs::SmallRng::seed_from_u64(0x5eed);
     let mut resampled: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
         .map(|_| {
