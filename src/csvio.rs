@@ -1,4 +1,4 @@
-//! CSV (and TOML) reading and writing for the file contracts in DESIGN.md.
+//! CSV (and TOML) reading and writing for the file contracts in docs/formats.md.
 //!
 //! Readers locate columns by header name (extra columns are ignored, as the contracts
 //! require) and report problems with the file, line and column. Writers go through a

@@ -1,7 +1,7 @@
 //! The mapper's frame and raft: corner eyelets, the hotspot geometry CSV, and the
 //! mirror presets (K1, K2, K3, F1, P1 and the lab breadboards).
 //!
-//! Mapper frame (DESIGN.md): origin at the SW corner of the mirror, +x along the lower
+//! Mapper frame (docs/formats.md): origin at the SW corner of the mirror, +x along the lower
 //! jaw toward SE, +y toward the north jaw, metres. A preset's mirror envelope spans
 //! `[0, envelope_x] x [0, envelope_y]` in that frame.
 

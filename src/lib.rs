@@ -1,7 +1,7 @@
 //! hotspot: plan, run and reduce beam maps made with a planar cable-driven robot that
 //! carries chopped infrared sources across the mirrors of the TIME relay optics.
 //!
-//! Modules follow the pipeline stages of `DESIGN.md`: geometry and rig constants,
+//! Modules follow the pipeline stages of `docs/formats.md`: geometry and rig constants,
 //! workspace/statics, kinematics, planning, and publishing of figures. `commands` holds
 //! what each CLI subcommand does, so the binary only parses arguments.
 

@@ -5,7 +5,6 @@
 mod common;
 
 use std::f64::consts::PI;
-use std::process::Command;
 
 use common::{hotspot, path_str, repo_file, stderr};
 use hotspot::beam::fit::{fit_map, FitStatus, Sample};
@@ -125,8 +124,10 @@ fn agrees_with_an_independent_fitter() {
             text.push_str(&format!("{},{},{},{}\n", s.position.x, s.position.y, s.value, s.sigma));
         }
         std::fs::write(&path, text).unwrap();
-        let output =
-            Command::new("python3").arg(repo_file("tests/independent/gauss2d_fit.py")).arg(&path).output().unwrap();
+        let Some(mut python) = common::python3("independent gauss2d fit") else {
+            return;
+        };
+        let output = python.arg(repo_file("tests/independent/gauss2d_fit.py")).arg(&path).output().unwrap();
         assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
         let theirs: Vec<f64> =
             String::from_utf8(output.stdout).unwrap().trim().split(',').map(|v| v.parse().unwrap()).collect();

@@ -14,10 +14,11 @@ use hotspot::instrument::parquet::read_parquet;
 use hotspot::instrument::runfile::Runfile;
 use hotspot::instrument::{read_mce, FrameTiming};
 
-fn python(args: &[&str]) -> String {
-    let output = Command::new("python3").arg(repo_file("tests/independent/mce_tool.py")).args(args).output().unwrap();
+/// Runs the independent MCE tool; None (the test skips) where python3 is missing.
+fn python(test: &str, args: &[&str]) -> Option<String> {
+    let output = common::python3(test)?.arg(repo_file("tests/independent/mce_tool.py")).args(args).output().unwrap();
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-    String::from_utf8(output.stdout).unwrap()
+    Some(String::from_utf8(output.stdout).unwrap())
 }
 
 /// The fixture runfile with every card switched to `mode`, written next to `data`.
@@ -87,7 +88,9 @@ fn independent_writer_files_decode_to_the_same_numbers() {
     let dir = tempfile::tempdir().unwrap();
     for mode in [1, 2, 10] {
         let data = dir.path().join(format!("mode{mode}.dat"));
-        python(&["write", path_str(&data), &mode.to_string(), "12"]);
+        let Some(_) = python("independent_writer_files_decode_to_the_same_numbers", &["write", path_str(&data), &mode.to_string(), "12"]) else {
+            return;
+        };
         let runfile = Runfile::read(&runfile_for(&data, mode)).unwrap();
         let file = FlatFile::open(&data, &runfile).unwrap();
         assert_eq!(file.layout.channel_count(), 33 * 32);
@@ -110,7 +113,10 @@ fn independent_writer_files_decode_to_the_same_numbers() {
 fn corrupted_checksums_truncated_tails_and_counter_gaps_are_reported_not_decoded() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("bad.dat");
-    python(&["write", path_str(&data), "1", "20", "--corrupt", "5", "--gap", "8", "--truncate"]);
+    let test = "corrupted_checksums_truncated_tails_and_counter_gaps_are_reported_not_decoded";
+    let Some(_) = python(test, &["write", path_str(&data), "1", "20", "--corrupt", "5", "--gap", "8", "--truncate"]) else {
+        return;
+    };
     let runfile = Runfile::read(&runfile_for(&data, 1)).unwrap();
     let decoded = read_mce(&data, &runfile, &FrameTiming::Start(1000.0), 0).unwrap();
     assert_eq!(decoded.bad.checksum, vec![5]);
@@ -149,7 +155,11 @@ fn hotspot_files_decode_identically_in_the_reference_layout() {
             }
         }
         drop(writer);
-        let theirs = parse_rows(&python(&["read", path_str(&path), &mode.to_string()]));
+        let test = "hotspot_files_decode_identically_in_the_reference_layout";
+        let Some(read) = python(test, &["read", path_str(&path), &mode.to_string()]) else {
+            return;
+        };
+        let theirs = parse_rows(&read);
         let ours = parse_rows(&expected);
         assert_eq!(theirs.len(), ours.len());
         for (a, b) in theirs.iter().zip(&ours) {
@@ -180,7 +190,10 @@ fn time_channel_map_from_the_real_layout() {
 fn convert_writes_the_parquet_contract_and_checks_the_channel_map() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("run.dat");
-    python(&["write", path_str(&data), "2", "30"]);
+    let test = "convert_writes_the_parquet_contract_and_checks_the_channel_map";
+    let Some(_) = python(test, &["write", path_str(&data), "2", "30"]) else {
+        return;
+    };
     runfile_for(&data, 2);
     let map = dir.path().join("channels.csv");
     assert!(hotspot(&[

@@ -5,7 +5,6 @@
 mod common;
 
 use std::f64::consts::PI;
-use std::process::Command;
 
 use common::{fixture, hotspot, path_str, repo_file, stderr};
 use hotspot::geometry::{Geometry, Point};
@@ -147,12 +146,14 @@ fn compare_with_independent_implementation(geometry_name: &str, plan: &str, corr
     }
     let output = hotspot(&args);
     assert!(output.status.success(), "{}", stderr(&output));
-    let mut python = Command::new("python3");
+    let Some(mut python) = common::python3("kinematics_reference") else {
+        return;
+    };
     python.arg(repo_file("tests/independent/kinematics_reference.py")).arg(&geometry).arg(&plan);
     if !correction {
         python.arg("--no-spool-correction");
     }
-    let reference = python.output().expect("python3 is part of every machine of this project");
+    let reference = python.output().expect("run python3");
     assert!(reference.status.success(), "{}", String::from_utf8_lossy(&reference.stderr));
     let reference = String::from_utf8(reference.stdout).unwrap();
     let ours = std::fs::read_to_string(&out).unwrap();

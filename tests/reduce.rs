@@ -672,15 +672,20 @@ fn combined_polarisations_add_their_information() {
 }
 
 /// Runs the independent generator (`tests/independent/beam_map_truth.py`) into `out`.
-fn independent_measurement(out: &Path, snr: &str, seed: &str) {
+/// False (the caller skips) where python3 is missing.
+fn independent_measurement(out: &Path, snr: &str, seed: &str) -> bool {
     let script = common::repo_file("tests/independent/beam_map_truth.py");
     let runfile = common::fixture("mce/time_iteration_1.run");
-    let output = std::process::Command::new("python3")
+    let Some(mut python) = common::python3("the independent beam-map measurement") else {
+        return false;
+    };
+    let output = python
         .arg(script)
         .args([path_str(&runfile), path_str(out), "--snr", snr, "--seed", seed])
         .output()
         .unwrap();
     assert!(output.status.success(), "{}", stderr(&output));
+    true
 }
 
 fn reduce_independent(data: &Path) -> (PathBuf, String) {
@@ -719,7 +724,9 @@ fn an_independently_generated_mce_measurement_reduces_to_its_true_beams() {
     // dead, noisy and flux-jumping channels; per-sample SNR 20 at the peak.
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("measured");
-    independent_measurement(&data, "20", "1");
+    if !independent_measurement(&data, "20", "1") {
+        return;
+    }
     let (out, stdout) = reduce_independent(&data);
     let truth: std::collections::BTreeMap<String, String> = std::fs::read_to_string(data.join("truth.txt"))
         .unwrap()
@@ -766,7 +773,9 @@ fn at_the_papers_snr_an_independent_measurement_has_honest_errors() {
     let (mut centroid, mut pixels) = (Vec::new(), Vec::new());
     for seed in ["11", "12", "13"] {
         let data = dir.path().join(format!("measured{seed}"));
-        independent_measurement(&data, "1", seed);
+        if !independent_measurement(&data, "1", seed) {
+            return;
+        }
         let (out, _) = reduce_independent(&data);
         for fit in fit_rows(&out) {
             assert_eq!(fit["status"], "converged", "{fit:?}");

@@ -5,7 +5,7 @@
 //! analytic Jacobian, residuals weighted by the map σ, σ kept positive by fitting ln σ,
 //! and a start from the image moments (a circular start is a saddle for rotated beams).
 //!
-//! Convention (DESIGN.md): `fwhm_major ≥ fwhm_minor`, `theta` = angle of the major axis
+//! Convention (docs/formats.md): `fwhm_major ≥ fwhm_minor`, `theta` = angle of the major axis
 //! from +x toward +y in [0, π); a beam whose axes agree within their errors is round and
 //! its theta is reported as undefined (NaN). Uncertainties: the covariance (JᵀWJ)⁻¹
 //! scaled by χ²_red. Every fit has a status; no number is reported silently.

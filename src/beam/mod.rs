@@ -1,6 +1,6 @@
 //! Beams on the mirror: the elliptical Gaussian model and the predicted-beam table.
 //!
-//! Convention (DESIGN.md): centroid (x0, y0) in m; `fwhm_major >= fwhm_minor`; `theta` is
+//! Convention (docs/formats.md): centroid (x0, y0) in m; `fwhm_major >= fwhm_minor`; `theta` is
 //! the angle of the major axis from +x toward +y, in [0, π); FWHM = 2√(2 ln 2) σ.
 
 pub mod fit;

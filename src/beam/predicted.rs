@@ -1,4 +1,4 @@
-//! Predicted beams from the optical model, in either of the two DESIGN.md forms: a table
+//! Predicted beams from the optical model, in either of the two docs/formats.md forms: a table
 //! of Gaussian parameters, or gridded predicted intensity (`feed,pol,x_m,y_m,intensity`)
 //! that is fitted here with the measurement's own fitter, so that both sides of the
 //! comparison are reduced to Gaussian parameters by one method.

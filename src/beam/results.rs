@@ -1,5 +1,5 @@
 //! Fits of every map in `maps.parquet`, compared with the predicted beams, written as
-//! `fits.csv` (DESIGN.md contract), with the per-mirror summary that points at causes: a
+//! `fits.csv` (docs/formats.md), with the per-mirror summary that points at causes: a
 //! common offset (frame registration or mirror alignment) or a common FWHM ratio (focus).
 
 use std::collections::BTreeMap;

@@ -253,7 +253,7 @@ impl Executive {
         let on_time = timing.duty * period;
         let mut edges = Vec::with_capacity(1 + 2 * timing.n_flashes as usize);
         let emitter_error = |e: std::io::Error| Fault(format!("emitter board: {e}"));
-        // Edges are scheduled on the monotonic clock and stamped in UTC (DESIGN.md).
+        // Edges are scheduled on the monotonic clock and stamped in UTC (docs/formats.md).
         let start = self.clock.monotonic();
         self.emitters.set(0).map_err(emitter_error)?;
         edges.push((self.clock.now(), 0));

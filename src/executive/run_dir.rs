@@ -1,4 +1,4 @@
-//! The run directory (DESIGN.md): `run.toml`, `dwells.csv`, `chop_edges.csv`,
+//! The run directory (docs/formats.md): `run.toml`, `dwells.csv`, `chop_edges.csv`,
 //! `events.log` and, for simulated runs, `sim_truth.csv`.
 //!
 //! Durability: every row is written with one `write` and fsync'd before the run moves

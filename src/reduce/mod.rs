@@ -1,7 +1,7 @@
 //! The beam-map reduction: channel QA → spike masking → complex lock-in per dwell and
 //! channel → clock alignment → phase alignment → tie-point drift → co-add per (feed,
 //! pol) → maps. Writes `lockin.parquet`, `maps.parquet`, `qa.csv`, `phases.csv` and
-//! `provenance.json` (DESIGN.md contracts).
+//! `provenance.json` (docs/formats.md).
 //!
 //! The timestreams are streamed in blocks of frames sized by a memory budget, overlapping
 //! by a whole chop window so each dwell's window lies inside one block; with an automatic

@@ -4,9 +4,20 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// `../shared/fixtures/...` relative to the crate root.
+/// A real file from the field, vendored under `tests/fixtures/` (provenance in its README).
 pub fn fixture(relative: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures").join(relative)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(relative)
+}
+
+/// A `python3` command for the independent implementations in `tests/independent/`
+/// (standard library only), or None — with a message saying which test skipped — on a
+/// machine without Python, so the suite still runs there.
+pub fn python3(test: &str) -> Option<Command> {
+    let found = Command::new("python3").arg("--version").output().is_ok_and(|o| o.status.success());
+    if !found {
+        eprintln!("skipping {test}: python3 is not installed (the independent implementation needs it)");
+    }
+    found.then(|| Command::new("python3"))
 }
 
 pub fn repo_file(relative: &str) -> PathBuf {

@@ -1,5 +1,5 @@
 """Independent generator of a beam-map measurement with known truth (standard library
-only; shares nothing with hotspot but the file contracts of DESIGN.md and the MCE
+only; shares nothing with hotspot but the file contracts of docs/formats.md and the MCE
 flat-file layout of mce_tool.py).
 
 usage:
