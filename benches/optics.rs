@@ -9,7 +9,6 @@ use hotspot::beam::optics::angular;
 use hotspot::beam::optics::field::Placement;
 use hotspot::beam::optics::gaussian::GaussianMode;
 use hotspot::beam::optics::rs::{propagate, Kernel};
-use indicatif::ProgressBar;
 use nalgebra::Vector3;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -38,7 +37,7 @@ fn main() {
                     .map(|_| {
                         let start = Instant::now();
                         std::hint::black_box(
-                            pool.install(|| propagate(&source, &targets, Kernel::Exact, &ProgressBar::hidden())),
+                            pool.install(|| propagate(&source, &targets, Kernel::Exact, &hotspot::progress::Silent)),
                         );
                         start.elapsed().as_secs_f64()
                     })

@@ -15,7 +15,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use hotspot::csvio::{fmt_f64, write_csv};
-use hotspot::executive::run_dir::{DWELL_COLUMNS, EDGE_COLUMNS};
+use hotspot::rundir::{DWELL_COLUMNS, EDGE_COLUMNS};
 use hotspot::instrument::stream::StreamSet;
 use hotspot::instrument::synth::{synthesize, SynthConfig, SynthFormat};
 use hotspot::reduce::{reduce, ClockOffset, ReduceConfig, ReduceInputs};

@@ -6,7 +6,6 @@
 //! what each CLI subcommand does, so the binary only parses arguments.
 
 pub mod accuracy;
-pub mod batch;
 pub mod beam;
 pub mod clock;
 pub mod commands;
@@ -17,9 +16,14 @@ pub mod geometry;
 pub mod hardware;
 pub mod instrument;
 pub mod kinematics;
+pub mod pipeline;
+pub mod plot;
+pub mod progress;
 pub mod plan;
 pub mod publish;
 pub mod reduce;
+pub mod rundir;
+pub mod setup;
 pub mod rig;
 pub mod workspace;
 

@@ -14,15 +14,11 @@ use hotspot::beam::optics::gaussian::GaussianMode;
 use hotspot::beam::optics::rs::{propagate, Kernel};
 use hotspot::beam::optics::zbf::{BeamFile, LengthUnit};
 use hotspot::beam::optics::Complex64;
-use indicatif::ProgressBar;
+use hotspot::progress::Silent;
 use nalgebra::Vector3;
 use ndarray::Array2;
 
 const LAMBDA: f64 = 922e-6;
-
-fn hidden() -> ProgressBar {
-    ProgressBar::hidden()
-}
 
 /// A beam file built by hand, byte by byte from the format description.
 fn hand_built(polarised: bool) -> Vec<u8> {
@@ -115,7 +111,7 @@ fn a_gaussian_beam_by_rayleigh_sommerfeld_follows_w_of_z_and_the_gouy_phase() {
     let coords: Vec<(f64, f64)> =
         (0..n * n).map(|k| (((k % n) as f64 - 40.0) * pitch, ((k / n) as f64 - 40.0) * pitch)).collect();
     let targets: Vec<Vector3<f64>> = coords.iter().map(|&(x, y)| Vector3::new(x, y, z)).collect();
-    let field = propagate(&source, &targets, Kernel::Exact, &hidden());
+    let field = propagate(&source, &targets, Kernel::Exact, &Silent);
     let xs: Vec<f64> = coords.iter().map(|c| c.0).collect();
     let (w, centre) = moments(&field, &xs);
     assert!((w / mode.radius(z) - 1.0).abs() < 1e-3, "w {w} vs {}", mode.radius(z));
@@ -198,9 +194,9 @@ fn the_papers_aperture_case_agrees_between_rs_angular_spectrum_and_poppy() {
     // λ/2.3 sampling; halving the pitch changes the exact result by < 0.3 % of the peak.
     let source = aperture(0.05, 0.4e-3, 256);
     let targets: Vec<Vector3<f64>> = poppy.iter().map(|&(x, _)| Vector3::new(x, 0.0, 0.5)).collect();
-    let rs: Vec<f64> = propagate(&source, &targets, Kernel::Exact, &hidden()).iter().map(|e| e.norm_sqr()).collect();
+    let rs: Vec<f64> = propagate(&source, &targets, Kernel::Exact, &Silent).iter().map(|e| e.norm_sqr()).collect();
     let fresnel: Vec<f64> =
-        propagate(&source, &targets, Kernel::Fresnel, &hidden()).iter().map(|e| e.norm_sqr()).collect();
+        propagate(&source, &targets, Kernel::Fresnel, &Silent).iter().map(|e| e.norm_sqr()).collect();
     let peak = rs.iter().copied().fold(0.0, f64::max);
     assert!(peak > 2.0, "a Fresnel pattern with a bright centre ({peak})");
     let worst = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) / peak;
@@ -222,7 +218,7 @@ fn the_papers_aperture_case_agrees_between_rs_angular_spectrum_and_poppy() {
         (0..out.field.nx()).filter(|&ix| out.field.local(ix, row).0.abs() <= 0.07).step_by(2).collect();
     let grid_targets: Vec<Vector3<f64>> =
         columns.iter().map(|&ix| Vector3::new(out.field.local(ix, row).0, 0.0, 0.5)).collect();
-    let exact_on_grid = propagate(&source, &grid_targets, Kernel::Exact, &hidden());
+    let exact_on_grid = propagate(&source, &grid_targets, Kernel::Exact, &Silent);
     assert_eq!(out.field.local(centre, row), (0.0, 0.0));
     let rs_vs_as = columns
         .iter()
@@ -248,7 +244,7 @@ fn tilting_the_target_plane_moves_the_centroid_geometrically() {
             .map(|k| (h / theta.cos() + ((k % nu) as f64 - 45.0) * pitch, ((k / nu) as f64 - 20.0) * pitch))
             .collect();
         let targets: Vec<Vector3<f64>> = local.iter().map(|&(u, v)| plane.to_global(Vector3::new(u, v, 0.0))).collect();
-        let field = propagate(&source, &targets, Kernel::Exact, &hidden());
+        let field = propagate(&source, &targets, Kernel::Exact, &Silent);
         let us: Vec<f64> = local.iter().map(|l| l.0).collect();
         let (width, centroid) = moments(&field, &us);
         assert!((centroid - h / theta.cos()).abs() < 2e-4, "θ {degrees}°: centroid {centroid} vs {}", h / theta.cos());
@@ -337,7 +333,7 @@ fn on_a_mirror_matching_the_wavefront_curvature_the_phase_is_flat() {
             dv: w / 10.0,
             center: (0.0, 0.0),
         };
-        let field = propagate(&source, &grid.points(), Kernel::Exact, &hidden());
+        let field = propagate(&source, &grid.points(), Kernel::Exact, &Silent);
         let axis = field[10 * 21 + 10].arg();
         (0..21 * 21)
             .filter(|&k| {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use common::{hotspot, path_str, stderr};
 use hotspot::beam::{read_beam_table, GaussianBeam};
-use hotspot::instrument::synth::lit_emitters;
+use hotspot::hardware::emitter::lit_emitters;
 use polars::prelude::*;
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.27,0.24,0.10,0.08,0.4\n5,*,0.32,0.22,0.11,0.10,1.1\n9,*,0.60,0.60,0.05,0.05,0\n";
@@ -303,7 +303,7 @@ fn amplitude_ratio(dir: &Path, run: &Path, data: &Path, out: &Path, feed: u32) -
         truth.lines().find(|l| l.starts_with(&format!("{c},"))).unwrap().split(',').nth(1).unwrap().parse().unwrap()
     };
     let beam = read_beam_table(&dir.join("beams.csv")).unwrap().into_iter().find(|b| b.feed == feed).unwrap().beam;
-    let log = hotspot::executive::run_dir::read_run_log(run).unwrap();
+    let log = hotspot::rundir::read_run_log(run).unwrap();
     let peak: f64 = lit_emitters(1).iter().map(|o| beam.response(beam.center + o)).sum();
     let mut ratios = Vec::new();
     for k in 0..channels.len() {

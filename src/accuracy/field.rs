@@ -28,6 +28,21 @@ pub struct ErrorSamples {
 }
 
 impl ErrorSamples {
+    /// The robot's error at each measured grid point, at its *commanded* position — what
+    /// a correction must undo.
+    pub fn of_run(plan: &Plan, measured: &[crate::accuracy::Measured]) -> ErrorSamples {
+        let commanded: std::collections::BTreeMap<u32, Point> =
+            plan.points.iter().filter(|p| p.role == crate::plan::Role::Grid).map(|p| (p.id, p.position)).collect();
+        let mut samples = ErrorSamples { positions: Vec::new(), errors: Vec::new() };
+        for m in measured {
+            if let Some(c) = commanded.get(&m.point_id) {
+                samples.positions.push(*c);
+                samples.errors.push(Point::new(m.x, m.y) - c);
+            }
+        }
+        samples
+    }
+
     pub fn read(path: &Path) -> Result<ErrorSamples> {
         let table = CsvTable::read(path)?;
         let columns: Vec<usize> = FIELD_COLUMNS.iter().map(|c| table.column(c)).collect::<Result<_>>()?;

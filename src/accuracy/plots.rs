@@ -10,7 +10,7 @@ use plotters::style::colors::colormaps::ViridisRGB;
 
 use crate::accuracy::AccuracyReport;
 use crate::error::Result;
-use crate::publish::png::{drawing_error, mm_chart, render_png, FONT};
+use crate::plot::{drawing_error, mm_chart, render_png, FONT};
 
 /// Arrow exaggeration of the quiver plot.
 pub const QUIVER_SCALE: f64 = 10.0;

@@ -37,6 +37,26 @@ pub enum FitStatus {
     Failed,
 }
 
+impl std::str::FromStr for FitStatus {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<FitStatus, String> {
+        [FitStatus::Converged, FitStatus::NoDetection, FitStatus::AtBound, FitStatus::Failed]
+            .into_iter()
+            .find(|s| s.to_string() == text)
+            .ok_or_else(|| format!("expected converged, no_detection, at_bound or failed, found {text:?}"))
+    }
+}
+
+/// How many fits this process has made: the pipeline promises one per map, and a test
+/// holds it to that.
+static FITS_PERFORMED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Fits made so far by [`fit_map`] in this process.
+pub fn fits_performed() -> usize {
+    FITS_PERFORMED.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 impl fmt::Display for FitStatus {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -159,6 +179,7 @@ fn moments(samples: &[Sample]) -> Option<Params> {
 
 /// Fits a map; `snr_min` is the peak SNR below which a map has no detection.
 pub fn fit_map(samples: &[Sample], snr_min: f64) -> BeamFit {
+    FITS_PERFORMED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let failed = |status| BeamFit {
         beam: GaussianBeam {
             center: Point::new(f64::NAN, f64::NAN),

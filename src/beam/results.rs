@@ -5,13 +5,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use polars::prelude::*;
 
 use crate::beam::fit::{fit_map, BeamFit, FitStatus, Sample};
-use crate::beam::predicted::read_predicted;
 use crate::beam::{beam_for, BeamEntry};
-use crate::csvio::{fmt_f64, write_csv};
-use crate::error::{Error, Location, Result};
+use crate::csvio::{fmt_f64, write_csv, CsvTable};
+use crate::error::{Error, Result};
 use crate::geometry::Point;
 
 /// One feed/pol's fit and, when predicted, the comparison.
@@ -69,31 +67,6 @@ impl FeedResult {
     }
 }
 
-/// Reads `maps.parquet` into samples per (feed, pol).
-pub fn read_maps(path: &Path) -> Result<BTreeMap<(u32, u32), Vec<Sample>>> {
-    let file = std::fs::File::open(path).map_err(|e| Error::reading(path, e))?;
-    let frame =
-        ParquetReader::new(file).finish().map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))?;
-    let column = |name: &str| -> Result<Vec<f64>> {
-        let c = frame.column(name).map_err(|_| Error::input(Location::file(path).at_column(name), "missing column"))?;
-        let c = c
-            .cast(&DataType::Float64)
-            .map_err(|e| Error::input(Location::file(path).at_column(name), e.to_string()))?;
-        Ok(c.f64().map_err(|e| Error::Runtime(e.to_string()))?.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
-    };
-    let (feed, pol, x, y, value, sigma) =
-        (column("feed")?, column("pol")?, column("x_m")?, column("y_m")?, column("value")?, column("sigma")?);
-    let mut maps: BTreeMap<(u32, u32), Vec<Sample>> = BTreeMap::new();
-    for k in 0..feed.len() {
-        maps.entry((feed[k] as u32, pol[k] as u32)).or_default().push(Sample {
-            position: Point::new(x[k], y[k]),
-            value: value[k],
-            sigma: sigma[k],
-        });
-    }
-    Ok(maps)
-}
-
 /// Fits every map and attaches the prediction of its feed/pol.
 pub fn fit_all(maps: &BTreeMap<(u32, u32), Vec<Sample>>, predicted: &[BeamEntry], snr_min: f64) -> Vec<FeedResult> {
     maps.iter()
@@ -106,20 +79,21 @@ pub fn fit_all(maps: &BTreeMap<(u32, u32), Vec<Sample>>, predicted: &[BeamEntry]
         .collect()
 }
 
+/// The seven fitted parameters, in `fits.csv` order (each followed later by its `_err`).
+const FIT_PARAMETERS: [&str; 7] = ["x0_m", "y0_m", "fwhm_major_m", "fwhm_minor_m", "theta_rad", "peak", "offset"];
+/// The prediction's parameters, in `fits.csv` order.
+const PREDICTED_PARAMETERS: [&str; 5] =
+    ["pred_x0_m", "pred_y0_m", "pred_fwhm_major_m", "pred_fwhm_minor_m", "pred_theta_rad"];
+
 /// Writes `fits.csv`.
 pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
-    let names = ["x0_m", "y0_m", "fwhm_major_m", "fwhm_minor_m", "theta_rad", "peak", "offset"];
+    let names = FIT_PARAMETERS;
     let mut header: Vec<String> = vec!["feed".into(), "pol".into()];
     header.extend(names.iter().map(|n| n.to_string()));
     header.extend(names.iter().map(|n| format!("{n}_err")));
     header.extend(["chi2_red", "status", "round"].map(String::from));
     header.extend(
-        [
-            "pred_x0_m",
-            "pred_y0_m",
-            "pred_fwhm_major_m",
-            "pred_fwhm_minor_m",
-            "pred_theta_rad",
+        PREDICTED_PARAMETERS.into_iter().chain([
             "dx_m",
             "dy_m",
             "fwhm_major_ratio",
@@ -130,7 +104,7 @@ pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
             "fwhm_minor_sig",
             "theta_diff_rad",
             "theta_diff_sig",
-        ]
+        ])
         .map(String::from),
     );
     let rows = results.iter().map(|r| {
@@ -207,23 +181,58 @@ pub fn summarise(results: &[FeedResult]) -> Option<MirrorSummary> {
     })
 }
 
-/// Fits every map of a `maps.parquet` file against the predictions (if any).
-pub fn fit_file(maps_path: &Path, predicted: Option<&Path>, snr_min: f64) -> Result<Vec<FeedResult>> {
-    let maps = read_maps(maps_path)?;
-    let predicted = predicted.map(read_predicted).transpose()?.unwrap_or_default();
-    Ok(fit_all(&maps, &predicted, snr_min))
-}
-
-/// `hotspot fit`: fits `maps.parquet`, compares with predictions, writes `fits.csv`.
-pub fn fit_maps(
-    maps_path: &Path,
-    predicted: Option<&Path>,
-    out: &Path,
-    snr_min: f64,
-) -> Result<(Vec<FeedResult>, Option<MirrorSummary>)> {
-    let results = fit_file(maps_path, predicted, snr_min)?;
-    std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
-    write_fits(&out.join("fits.csv"), &results)?;
-    let summary = summarise(&results);
-    Ok((results, summary))
+/// Reads `fits.csv` back into the fits and predictions it was written from (the
+/// comparison columns are derived, so they are recomputed, not read). NaN is a value
+/// here: a round beam has no angle, a failed fit no parameters.
+pub fn read_fits(path: &Path) -> Result<Vec<FeedResult>> {
+    let table = CsvTable::read(path)?;
+    let (feed, pol) = (table.column("feed")?, table.column("pol")?);
+    let value_columns: Vec<usize> = FIT_PARAMETERS.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
+    let error_columns: Vec<usize> =
+        FIT_PARAMETERS.iter().map(|n| table.column(&format!("{n}_err"))).collect::<Result<_>>()?;
+    let (chi2, status, round) = (table.column("chi2_red")?, table.column("status")?, table.column("round")?);
+    let predicted: Vec<Option<usize>> = PREDICTED_PARAMETERS.iter().map(|n| table.optional_column(n)).collect();
+    let mut results = Vec::with_capacity(table.len());
+    for r in table.rows() {
+        let v: Vec<f64> = value_columns.iter().map(|&c| r.parse::<f64>(c, "a number")).collect::<Result<_>>()?;
+        let e: Vec<f64> = error_columns.iter().map(|&c| r.parse::<f64>(c, "a number")).collect::<Result<_>>()?;
+        let fit = BeamFit {
+            beam: crate::beam::GaussianBeam {
+                center: Point::new(v[0], v[1]),
+                fwhm_major: v[2],
+                fwhm_minor: v[3],
+                theta: v[4],
+            },
+            peak: v[5],
+            offset: v[6],
+            x0_err: e[0],
+            y0_err: e[1],
+            fwhm_major_err: e[2],
+            fwhm_minor_err: e[3],
+            theta_err: e[4],
+            peak_err: e[5],
+            offset_err: e[6],
+            chi2_red: r.parse::<f64>(chi2, "a number")?,
+            status: r.raw(status).parse().map_err(|m: String| Error::input(r.location(status), m))?,
+            round: r.raw(round) == "1",
+        };
+        let prediction = if predicted.iter().all(|c| c.is_some_and(|c| !r.raw(c).is_empty())) {
+            let p: Vec<f64> = predicted.iter().map(|c| r.parse::<f64>(c.expect("checked"), "a number")).collect::<Result<_>>()?;
+            Some(crate::beam::GaussianBeam {
+                center: Point::new(p[0], p[1]),
+                fwhm_major: p[2],
+                fwhm_minor: p[3],
+                theta: p[4],
+            })
+        } else {
+            None
+        };
+        results.push(FeedResult {
+            feed: r.parse(feed, "a feed number")?,
+            pol: r.parse(pol, "a polarisation")?,
+            fit,
+            predicted: prediction,
+        });
+    }
+    Ok(results)
 }

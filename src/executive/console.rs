@@ -9,12 +9,13 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use crate::commands::Setup;
 use crate::error::{Error, Result};
-use crate::executive::run_dir::HardwareMeta;
+use crate::rundir::HardwareMeta;
 use crate::executive::runner::{run_connected, RunRequest};
 use crate::executive::{Executive, StderrEvents};
 use crate::hardware::emitter::ALL_GROUPS;
+use crate::progress::Silent;
+use crate::setup::Setup;
 
 const HELP: &str = "commands: c calibrate (home) | g go home (centre) | s PATH select plan | r run plan | \
 b blink | w wait | q quit | ? help";
@@ -70,9 +71,8 @@ impl ConsoleSession<'_> {
                             out: next_run_dir(&self.out),
                             resume: false,
                             spool_correction: self.spool_correction,
-                            progress: false,
                         };
-                        run_connected(self.executive, self.setup, self.hardware.clone(), &request, stop)
+                        run_connected(self.executive, self.setup, self.hardware.clone(), &request, stop, &Silent)
                             .map(|o| format!("{:?}: {} dwells in {}", o.status, o.dwells_total, o.run_dir.display()))
                             .map_err(|e| e.to_string())
                     }

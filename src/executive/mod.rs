@@ -7,7 +7,6 @@ pub mod axes;
 pub mod bus;
 pub mod console;
 pub mod homing;
-pub mod run_dir;
 pub mod runner;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -62,7 +61,7 @@ pub struct StderrEvents;
 
 impl EventSink for StderrEvents {
     fn event(&mut self, t: f64, message: &str) {
-        eprintln!("{} {message}", run_dir::utc_string(t));
+        eprintln!("{} {message}", crate::rundir::utc_string(t));
     }
 }
 

@@ -7,16 +7,15 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use indicatif::{ProgressBar, ProgressStyle};
-
-use crate::commands::Setup;
 use crate::error::{Error, Result};
 use crate::executive::bus::BusStats;
-use crate::executive::run_dir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
+use crate::rundir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
 use crate::executive::{EventSink, Executive, Fault, HardwareSpec};
 use crate::plan::check::check_plan;
 use crate::plan::io::read_plan;
 use crate::plan::Plan;
+use crate::progress::{Progress, Stage};
+use crate::setup::Setup;
 use crate::workspace::check_pose;
 
 /// What to run and where.
@@ -26,7 +25,6 @@ pub struct RunRequest {
     pub out: PathBuf,
     pub resume: bool,
     pub spool_correction: bool,
-    pub progress: bool,
 }
 
 /// How a run ended.
@@ -144,7 +142,13 @@ fn prepare(setup: &Setup, hardware: HardwareMeta, simulated: bool, request: &Run
 
 /// Runs (or resumes) a plan on the given hardware. `stop` asks for a clean stop after
 /// the current dwell (Ctrl-C).
-pub fn run_plan(setup: &Setup, spec: &HardwareSpec, request: &RunRequest, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
+pub fn run_plan(
+    setup: &Setup,
+    spec: &HardwareSpec,
+    request: &RunRequest,
+    stop: Arc<AtomicBool>,
+    progress: &dyn Progress,
+) -> Result<RunOutcome> {
     let simulated = matches!(spec, HardwareSpec::Simulator { .. });
     let mut prepared = prepare(setup, hardware_meta(spec), simulated, request)?;
     if prepared.remaining.is_empty() {
@@ -158,7 +162,7 @@ pub fn run_plan(setup: &Setup, spec: &HardwareSpec, request: &RunRequest, stop: 
             return Err(e);
         }
     };
-    execute(&mut executive, setup, prepared, request.progress, &stop)
+    execute(&mut executive, setup, prepared, progress, &stop)
 }
 
 /// Runs a plan on an already connected robot (the console's `r`).
@@ -168,23 +172,25 @@ pub fn run_connected(
     hardware: HardwareMeta,
     request: &RunRequest,
     stop: &AtomicBool,
+    progress: &dyn Progress,
 ) -> Result<RunOutcome> {
     let simulated = executive.simulator().is_some();
     let prepared = prepare(setup, hardware, simulated, request)?;
-    execute(executive, setup, prepared, request.progress, stop)
+    execute(executive, setup, prepared, progress, stop)
 }
 
 fn execute(
     executive: &mut Executive,
     setup: &Setup,
     prepared: Prepared,
-    show_progress: bool,
+    progress: &dyn Progress,
     stop: &AtomicBool,
 ) -> Result<RunOutcome> {
     let Prepared { plan, mut run_dir, remaining, mut outcome } = prepared;
-    let progress = progress_bar(show_progress, plan.len(), outcome.dwells_total);
-    let result = drive(executive, &plan, &remaining, &mut run_dir, &mut outcome, stop, &progress, setup);
-    progress.finish_and_clear();
+    let stage = progress.stage("dwells", plan.len() as u64);
+    stage.advance(outcome.dwells_total as u64);
+    let result = drive(executive, &plan, &remaining, &mut run_dir, &mut outcome, stop, stage.as_ref(), setup);
+    drop(stage);
     outcome.bus = executive.axes.bus.stats();
     let bus = outcome.bus;
     let summary = format!(
@@ -226,18 +232,6 @@ impl From<Fault> for Stop {
     }
 }
 
-fn progress_bar(enabled: bool, total: usize, done: usize) -> ProgressBar {
-    if !enabled {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(total as u64).with_position(done as u64);
-    let style = ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} dwells, ETA {eta}")
-        .expect("valid template")
-        .progress_chars("=> ");
-    bar.set_style(style);
-    bar
-}
-
 #[allow(clippy::too_many_arguments)] // one call site; the pieces are distinct
 fn drive(
     executive: &mut Executive,
@@ -246,7 +240,7 @@ fn drive(
     run_dir: &mut RunDir,
     outcome: &mut RunOutcome,
     stop: &AtomicBool,
-    progress: &ProgressBar,
+    progress: &dyn Stage,
     setup: &Setup,
 ) -> std::result::Result<(), Stop> {
     if executive.position().is_none() {
@@ -291,7 +285,7 @@ fn drive(
         run_dir.commit_dwell(&dwell, &edges, truth).map_err(Stop::Io)?;
         outcome.dwells_this_session += 1;
         outcome.dwells_total += 1;
-        progress.inc(1);
+        progress.advance(1);
     }
     Ok(())
 }

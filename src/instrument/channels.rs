@@ -136,6 +136,16 @@ impl ChannelMap {
         table.rows().map(|r| c.map(|i| r.parse::<u32>(i, "an index").expect("built-in layout values")).into()).collect()
     }
 
+    /// The channels read out by one MCE (a flat file holds one MCE's channels).
+    pub fn of_mce(&self, mce: usize) -> ChannelMap {
+        ChannelMap { channels: self.channels.iter().filter(|c| c.mce as usize == mce).cloned().collect() }
+    }
+
+    /// The channel names, in map order.
+    pub fn names(&self) -> Vec<&str> {
+        self.channels.iter().map(|c| c.channel.as_str()).collect()
+    }
+
     /// Channels of the map that the timestreams lack, as an error naming them.
     pub fn check_against(&self, available: &[String], map_source: &Path, data_source: &Path) -> Result<()> {
         let have: HashSet<&str> = available.iter().map(String::as_str).collect();

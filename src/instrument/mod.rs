@@ -3,6 +3,7 @@
 //! seconds, detector clock) and data `[n_samples, n_channels]` f32.
 
 pub mod channels;
+pub mod inspect;
 pub mod mce;
 pub mod parquet;
 pub mod runfile;
@@ -30,6 +31,16 @@ pub struct Timestreams {
 impl Timestreams {
     pub fn samples(&self) -> usize {
         self.times.len()
+    }
+
+    /// Only the named channels, in the order named; names the timestreams lack are left out
+    /// (check them against the map first to refuse those).
+    pub fn keep(self, names: &[&str]) -> Timestreams {
+        let (kept, indices): (Vec<String>, Vec<usize>) = names
+            .iter()
+            .filter_map(|n| self.channels.iter().position(|c| c == n).map(|j| (n.to_string(), j)))
+            .unzip();
+        Timestreams { times: self.times, channels: kept, data: self.data.select(ndarray::Axis(1), &indices) }
     }
 
     /// Checks the time axis is strictly increasing; names the first offending sample.

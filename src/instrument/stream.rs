@@ -10,7 +10,7 @@ use ndarray::Array2;
 use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
-use crate::executive::run_dir::sha256_file;
+use crate::rundir::sha256_file;
 use crate::instrument::parquet::{parquet_shape, read_parquet_chunk, read_parquet_columns};
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{check_increasing, open_mce, FrameTiming, OpenedMce, Timestreams};

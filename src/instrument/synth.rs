@@ -32,17 +32,13 @@ use rand_distr::{Distribution, Normal};
 use crate::beam::{beam_for, read_beam_table, BeamEntry, GaussianBeam};
 use crate::csvio::{fmt_f64, write_atomically, write_csv};
 use crate::error::{Error, Result};
-use crate::executive::run_dir::{read_run_log, RunLog};
-use crate::geometry::Point;
+use crate::rundir::{read_run_log, RunLog};
 use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::mce::{FlatWriter, Layout, MCE_CLOCK_HZ};
 use crate::instrument::parquet::ChunkedParquetWriter;
+use crate::hardware::emitter::lit_emitters;
 use crate::instrument::Timestreams;
 
-/// Radius of the inner emitter ring (m) — an assumption: half the outer ring's.
-pub const INNER_RING_RADIUS: f64 = 9.25e-3;
-/// Radius of the outer emitter ring (m), from the paper.
-pub const OUTER_RING_RADIUS: f64 = 18.5e-3;
 /// TIME's band edges (Hz).
 pub const BAND: (f64, f64) = (186e9, 324e9);
 /// MCE timing of the synthetic data: 33 rows × 92 × data_rate 165 ≈ 99.8 Hz.
@@ -122,22 +118,6 @@ impl Default for SynthConfig {
     }
 }
 
-/// Emitter offsets from the raft centre lit by a group bitmask.
-pub fn lit_emitters(sources: u8) -> Vec<Point> {
-    let mut points = Vec::new();
-    if sources & 1 != 0 {
-        points.push(Point::zeros());
-    }
-    for (bit, radius) in [(2u8, INNER_RING_RADIUS), (4u8, OUTER_RING_RADIUS)] {
-        if sources & bit != 0 {
-            points.extend((0..6).map(|k| {
-                let a = std::f64::consts::PI / 3.0 * f64::from(k);
-                Point::new(a.cos(), a.sin()) * radius
-            }));
-        }
-    }
-    points
-}
 
 /// Band-centre-relative frequency of spectral channel `spec` of 60.
 fn frequency(spec: u32) -> f64 {

@@ -8,6 +8,7 @@
 pub mod check;
 pub mod io;
 pub mod patterns;
+pub mod request;
 pub mod timing;
 
 use std::fmt;

@@ -3,102 +3,28 @@
 //! half-maximum contour and the predicted one, the mapped area and the emitter pattern's
 //! size — plus one panel of every map.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
-use polars::prelude::*;
 
 use crate::beam::results::FeedResult;
+use crate::reduce::products::MapImage;
 use crate::beam::GaussianBeam;
-use crate::error::{Error, Location, Result};
-use crate::instrument::synth::OUTER_RING_RADIUS;
+use crate::error::Result;
+use crate::hardware::emitter::OUTER_RING_RADIUS;
 use crate::publish::fits::{linear_wcs, write_fits, Card, Image, Value};
-use crate::publish::png::{drawing_error, mm_chart, render_png, FONT};
-
-/// One gridded map.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MapImage {
-    pub feed: u32,
-    pub pol: u32,
-    pub cols: usize,
-    pub rows: usize,
-    /// Centre of pixel (0, 0) and the pixel pitch (m).
-    pub x0: f64,
-    pub y0: f64,
-    pub dx: f64,
-    pub dy: f64,
-    /// Row-major, row 0 = lowest y; NaN where there is no value.
-    pub values: Vec<f64>,
-    pub sigmas: Vec<f64>,
-}
-
-impl MapImage {
-    pub fn extent_mm(&self) -> ((f64, f64), (f64, f64)) {
-        let half = (self.dx.abs() / 2.0, self.dy.abs() / 2.0);
-        let x1 = self.x0 + (self.cols as f64 - 1.0) * self.dx;
-        let y1 = self.y0 + (self.rows as f64 - 1.0) * self.dy;
-        (((self.x0 - half.0) * 1e3, (x1 + half.0) * 1e3), ((self.y0 - half.1) * 1e3, (y1 + half.1) * 1e3))
-    }
-}
-
-/// Least-squares line v = a + b·i through (index, value) pairs.
-fn line(points: &[(f64, f64)]) -> (f64, f64) {
-    let n = points.len() as f64;
-    let (sx, sy) = points.iter().fold((0.0, 0.0), |(a, b), p| (a + p.0, b + p.1));
-    let (mx, my) = (sx / n, sy / n);
-    let sxx: f64 = points.iter().map(|p| (p.0 - mx).powi(2)).sum();
-    let sxy: f64 = points.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-    let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
-    (my - b * mx, b)
-}
-
-/// Reads `maps.parquet` into one image per (feed, pol).
-pub fn read_map_images(path: &Path) -> Result<Vec<MapImage>> {
-    let file = std::fs::File::open(path).map_err(|e| Error::reading(path, e))?;
-    let frame =
-        ParquetReader::new(file).finish().map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))?;
-    let column = |name: &str| -> Result<Vec<f64>> {
-        let c = frame.column(name).map_err(|_| Error::input(Location::file(path).at_column(name), "missing column"))?;
-        let c = c.cast(&DataType::Float64).map_err(|e| Error::Runtime(e.to_string()))?;
-        Ok(c.f64().map_err(|e| Error::Runtime(e.to_string()))?.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
-    };
-    let names = ["feed", "pol", "row", "col", "x_m", "y_m", "value", "sigma"];
-    let c: Vec<Vec<f64>> = names.iter().map(|n| column(n)).collect::<Result<_>>()?;
-    let mut groups: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
-    for (k, (&feed, &pol)) in c[0].iter().zip(&c[1]).enumerate() {
-        groups.entry((feed as u32, pol as u32)).or_default().push(k);
-    }
-    Ok(groups
-        .into_iter()
-        .map(|((feed, pol), members)| {
-            let rows = members.iter().map(|&k| c[2][k] as usize).max().unwrap_or(0) + 1;
-            let cols = members.iter().map(|&k| c[3][k] as usize).max().unwrap_or(0) + 1;
-            let (x0, dx) = line(&members.iter().map(|&k| (c[3][k], c[4][k])).collect::<Vec<_>>());
-            let (y0, dy) = line(&members.iter().map(|&k| (c[2][k], c[5][k])).collect::<Vec<_>>());
-            let mut values = vec![f64::NAN; rows * cols];
-            let mut sigmas = vec![f64::NAN; rows * cols];
-            for &k in &members {
-                let index = c[2][k] as usize * cols + c[3][k] as usize;
-                values[index] = c[6][k];
-                sigmas[index] = c[7][k];
-            }
-            MapImage { feed, pol, cols, rows, x0, y0, dx, dy, values, sigmas }
-        })
-        .collect())
-}
+use crate::plot::{drawing_error, mm_chart, render_png, FONT};
 
 /// Writes `feed{FF}_pol{P}.fits`: the map and its σ, with axes in metres.
 pub fn write_map_fits(
-    dir: &Path,
+    path: &Path,
     map: &MapImage,
     mirror: &str,
     run_id: &str,
     fit: Option<&FeedResult>,
-) -> Result<PathBuf> {
-    let path = dir.join(format!("feed{:02}_pol{}.fits", map.feed, map.pol));
+) -> Result<()> {
     let mut cards = linear_wcs(map.x0, map.y0, map.dx, map.dy);
     cards.extend([
         Card::new("BUNIT", Value::Text("relative".into()), "co-added in-phase response, mean gain 1"),
@@ -121,8 +47,7 @@ pub fn write_map_fits(
     }
     let value = Image { width: map.cols, height: map.rows, data: map.values.clone(), cards: cards.clone() };
     let sigma = Image { width: map.cols, height: map.rows, data: map.sigmas.clone(), cards };
-    write_fits(&path, &value, &[("SIGMA", &sigma)])?;
-    Ok(path)
+    write_fits(path, &value, &[("SIGMA", &sigma)])
 }
 
 /// The half-maximum contour of a beam (mm), as a closed polyline.

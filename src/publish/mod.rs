@@ -3,7 +3,6 @@
 
 pub mod fits;
 pub mod maps;
-pub mod png;
 pub mod report;
 pub mod rerun_log;
 pub mod workspace_plot;

@@ -11,7 +11,8 @@ use crate::beam::fit::FitStatus;
 use crate::beam::results::{FeedResult, MirrorSummary};
 use crate::csvio::write_atomically;
 use crate::error::Result;
-use crate::executive::run_dir::{read_run_log, utc_string};
+use crate::reduce::products::{Provenance, ReductionPaths};
+use crate::rundir::{read_run_log, utc_string, RunMeta};
 
 /// What the report says about the run and the reduction.
 #[derive(Debug, Clone, Default)]
@@ -29,28 +30,18 @@ pub struct ReportContext {
 }
 
 impl ReportContext {
-    /// Gathers what is known from a run directory and a reduction's provenance.
-    pub fn gather(run: Option<&Path>, reduced: &Path) -> ReportContext {
+    /// Gathers what is known from a run directory (given, or the one the reduction read)
+    /// and the reduction's provenance. Missing pieces stay empty: a report is still useful.
+    pub fn gather(run: Option<&Path>, provenance: Option<&Provenance>) -> ReportContext {
         let mut context = ReportContext::default();
-        let provenance: Option<serde_json::Value> =
-            std::fs::read_to_string(reduced.join("provenance.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
-        if let Some(p) = &provenance {
-            let results = &p["results"];
-            context.channels_used = results["channels_used"].as_u64();
-            context.channels_flagged = results["channels_flagged"].to_string();
-            context.clock_offset = results["clock_offset_s"].as_f64();
-            context.tie_scatter = results["tie_point_gain_scatter"].as_f64();
+        if let Some(p) = provenance {
+            let results = &p.results;
+            context.channels_used = Some(results.channels_used as u64);
+            context.channels_flagged = serde_json::to_string(&results.channels_flagged).unwrap_or_default();
+            context.clock_offset = Some(results.clock_offset_s);
+            context.tie_scatter = results.tie_point_gain_scatter;
         }
-        let run = run.map(Path::to_path_buf).or_else(|| {
-            provenance.as_ref().and_then(|p| {
-                p["inputs"]
-                    .as_array()?
-                    .iter()
-                    .filter_map(|i| i["path"].as_str())
-                    .find(|s| s.ends_with("dwells.csv"))
-                    .map(|s| Path::new(s).parent().map(Path::to_path_buf).unwrap_or_default())
-            })
-        });
+        let run = run.map(Path::to_path_buf).or_else(|| provenance.and_then(Provenance::run_dir));
         if let Some(run) = run {
             context.run_dir = run.display().to_string();
             if let Ok(log) = read_run_log(&run) {
@@ -58,11 +49,9 @@ impl ReportContext {
                 context.start = log.dwells.iter().map(|d| d.t_start).reduce(f64::min);
                 context.end = log.dwells.iter().map(|d| d.t_end).reduce(f64::max);
             }
-            if let Ok(text) = std::fs::read_to_string(run.join("run.toml")) {
-                if let Ok(meta) = toml::from_str::<toml::Value>(&text) {
-                    context.mirror = meta.get("geometry").and_then(|v| v.as_str()).unwrap_or_default().to_string();
-                    context.plan = meta.get("plan_path").and_then(|v| v.as_str()).unwrap_or_default().to_string();
-                }
+            if let Ok(meta) = RunMeta::read(&run) {
+                context.mirror = meta.geometry;
+                context.plan = meta.plan_path;
             }
         }
         context
@@ -208,9 +197,10 @@ pub fn write_report(
         let _ = writeln!(md, "- {sentence}");
     }
     md.push_str("\n## Maps\n\n![all maps](maps/panel.png)\n");
-    write_atomically(&out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
+    let paths = ReductionPaths::new(out);
+    write_atomically(&paths.report_md(), |w| w.write_all(md.as_bytes()))?;
 
-    let panel = std::fs::read(out.join("maps/panel.png")).unwrap_or_default();
+    let panel = std::fs::read(paths.panel()).unwrap_or_default();
     let image = base64::engine::general_purpose::STANDARD.encode(&panel);
     // Self-contained: the panel travels inside the page.
     let body =
@@ -218,7 +208,7 @@ pub fn write_report(
     let html = format!(
         "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>hotspot alignment report</title><style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}img{{max-width:100%}}</style></head><body>\n{body}</body></html>\n"
     );
-    write_atomically(&out.join("report.html"), |w| w.write_all(html.as_bytes()))
+    write_atomically(&paths.report_html(), |w| w.write_all(html.as_bytes()))
 }
 
 /// Markdown to HTML (tables on).

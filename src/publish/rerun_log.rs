@@ -20,8 +20,9 @@ use plotters::style::RGBColor;
 
 use crate::beam::results::FeedResult;
 use crate::error::{Error, Result};
-use crate::executive::run_dir::read_run_log;
-use crate::publish::maps::{half_max_contour, value_range, MapImage};
+use crate::rundir::{read_run_log, read_truth, RunMeta};
+use crate::publish::maps::{half_max_contour, value_range};
+use crate::reduce::products::{MapImage, ReductionPaths};
 
 /// Where the recording goes.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,7 +57,7 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
     let mm = |x: f64| (x * 1e3) as f32;
 
     if let Some(run) = inputs.run {
-        if let Some(eyelets) = frame_eyelets(run) {
+        if let Some(eyelets) = RunMeta::read(run).ok().and_then(|m| m.frame_eyelets()) {
             let [sw, nw, ne, se] = eyelets;
             let ring = [sw, se, ne, nw, sw].map(|p| [mm(p[0]), mm(p[1])]);
             rec.log_static("mirror/frame", &rerun::LineStrips2D::new([ring])).map_err(rerun_error)?;
@@ -81,7 +82,8 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
         rec.log_static("mirror/plan", &rerun::Points2D::new(path.clone()).with_colors(colors).with_radii([2.0]))
             .map_err(rerun_error)?;
         rec.log_static("mirror/plan/order", &rerun::LineStrips2D::new([path])).map_err(rerun_error)?;
-        let truth = read_truth(run);
+        // A missing truth file is normal: only simulated runs have one.
+        let truth = read_truth(run).unwrap_or_default();
         for (k, d) in log.dwells.iter().enumerate() {
             rec.set_time_sequence("dwell", k as i64);
             rec.set_timestamp_secs_since_epoch("time", d.t_start);
@@ -90,8 +92,8 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
                 &rerun::Points2D::new([[mm(d.position.x), mm(d.position.y)]]).with_radii([4.0]),
             )
             .map_err(rerun_error)?;
-            if let Some(p) = truth.iter().find(|t| t.0 == d.point_id) {
-                rec.log("mapper/raft/true", &rerun::Points2D::new([[mm(p.1), mm(p.2)]]).with_radii([2.5]))
+            if let Some((_, p)) = truth.iter().find(|t| t.0 == d.point_id) {
+                rec.log("mapper/raft/true", &rerun::Points2D::new([[mm(p.x), mm(p.y)]]).with_radii([2.5]))
                     .map_err(rerun_error)?;
             }
             for map in inputs.maps {
@@ -166,7 +168,7 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
         );
         rec.log_static(format!("{base}/values"), &rerun::TextDocument::from_markdown(text)).map_err(rerun_error)?;
     }
-    if let Ok(report) = std::fs::read_to_string(inputs.reduced.join("report.md")) {
+    if let Ok(report) = std::fs::read_to_string(ReductionPaths::new(inputs.reduced).report_md()) {
         rec.log_static("report", &rerun::TextDocument::from_markdown(report)).map_err(rerun_error)?;
     }
     rec.flush_blocking().map_err(rerun_error)?;
@@ -180,21 +182,4 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
 fn map_value_at(map: &MapImage, row: i32, col: i32) -> Option<f64> {
     let (row, col) = (usize::try_from(row).ok()?, usize::try_from(col).ok()?);
     (row < map.rows && col < map.cols).then(|| map.values[row * map.cols + col]).filter(|v| v.is_finite())
-}
-
-/// Frame eyelets (sw, nw, ne, se) from a run's `run.toml`.
-fn frame_eyelets(run: &Path) -> Option<[[f64; 2]; 4]> {
-    let text = std::fs::read_to_string(run.join("run.toml")).ok()?;
-    let meta: toml::Value = toml::from_str(&text).ok()?;
-    let v: Vec<f64> = meta.get("geometry_eyelets")?.as_array()?.iter().filter_map(toml::Value::as_float).collect();
-    // sw_0,sw_1,nw_0,nw_1,se_0,se_1,ne_0,ne_1
-    (v.len() >= 8).then(|| [[v[0], v[1]], [v[2], v[3]], [v[6], v[7]], [v[4], v[5]]])
-}
-
-fn read_truth(run: &Path) -> Vec<(u32, f64, f64)> {
-    let Ok(table) = crate::csvio::CsvTable::read(&run.join("sim_truth.csv")) else { return Vec::new() };
-    let (Ok(id), Ok(x), Ok(y)) = (table.column("point_id"), table.column("x_true_m"), table.column("y_true_m")) else {
-        return Vec::new();
-    };
-    table.rows().filter_map(|r| Some((r.parse(id, "id").ok()?, r.f64(x).ok()?, r.f64(y).ok()?))).collect()
 }

@@ -6,7 +6,7 @@ use plotters::prelude::*;
 
 use crate::error::Result;
 use crate::geometry::Geometry;
-use crate::publish::png::{drawing_error, mm_chart, render_png, FONT};
+use crate::plot::{drawing_error, mm_chart, render_png, FONT};
 use crate::workspace::WorkspaceMap;
 
 const FEASIBLE: RGBColor = RGBColor(46, 139, 87);

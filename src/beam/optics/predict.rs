@@ -32,7 +32,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::Array2;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
@@ -44,7 +43,8 @@ use crate::beam::optics::rs::{pair_count, propagate, Kernel};
 use crate::beam::optics::zbf::BeamFile;
 use crate::csvio::{fmt_f64, parse_toml, write_csv};
 use crate::error::{Error, Location, Result};
-use crate::publish::png::{drawing_error, mm_chart, render_png};
+use crate::progress::Progress;
+use crate::plot::{drawing_error, mm_chart, render_png};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -166,7 +166,12 @@ pub struct Prediction {
 }
 
 /// Propagates every component of `beam` onto the surface of `spec`.
-pub fn predict_intensity(beam: &BeamFile, spec: &SurfaceSpec, progress: bool, source: &Path) -> Result<Prediction> {
+pub fn predict_intensity(
+    beam: &BeamFile,
+    spec: &SurfaceSpec,
+    progress: &dyn Progress,
+    source: &Path,
+) -> Result<Prediction> {
     let grid = spec.grid();
     let points = grid.points();
     let fields = beam.fields(spec.source_placement());
@@ -186,10 +191,7 @@ pub fn predict_intensity(beam: &BeamFile, spec: &SurfaceSpec, progress: bool, so
     let mut intensity = Array2::<f64>::zeros((grid.nv, grid.nu));
     let mut pairs = 0;
     for field in &fields {
-        let bar = if progress { ProgressBar::new(points.len() as u64) } else { ProgressBar::hidden() };
-        bar.set_style(ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {eta}").expect("template"));
-        bar.set_message("RS sum");
-        let values = propagate(field, &points, kernel, &bar);
+        let values = propagate(field, &points, kernel, progress);
         pairs += pair_count(field, points.len());
         for (slot, value) in intensity.iter_mut().zip(values) {
             *slot += value.norm_sqr();
@@ -250,7 +252,7 @@ pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec)
 }
 
 /// The whole command; returns the summary it prints.
-pub fn predict(source: &Path, surface: &Path, out: &Path, png: bool, progress: bool) -> Result<String> {
+pub fn predict(source: &Path, surface: &Path, out: &Path, png: bool, progress: &dyn Progress) -> Result<String> {
     let beam = BeamFile::read(source)?;
     let spec = SurfaceSpec::read(surface)?;
     let prediction = predict_intensity(&beam, &spec, progress, surface)?;

@@ -14,13 +14,13 @@
 //! Neumaier's compensated summation, which matters in the dark fringes where the terms
 //! nearly cancel. Targets run in parallel (rayon).
 
-use indicatif::ProgressBar;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::beam::optics::field::SampledField;
 use crate::beam::optics::sincos::sin_cos_batch;
 use crate::beam::optics::Complex64;
+use crate::progress::Progress;
 
 /// Which propagation kernel to sum.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -218,21 +218,21 @@ pub fn propagate(
     source: &SampledField,
     targets: &[Vector3<f64>],
     kernel: Kernel,
-    progress: &ProgressBar,
+    progress: &dyn Progress,
 ) -> Vec<Complex64> {
     let sources = Sources::of(source);
     let job = Job { sources: &sources, k: source.wavenumber(), wavelength: source.wavelength, kernel };
-    progress.set_length(targets.len() as u64);
+    let stage = progress.stage("RS sum", targets.len() as u64);
     let values: Vec<Complex64> = targets
         .par_chunks(64)
         .flat_map_iter(|chunk| {
             let mut scratch = Scratch::new();
             let out: Vec<Complex64> = chunk.iter().map(|p| field_at(p, &job, &mut scratch)).collect();
-            progress.inc(chunk.len() as u64);
+            stage.advance(chunk.len() as u64);
             out
         })
         .collect();
-    progress.finish_and_clear();
+    drop(stage);
     values
 }
 

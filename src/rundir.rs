@@ -39,6 +39,34 @@ pub const DWELL_COLUMNS: [&str; 16] = [
 pub const EDGE_COLUMNS: [&str; 3] = ["point_id", "t", "state"];
 pub const TRUTH_COLUMNS: [&str; 3] = ["point_id", "x_true_m", "y_true_m"];
 
+/// Where each file of a run directory lives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunFiles {
+    pub dir: PathBuf,
+}
+
+impl RunFiles {
+    pub fn new(dir: &Path) -> RunFiles {
+        RunFiles { dir: dir.to_path_buf() }
+    }
+    pub fn meta(&self) -> PathBuf {
+        self.dir.join("run.toml")
+    }
+    pub fn dwells(&self) -> PathBuf {
+        self.dir.join("dwells.csv")
+    }
+    pub fn edges(&self) -> PathBuf {
+        self.dir.join("chop_edges.csv")
+    }
+    pub fn events(&self) -> PathBuf {
+        self.dir.join("events.log")
+    }
+    /// Where a simulated raft really was.
+    pub fn truth(&self) -> PathBuf {
+        self.dir.join("sim_truth.csv")
+    }
+}
+
 /// Metadata written to `run.toml` when a run starts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunMeta {
@@ -55,6 +83,22 @@ pub struct RunMeta {
     pub chop: ChopMeta,
     pub spool_correction: bool,
     pub rig: crate::rig::Rig,
+}
+
+impl RunMeta {
+    /// Reads `run.toml` of the run directory `dir`.
+    pub fn read(dir: &Path) -> Result<RunMeta> {
+        let path = RunFiles::new(dir).meta();
+        let text = fs::read_to_string(&path).map_err(|e| Error::reading(&path, e))?;
+        crate::csvio::parse_toml(&path, &text)
+    }
+
+    /// The frame eyelets (sw, nw, ne, se) as (x, y), from `geometry_eyelets`.
+    pub fn frame_eyelets(&self) -> Option<[[f64; 2]; 4]> {
+        let v = &self.geometry_eyelets;
+        // sw_0,sw_1,nw_0,nw_1,se_0,se_1,ne_0,ne_1
+        (v.len() >= 8).then(|| [[v[0], v[1]], [v[2], v[3]], [v[6], v[7]], [v[4], v[5]]])
+    }
 }
 
 /// How the run reached its hardware.
@@ -141,7 +185,7 @@ impl RunDir {
     /// Starts a new run in `path` (created if needed); refuses a directory that already
     /// holds dwells (use resume for that).
     pub fn create(path: &Path, meta: &RunMeta, simulated: bool) -> Result<RunDir> {
-        let dwells_path = path.join("dwells.csv");
+        let dwells_path = RunFiles::new(path).dwells();
         if dwells_path.exists() {
             return Err(Error::input(
                 Location::file(&dwells_path),
@@ -150,11 +194,11 @@ impl RunDir {
         }
         fs::create_dir_all(path).map_err(io_error(path))?;
         let toml = toml::to_string(meta).map_err(|e| Error::Runtime(format!("serialising run.toml: {e}")))?;
-        write_atomically(&path.join("run.toml"), |out| out.write_all(toml.as_bytes()))?;
+        write_atomically(&RunFiles::new(path).meta(), |out| out.write_all(toml.as_bytes()))?;
         let header = |columns: &[&str]| format!("{}\n", columns.join(","));
-        write_atomically(&path.join("chop_edges.csv"), |out| out.write_all(header(&EDGE_COLUMNS).as_bytes()))?;
+        write_atomically(&RunFiles::new(path).edges(), |out| out.write_all(header(&EDGE_COLUMNS).as_bytes()))?;
         if simulated {
-            write_atomically(&path.join("sim_truth.csv"), |out| out.write_all(header(&TRUTH_COLUMNS).as_bytes()))?;
+            write_atomically(&RunFiles::new(path).truth(), |out| out.write_all(header(&TRUTH_COLUMNS).as_bytes()))?;
         }
         // The dwell file appears last: its existence marks a started run.
         write_atomically(&dwells_path, |out| out.write_all(header(&DWELL_COLUMNS).as_bytes()))?;
@@ -164,20 +208,18 @@ impl RunDir {
     fn open(path: &Path, simulated: bool) -> Result<RunDir> {
         Ok(RunDir {
             path: path.to_path_buf(),
-            dwells: append(&path.join("dwells.csv"))?,
-            edges: append(&path.join("chop_edges.csv"))?,
-            truth: if simulated { Some(append(&path.join("sim_truth.csv"))?) } else { None },
-            events: append(&path.join("events.log"))?,
+            dwells: append(&RunFiles::new(path).dwells())?,
+            edges: append(&RunFiles::new(path).edges())?,
+            truth: if simulated { Some(append(&RunFiles::new(path).truth())?) } else { None },
+            events: append(&RunFiles::new(path).events())?,
         })
     }
 
     /// Reopens a run for `--resume`: checks the plan hash, repairs torn tails, and returns
     /// the ids of the dwells already completed.
     pub fn resume(path: &Path, plan_sha256: &str, simulated: bool) -> Result<(RunDir, BTreeSet<u32>)> {
-        let meta_path = path.join("run.toml");
-        let text = fs::read_to_string(&meta_path).map_err(|e| Error::reading(&meta_path, e))?;
-        let meta: RunMeta =
-            toml::from_str(&text).map_err(|e| Error::input(Location::file(&meta_path), e.message().to_string()))?;
+        let meta_path = RunFiles::new(path).meta();
+        let meta = RunMeta::read(path)?;
         if meta.plan_sha256 != plan_sha256 {
             return Err(Error::input(
                 Location::file(&meta_path),
@@ -188,10 +230,10 @@ impl RunDir {
                 ),
             ));
         }
-        let dwells_path = path.join("dwells.csv");
+        let dwells_path = RunFiles::new(path).dwells();
         let completed = repair(&dwells_path, DWELL_COLUMNS.len(), None)?;
-        repair(&path.join("chop_edges.csv"), EDGE_COLUMNS.len(), Some(&completed))?;
-        let truth_path = path.join("sim_truth.csv");
+        repair(&RunFiles::new(path).edges(), EDGE_COLUMNS.len(), Some(&completed))?;
+        let truth_path = RunFiles::new(path).truth();
         if simulated {
             if truth_path.exists() {
                 repair(&truth_path, TRUTH_COLUMNS.len(), Some(&completed))?;
@@ -209,7 +251,7 @@ impl RunDir {
     /// Appends a timestamped line to `events.log`.
     pub fn log(&mut self, t: f64, message: &str) -> Result<()> {
         let line = format!("{} {message}\n", utc_string(t));
-        let path = self.path.join("events.log");
+        let path = RunFiles::new(&self.path).events();
         write_line(&mut self.events, &path, &line)
     }
 
@@ -219,13 +261,13 @@ impl RunDir {
         for (t, state) in edges {
             lines.push_str(&format!("{},{},{}\n", dwell.point_id, fmt_f64(*t), u8::from(*state != 0)));
         }
-        let path = self.path.join("chop_edges.csv");
+        let path = RunFiles::new(&self.path).edges();
         write_line(&mut self.edges, &path, &lines)?;
         if let (Some(file), Some(p)) = (self.truth.as_mut(), truth) {
-            let path = self.path.join("sim_truth.csv");
+            let path = RunFiles::new(&self.path).truth();
             write_line(file, &path, &format!("{},{},{}\n", dwell.point_id, fmt_f64(p.x), fmt_f64(p.y)))?;
         }
-        let path = self.path.join("dwells.csv");
+        let path = RunFiles::new(&self.path).dwells();
         write_line(&mut self.dwells, &path, &dwell.csv_line())
     }
 }
@@ -277,7 +319,7 @@ pub struct RunLog {
 /// Reads `dwells.csv` and `chop_edges.csv` of a run directory (extra columns ignored).
 pub fn read_run_log(dir: &Path) -> Result<RunLog> {
     use crate::csvio::CsvTable;
-    let dwells_path = dir.join("dwells.csv");
+    let dwells_path = RunFiles::new(dir).dwells();
     let table = CsvTable::read(&dwells_path)?;
     let col = |name: &str| table.column(name);
     let (id, role, row_c, col_c, x, y, sources) =
@@ -301,7 +343,7 @@ pub fn read_run_log(dir: &Path) -> Result<RunLog> {
             encoders: encoders.map(|c| c.and_then(|c| r.raw(c).parse().ok()).unwrap_or(0)),
         });
     }
-    let edges_path = dir.join("chop_edges.csv");
+    let edges_path = RunFiles::new(dir).edges();
     let table = CsvTable::read(&edges_path)?;
     let (id, t, state) = (table.column("point_id")?, table.column("t")?, table.column("state")?);
     let mut edges = Vec::with_capacity(table.len());
@@ -314,4 +356,12 @@ pub fn read_run_log(dir: &Path) -> Result<RunLog> {
         edges.push((r.parse(id, "a point id")?, r.f64(t)?, on));
     }
     Ok(RunLog { dwells, edges })
+}
+
+/// Reads a simulated run's `sim_truth.csv`: (point id, where the raft really was).
+pub fn read_truth(dir: &Path) -> Result<Vec<(u32, Point)>> {
+    use crate::csvio::CsvTable;
+    let table = CsvTable::read(&RunFiles::new(dir).truth())?;
+    let (id, x, y) = (table.column("point_id")?, table.column("x_true_m")?, table.column("y_true_m")?);
+    table.rows().map(|r| Ok((r.parse(id, "a point id")?, Point::new(r.f64(x)?, r.f64(y)?)))).collect()
 }

@@ -19,9 +19,14 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::beam::fit::FitStatus;
-use crate::csvio::{fmt_f64, write_csv};
-use crate::error::{Error, Location, Result};
-use crate::executive::run_dir::sha256_file;
+use crate::beam::results::read_fits;
+use crate::csvio::{fmt_f64, parse_toml, write_atomically, write_csv};
+use crate::error::{Error, Result};
+use crate::pipeline::reduce_report_publish;
+use crate::progress::Progress;
+use crate::reduce::products::ReductionPaths;
+use crate::reduce::{ReduceConfig, ReduceInputs};
+use crate::rundir::{sha256_file, RunFiles};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -46,9 +51,10 @@ const STAMP: &str = "batch_stamp.txt";
 
 /// The job's identity: every input file's SHA-256 and the parameters.
 fn fingerprint(job: &Job) -> Result<String> {
-    let mut text = format!("{:?}|{:?}|{:?}\n", job.specs, job.pols, crate::reduce::ReduceConfig::default());
+    let mut text = format!("{:?}|{:?}|{:?}\n", job.specs, job.pols, ReduceConfig::default());
     let mut files: Vec<PathBuf> = job.timestreams.clone();
-    files.extend([job.channels.clone(), job.run.join("dwells.csv"), job.run.join("chop_edges.csv")]);
+    let run_files = RunFiles::new(&job.run);
+    files.extend([job.channels.clone(), run_files.dwells(), run_files.edges()]);
     files.extend(job.predicted.clone());
     for file in files {
         text.push_str(&format!("{} {}\n", file.display(), sha256_file(&file)?));
@@ -57,10 +63,9 @@ fn fingerprint(job: &Job) -> Result<String> {
 }
 
 /// Runs every job of a job file; returns a summary.
-pub fn run_batch(path: &Path) -> Result<String> {
+pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
-    let file: JobFile =
-        toml::from_str(&text).map_err(|e| Error::input(Location::file(path), e.message().to_string()))?;
+    let file: JobFile = parse_toml(path, &text)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
     let mut lines = Vec::new();
@@ -73,28 +78,23 @@ pub fn run_batch(path: &Path) -> Result<String> {
         job.predicted = job.predicted.as_deref().map(resolve);
         let stamp = fingerprint(&job)?;
         let stamp_path = job.out.join(STAMP);
-        if std::fs::read_to_string(&stamp_path).is_ok_and(|s| s == stamp) {
+        let results = if std::fs::read_to_string(&stamp_path).is_ok_and(|s| s == stamp) {
             lines.push(format!("{}: skipped (up to date)", job.name));
+            read_fits(&ReductionPaths::new(&job.out).fits())?
         } else {
-            let inputs = crate::reduce::ReduceInputs {
+            let inputs = ReduceInputs {
                 timestreams: job.timestreams.clone(),
                 runfile: None,
                 channels: job.channels.clone(),
                 run: job.run.clone(),
                 out: job.out.clone(),
             };
-            let config =
-                crate::reduce::ReduceConfig { specs: job.specs.clone(), pols: job.pols.clone(), ..Default::default() };
-            crate::commands::reduce_report_publish(&inputs, &config, job.predicted.as_deref())?;
-            crate::csvio::write_atomically(&stamp_path, |w| w.write_all(stamp.as_bytes()))?;
+            let config = ReduceConfig { specs: job.specs.clone(), pols: job.pols.clone(), ..Default::default() };
+            let outcome = reduce_report_publish(&inputs, &config, job.predicted.as_deref(), progress)?;
+            write_atomically(&stamp_path, |w| w.write_all(stamp.as_bytes()))?;
             lines.push(format!("{}: reduced into {}", job.name, job.out.display()));
-        }
-        let predicted = job.out.join("predicted_beams.csv");
-        let results = crate::beam::results::fit_file(
-            &job.out.join("maps.parquet"),
-            predicted.exists().then_some(predicted.as_path()),
-            5.0,
-        )?;
+            outcome.fits.results
+        };
         for r in &results {
             let b = &r.fit.beam;
             let c = r.comparison();

@@ -1,0 +1,309 @@
+//! Arguments of the data commands: timestream sources, the requirement inputs, `reduce`
+//! and `synth`, and the list and triple parsers they share.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use hotspot::accuracy::requirements::RequirementInputs;
+use hotspot::commands;
+use hotspot::commands::timestreams::TimestreamSource;
+use hotspot::geometry::Point;
+use hotspot::instrument::synth::{SynthConfig, SynthFormat};
+use hotspot::instrument::FrameTiming;
+use hotspot::reduce::{ClockOffset, ReduceConfig, ReduceInputs};
+
+use super::plan_args::parse_point;
+use super::progress::TerminalProgress;
+
+/// A timestream file and how to time it.
+#[derive(Args)]
+pub(crate) struct SourceArgs {
+    /// MCE flat file or `.parquet`.
+    pub(crate) file: PathBuf,
+    /// Runfile (default: FILE.run).
+    #[arg(long)]
+    pub(crate) runfile: Option<PathBuf>,
+    /// UNIX time of the first frame (default: the runfile's CTIME).
+    #[arg(long, conflicts_with = "sync")]
+    pub(crate) t0: Option<f64>,
+    /// Sync table CSV `sync,t` giving the time of each sync-box number.
+    #[arg(long)]
+    pub(crate) sync: Option<PathBuf>,
+    /// MCE index (= polarisation) for channel names `m{mce}r..c..`.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) mce: usize,
+}
+
+impl SourceArgs {
+    pub(crate) fn source(&self) -> hotspot::Result<TimestreamSource> {
+        let timing = match (&self.t0, &self.sync) {
+            (Some(t0), _) => Some(FrameTiming::Start(*t0)),
+            (None, Some(sync)) => Some(FrameTiming::read_sync_table(sync)?),
+            (None, None) => None,
+        };
+        Ok(TimestreamSource { file: self.file.clone(), runfile: self.runfile.clone(), timing, mce: self.mce })
+    }
+}
+
+/// Inputs of the requirement derivation (defaults: the paper's).
+#[derive(Args)]
+pub(crate) struct RequirementArgs {
+    /// FWHM of the smallest beam (m).
+    #[arg(long, default_value_t = 0.040)]
+    pub(crate) fwhm_min: f64,
+    /// In-plane footprint shift per unit out-of-plane error (~1.7 at 55° incidence).
+    #[arg(long, default_value_t = 1.7)]
+    pub(crate) parallax: f64,
+    /// Tolerated fractional amplitude error.
+    #[arg(long, default_value_t = 0.2)]
+    pub(crate) amp_tolerance: f64,
+    /// The paper's rounded steepest beam gradient (1/mm).
+    #[arg(long, default_value_t = 0.04)]
+    pub(crate) rounded_gradient_per_mm: f64,
+    /// Emitter film temperature (K).
+    #[arg(long, default_value_t = 920.0)]
+    pub(crate) temperature: f64,
+    /// Emitter film emissivity.
+    #[arg(long, default_value_t = 0.8)]
+    pub(crate) emissivity: f64,
+    /// Side of the square emitter film (m).
+    #[arg(long, default_value_t = 1.7e-3)]
+    pub(crate) emitter_side: f64,
+    /// System efficiency.
+    #[arg(long, default_value_t = 0.3)]
+    pub(crate) efficiency: f64,
+    /// Observing frequency (GHz).
+    #[arg(long, default_value_t = 250.0)]
+    pub(crate) freq_ghz: f64,
+    /// Beam FWHM on the mirror for the visibility estimate (m).
+    #[arg(long, default_value_t = 0.120)]
+    pub(crate) beam_fwhm_mirror: f64,
+    /// The same beam's FWHM on the sky (arcsec).
+    #[arg(long, default_value_t = 30.0)]
+    pub(crate) sky_fwhm_arcsec: f64,
+    /// NEFD range LOW,HIGH (Jy s^0.5).
+    #[arg(long, default_value = "0.15,0.19", value_parser = parse_point)]
+    pub(crate) nefd: Point,
+    /// Detector sample time (s).
+    #[arg(long, default_value_t = 0.01)]
+    pub(crate) sample_time: f64,
+}
+
+impl RequirementArgs {
+    pub(crate) fn inputs(&self) -> RequirementInputs {
+        RequirementInputs {
+            fwhm_min: self.fwhm_min,
+            parallax: self.parallax,
+            amp_tolerance: self.amp_tolerance,
+            rounded_gradient: self.rounded_gradient_per_mm * 1e3,
+            emitter_temperature: self.temperature,
+            emissivity: self.emissivity,
+            emitter_side: self.emitter_side,
+            efficiency: self.efficiency,
+            frequency: self.freq_ghz * 1e9,
+            beam_fwhm_mirror: self.beam_fwhm_mirror,
+            sky_fwhm: self.sky_fwhm_arcsec / 206_264.806,
+            nefd: (self.nefd.x, self.nefd.y),
+            sample_time: self.sample_time,
+        }
+    }
+}
+
+/// Arguments of `hotspot reduce`.
+#[derive(Args)]
+pub(crate) struct ReduceArgs {
+    /// MCE flat files (channel names m{N} from "mce{N}" in the name, else file order) or Parquet.
+    #[arg(long, num_args = 1.., required = true)]
+    pub(crate) timestreams: Vec<PathBuf>,
+    /// Runfile for MCE files (default: FILE.run).
+    #[arg(long)]
+    pub(crate) runfile: Option<PathBuf>,
+    /// Channel map (channels.csv).
+    #[arg(long)]
+    pub(crate) channels: PathBuf,
+    /// Run directory (dwells.csv, chop_edges.csv).
+    #[arg(long)]
+    pub(crate) run: PathBuf,
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Spectral channels to use, e.g. 0-59.
+    #[arg(long, value_parser = parse_list)]
+    pub(crate) specs: Option<IndexList>,
+    /// Polarisations to use.
+    #[arg(long, value_parser = parse_list)]
+    pub(crate) pols: Option<IndexList>,
+    /// Spike threshold (robust σ).
+    #[arg(long, default_value_t = 6.0)]
+    pub(crate) spike_threshold: f64,
+    /// Samples masked either side of a spike.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) spike_dilate: usize,
+    /// Largest fraction of a dwell's window that may be masked before the dwell is flagged.
+    #[arg(long, default_value_t = 0.2)]
+    pub(crate) max_masked_fraction: f64,
+    /// Per-dwell SNR above which a dwell pins its channel's response phase.
+    #[arg(long, default_value_t = 5.0)]
+    pub(crate) phase_snr_min: f64,
+    /// Baseline polynomial order of the lock-in fit.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) baseline_order: usize,
+    /// `auto` or a detector − mapper offset in seconds.
+    #[arg(long, default_value = "auto")]
+    pub(crate) clock_offset: String,
+    /// Skip the tie-point drift correction.
+    #[arg(long)]
+    pub(crate) no_drift: bool,
+    /// Pixel DX,DY (m) for plans without a grid.
+    #[arg(long, value_parser = parse_point)]
+    pub(crate) pixel: Option<Point>,
+    /// Co-add both polarisations of a feed into one map (labelled pol 2).
+    #[arg(long)]
+    pub(crate) combine_pols: bool,
+    /// Memory budget (MB) for one block of streamed samples.
+    #[arg(long, default_value_t = 1024.0)]
+    pub(crate) memory_mb: f64,
+    /// Predicted beams to compare the fits with.
+    #[arg(long)]
+    pub(crate) predicted: Option<PathBuf>,
+}
+
+impl ReduceArgs {
+    pub(crate) fn run(&self) -> hotspot::Result<String> {
+        let clock_offset = match self.clock_offset.as_str() {
+            "auto" => ClockOffset::Auto { range: 1.5 },
+            text => ClockOffset::Fixed(text.parse().map_err(|_| {
+                hotspot::Error::Rejected(format!("--clock-offset must be 'auto' or seconds, found {text:?}"))
+            })?),
+        };
+        let config = ReduceConfig {
+            specs: self.specs.clone().map(|l| l.0),
+            pols: self.pols.clone().map(|l| l.0),
+            spike_threshold: self.spike_threshold,
+            spike_dilate: self.spike_dilate,
+            max_masked_fraction: self.max_masked_fraction,
+            phase_snr_min: self.phase_snr_min,
+            baseline_order: self.baseline_order,
+            clock_offset,
+            drift: !self.no_drift,
+            pixel: self.pixel,
+            combine_pols: self.combine_pols,
+            memory_mb: self.memory_mb,
+        };
+        let inputs = ReduceInputs {
+            timestreams: self.timestreams.clone(),
+            runfile: self.runfile.clone(),
+            channels: self.channels.clone(),
+            run: self.run.clone(),
+            out: self.out.clone(),
+        };
+        commands::beams::reduce(&inputs, &config, self.predicted.as_deref(), &TerminalProgress)
+    }
+}
+
+/// Arguments of `hotspot synth`.
+#[derive(Args)]
+pub(crate) struct SynthArgs {
+    /// Run directory (dwells.csv, chop_edges.csv).
+    #[arg(long)]
+    pub(crate) run: PathBuf,
+    /// Beams `feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad` (pol may be *).
+    #[arg(long)]
+    pub(crate) beams: PathBuf,
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// mce, parquet or both.
+    #[arg(long, default_value = "both")]
+    pub(crate) format: SynthFormat,
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Feeds, e.g. 0-15 or 0,3,5.
+    #[arg(long, default_value = "0-15", value_parser = parse_list)]
+    pub(crate) feeds: IndexList,
+    /// Polarisations (= MCEs).
+    #[arg(long, default_value = "0-1", value_parser = parse_list)]
+    pub(crate) pols: IndexList,
+    /// Spectral channels.
+    #[arg(long, default_value = "0-59", value_parser = parse_list)]
+    pub(crate) specs: IndexList,
+    /// Per-sample SNR at the beam peak (inf = noiseless).
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) snr: f64,
+    /// Detector time constant (s).
+    #[arg(long, default_value_t = 0.01)]
+    pub(crate) tau: f64,
+    /// 1/f knee (Hz); 0 = white noise.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) knee: f64,
+    /// Fractional gain drift over the run.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) drift: f64,
+    /// Spike probability per sample.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) spikes: f64,
+    /// Frames to drop.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) dropped_frames: usize,
+    /// Dead channels.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) dead: usize,
+    /// Detector clock minus mapper clock (s).
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) clock_offset: f64,
+    /// FWHM ∝ 1/ν across the band.
+    #[arg(long)]
+    pub(crate) fwhm_scaling: bool,
+    /// Source amplitude at the beam peak (detector units).
+    #[arg(long, default_value_t = 1000.0)]
+    pub(crate) amplitude: f64,
+}
+
+impl SynthArgs {
+    pub(crate) fn config(&self) -> SynthConfig {
+        SynthConfig {
+            feeds: self.feeds.0.clone(),
+            pols: self.pols.0.clone(),
+            specs: self.specs.0.clone(),
+            snr: self.snr,
+            tau: self.tau,
+            knee: self.knee,
+            drift: self.drift,
+            spikes: self.spikes,
+            dropped_frames: self.dropped_frames,
+            dead: self.dead,
+            clock_offset: self.clock_offset,
+            fwhm_scaling: self.fwhm_scaling,
+            amplitude: self.amplitude,
+            format: self.format,
+            seed: self.seed,
+        }
+    }
+}
+
+/// A list of indices given as ranges.
+#[derive(Clone, Debug)]
+pub(crate) struct IndexList(Vec<u32>);
+
+/// "0-15", "0,3,5" or "0-3,8".
+pub(crate) fn parse_list(text: &str) -> Result<IndexList, String> {
+    let mut values = Vec::new();
+    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let number = |s: &str| {
+            s.trim().parse::<u32>().map_err(|_| format!("expected an index or a range like 0-15, found {part:?}"))
+        };
+        match part.split_once('-') {
+            Some((a, b)) => values.extend(number(a)?..=number(b)?),
+            None => values.push(number(part)?),
+        }
+    }
+    Ok(IndexList(values))
+}
+
+pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
+    <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))
+}
+

@@ -1,0 +1,100 @@
+//! Accuracy commands: positioning accuracy and repeatability of a measured run against
+//! the requirements (with the error field for corrections), and the requirement derivation.
+
+use std::path::{Path, PathBuf};
+
+use crate::accuracy::field::ErrorSamples;
+use crate::accuracy::requirements::{RequirementInputs, Requirements};
+use crate::accuracy::{analyse, plots, read_measured, AccuracyReport};
+use crate::csvio::{write_atomically, write_csv};
+use crate::error::Result;
+use crate::plan::io::read_plan;
+use crate::plan::Plan;
+
+/// A measured run for `accuracy`: plan, measurements and the metrology origin.
+#[derive(Debug, Clone)]
+pub struct MeasuredRun {
+    pub plan: PathBuf,
+    pub measured: PathBuf,
+    pub origin: [f64; 3],
+}
+
+impl MeasuredRun {
+    fn analyse(&self) -> Result<(Plan, AccuracyReport)> {
+        let plan = read_plan(&self.plan)?;
+        let measured = read_measured(&self.measured, self.origin)?;
+        let report = analyse(&plan, &measured, &self.measured)?;
+        Ok((plan, report))
+    }
+}
+
+/// `hotspot accuracy`: absolute accuracy and repeatability against requirements, the
+/// measured error field for `plan --correction`, figures, and (with `before`) the
+/// comparison with an earlier run.
+pub fn accuracy(
+    run: &MeasuredRun,
+    before: Option<&MeasuredRun>,
+    inputs: RequirementInputs,
+    out: &Path,
+) -> Result<String> {
+    let (plan, report) = run.analyse()?;
+    let requirements = Requirements::derive(inputs);
+    let repeat = requirements.repeatability_rounded.min(requirements.repeatability);
+    let checks = report.checks(requirements.xy, requirements.z, repeat);
+    let header = ["point_id", "x_target_m", "y_target_m", "dx_m", "dy_m", "z_dev_m"];
+    write_csv(&out.join("accuracy_points.csv"), &header, report.point_rows())?;
+    let measured = read_measured(&run.measured, run.origin)?;
+    ErrorSamples::of_run(&plan, &measured).write(&out.join("error_field.csv"))?;
+    let title = run.plan.file_stem().map_or_else(|| "run".to_string(), |s| s.to_string_lossy().into_owned());
+    plots::quiver(&out.join("quiver.png"), &report, &title)?;
+    plots::scalar_map(&out.join("error_magnitude.png"), &report, &format!("{title}: |in-plane error|"), "mm", |i| {
+        report.points[i].error.norm() * 1e3
+    })?;
+    plots::scalar_map(&out.join("z_deviation.png"), &report, &format!("{title}: out-of-plane deviation"), "mm", |i| {
+        report.points[i].z_dev * 1e3
+    })?;
+    plots::corner(&out.join("corner.png"), &report, &title)?;
+    let mut text = format!(
+        "{report}
+
+requirement table:
+| metric | value (mm) | requirement (mm) | result |
+|---|---|---|---|
+"
+    );
+    for check in &checks {
+        text.push_str(&format!(
+            "| {} | {:+.2} | {:.2} | {} |
+",
+            check.metric,
+            check.value_m * 1e3,
+            check.requirement_m * 1e3,
+            if check.pass() { "pass" } else { "FAIL" }
+        ));
+    }
+    if let Some(before) = before {
+        let (_, earlier) = before.analyse()?;
+        text.push_str(&format!(
+            "
+before -> after: in-plane RMSE {:.2} -> {:.2} mm ({:.1}x), worst {:.2} -> {:.2} mm
+",
+            earlier.rmse_xy * 1e3,
+            report.rmse_xy * 1e3,
+            earlier.rmse_xy / report.rmse_xy.max(1e-12),
+            earlier.max_xy * 1e3,
+            report.max_xy * 1e3
+        ));
+    }
+    let summary = text.clone();
+    write_atomically(&out.join("accuracy.md"), |w| {
+        write!(w, "# Positioning accuracy: {title}\n\n```\n{summary}```\n")
+    })?;
+    text.push_str(&format!("wrote {} (accuracy.md, accuracy_points.csv, error_field.csv, quiver.png, error_magnitude.png, z_deviation.png, corner.png)", out.display()));
+    Ok(text)
+}
+
+/// `hotspot requirements`.
+pub fn requirements(inputs: RequirementInputs) -> String {
+    Requirements::derive(inputs).to_string()
+}
+

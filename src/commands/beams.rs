@@ -1,0 +1,133 @@
+//! Beam commands: reduce (the whole pipeline), fit, report, publish and batch, and the
+//! one-screen tables they print.
+
+use std::path::Path;
+
+use crate::error::Result;
+use crate::pipeline::{self, FitSet, PipelineOutcome, ReportOutcome};
+use crate::progress::Progress;
+use crate::publish::report::diagnose;
+use crate::publish::rerun_log::RerunTarget;
+use crate::reduce::products::ReductionPaths;
+use crate::reduce::{ReduceConfig, ReduceInputs};
+
+/// The one-screen table of fits (and comparison, when predicted).
+fn fit_summary(fits: &FitSet, fits_csv: &Path) -> String {
+    let (results, summary, predicted) = (&fits.results, fits.summary.as_ref(), fits.predicted);
+    let mut text = format!("fitted {} maps -> {}\n", results.len(), fits_csv.display());
+    text.push_str("feed pol status        x0 (mm)  y0 (mm)  FWHM maj x min (mm)  theta (deg)");
+    if predicted {
+        text.push_str("  dx (mm)  dy (mm)  ratio maj/min");
+    }
+    for r in results {
+        let f = &r.fit;
+        text.push_str(&format!(
+            "\n{:>4} {:>3} {:<12} {:>8.2} {:>8.2}  {:>7.2} x {:>7.2}  {:>8.1}",
+            r.feed,
+            r.pol,
+            f.status.to_string(),
+            f.beam.center.x * 1e3,
+            f.beam.center.y * 1e3,
+            f.beam.fwhm_major * 1e3,
+            f.beam.fwhm_minor * 1e3,
+            f.beam.theta.to_degrees()
+        ));
+        if let Some(c) = r.comparison() {
+            text.push_str(&format!(
+                "  {:>+7.2}  {:>+7.2}  {:.3}/{:.3}",
+                c.offset.x * 1e3,
+                c.offset.y * 1e3,
+                c.fwhm_major_ratio,
+                c.fwhm_minor_ratio
+            ));
+        }
+    }
+    if let Some(s) = summary {
+        text.push_str(&format!(
+            "\nmirror: mean offset ({:+.2}, {:+.2}) mm, spread ({:.2}, {:.2}) mm over {} beams; mean FWHM ratio {:.3} (spread {:.3})",
+            s.mean_offset.x * 1e3,
+            s.mean_offset.y * 1e3,
+            s.offset_spread.x * 1e3,
+            s.offset_spread.y * 1e3,
+            s.beams,
+            s.mean_fwhm_ratio,
+            s.fwhm_ratio_spread
+        ));
+    }
+    text
+}
+
+/// The report stage's lines: the fit table, the diagnosis, and what was written.
+fn report_summary(fits: &FitSet, report: &ReportOutcome, fits_csv: &Path) -> String {
+    let mut text = fit_summary(fits, fits_csv);
+    for sentence in diagnose(fits.summary.as_ref(), &fits.results) {
+        text.push_str(&format!("\n{sentence}"));
+    }
+    text.push_str(&format!(
+        "\nwrote {} FITS and PNG maps in {}, panel.png, {}, {}",
+        report.maps,
+        report.map_dir.display(),
+        report.report_md.display(),
+        report.report_html.display()
+    ));
+    text
+}
+
+/// What `reduce` prints: the reduction, the fits and report, and the recording.
+pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
+    let outcome = &result.reduction.outcome;
+    let fits = report_summary(&result.fits, &result.report, &ReductionPaths::new(out).fits());
+    let published = &result.recording;
+    format!(
+        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+        outcome.dwells,
+        outcome.dwells_flagged,
+        outcome.channels_used,
+        outcome.channels_flagged,
+        outcome.blocks,
+        outcome.clock_offset,
+        outcome.clock_offset_interval.map_or_else(String::new, |(low, high)| format!(
+            " (68 % interval {:+.1} .. {:+.1} ms about it)",
+            (low - outcome.clock_offset) * 1e3,
+            (high - outcome.clock_offset) * 1e3
+        )),
+        outcome.tie_scatter.map_or_else(|| "n/a".to_string(), |s| format!("{:.2} %", s * 100.0)),
+        outcome.maps,
+        out.display()
+    )
+}
+
+/// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.
+pub fn reduce(
+    inputs: &ReduceInputs,
+    config: &ReduceConfig,
+    predicted: Option<&Path>,
+    progress: &dyn Progress,
+) -> Result<String> {
+    let result = pipeline::reduce_report_publish(inputs, config, predicted, progress)?;
+    Ok(reduction_summary(&result, &inputs.out))
+}
+
+/// `hotspot fit`: fits every map, compares with predictions, writes `fits.csv`; returns
+/// a one-screen summary.
+pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> Result<String> {
+    let fits = pipeline::fit(maps, predicted, snr_min, out)?;
+    Ok(fit_summary(&fits, &ReductionPaths::new(out).fits()))
+}
+
+/// `hotspot report`: fits, FITS and PNG maps, the panel, and report.md/report.html for a
+/// reduction directory.
+pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> Result<String> {
+    let (fits, report) = pipeline::report(reduced, run, predicted)?;
+    Ok(report_summary(&fits, &report, &ReductionPaths::new(reduced).fits()))
+}
+
+/// `hotspot publish`: the reduction (and its run) as a Rerun recording.
+pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Result<String> {
+    pipeline::publish(reduced, run, target)
+}
+
+/// `hotspot batch JOB.toml`.
+pub fn batch(job: &Path, progress: &dyn Progress) -> Result<String> {
+    pipeline::batch::run_batch(job, progress)
+}

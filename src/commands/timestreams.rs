@@ -1,0 +1,61 @@
+//! Timestream commands: inspect a detector file, convert an MCE flat file to Parquet,
+//! and build the TIME channel map.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::Result;
+use crate::instrument::channels::ChannelMap;
+use crate::instrument::inspect::{describe, runfile_beside};
+use crate::instrument::parquet::write_parquet;
+use crate::instrument::runfile::Runfile;
+use crate::instrument::{read_mce, FrameTiming};
+
+/// How `inspect` and `convert` should read a timestream file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimestreamSource {
+    pub file: PathBuf,
+    pub runfile: Option<PathBuf>,
+    pub timing: Option<FrameTiming>,
+    pub mce: usize,
+}
+
+impl TimestreamSource {
+    fn runfile(&self) -> Result<Runfile> {
+        Runfile::read(&self.runfile.clone().unwrap_or_else(|| runfile_beside(&self.file)))
+    }
+}
+
+/// `hotspot inspect`: what a timestream file holds and how healthy it looks.
+pub fn inspect(source: &TimestreamSource) -> Result<String> {
+    describe(&source.file, source.runfile.as_deref(), source.timing.as_ref(), source.mce)
+}
+
+/// `hotspot convert`: an MCE flat file to the wide Parquet contract, optionally keeping
+/// only (and checking) the channels of a channel map.
+pub fn convert(source: &TimestreamSource, channels: Option<&Path>, out: &Path) -> Result<String> {
+    let runfile = source.runfile()?;
+    let timing = source.timing.clone().unwrap_or(FrameTiming::Ctime);
+    let decoded = read_mce(&source.file, &runfile, &timing, source.mce)?;
+    let mut streams = decoded.timestreams;
+    if let Some(map_path) = channels {
+        let subset = ChannelMap::read(map_path)?.of_mce(source.mce);
+        subset.check_against(&streams.channels, map_path, &source.file)?;
+        streams = streams.keep(&subset.names());
+    }
+    write_parquet(out, &streams)?;
+    Ok(format!(
+        "wrote {}: {} samples x {} channels ({} bad frames left out)",
+        out.display(),
+        streams.samples(),
+        streams.channels.len(),
+        decoded.bad.checksum.len() + usize::from(decoded.bad.truncated_tail_bytes > 0)
+    ))
+}
+
+/// `hotspot channels`: the full TIME channel map from the one-MCE layout.
+pub fn channel_map(layout: &Path, out: &Path) -> Result<String> {
+    let map = ChannelMap::time_from_layout(layout)?;
+    map.write(out)?;
+    Ok(format!("wrote {}: {} channels (2 MCEs = 2 polarisations)", out.display(), map.channels.len()))
+}
+

@@ -1,0 +1,238 @@
+//! One reduction end to end — reduce → fit → report → publish — with the results handed
+//! along in memory: every map is fitted once, and the files are outputs, not the bus
+//! between stages. `report` and `publish` on an existing reduction directory read the
+//! same typed files instead.
+
+pub mod batch;
+
+use std::path::{Path, PathBuf};
+
+use crate::beam::predicted::read_predicted;
+use crate::beam::results::{fit_all, read_fits, summarise, write_fits, FeedResult, MirrorSummary};
+use crate::beam::BeamEntry;
+use crate::error::{Error, Result};
+use crate::instrument::channels::ChannelMap;
+use crate::instrument::stream::StreamSet;
+use crate::progress::Progress;
+use crate::publish::maps::{plot_map, plot_panel, write_map_fits};
+use crate::publish::report::{write_report, ReportContext};
+use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget};
+use crate::reduce::products::{Maps, Provenance, ReductionPaths};
+use crate::reduce::{reduce, ReduceConfig, ReduceInputs, Reduction};
+
+/// Peak SNR below which a map counts as no detection.
+pub const DETECTION_SNR: f64 = 5.0;
+
+/// The fits of a reduction's maps and what they say about the mirror.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitSet {
+    pub results: Vec<FeedResult>,
+    pub summary: Option<MirrorSummary>,
+    /// Whether a prediction was compared with.
+    pub predicted: bool,
+}
+
+/// Fits every map once against the predictions and writes `fits.csv`.
+pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &Path) -> Result<FitSet> {
+    let results = fit_all(&maps.samples(), predicted, snr_min);
+    write_fits(fits_csv, &results)?;
+    let summary = summarise(&results);
+    Ok(FitSet { results, summary, predicted: !predicted.is_empty() })
+}
+
+/// What the report stage wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportOutcome {
+    pub maps: usize,
+    pub map_dir: PathBuf,
+    pub report_md: PathBuf,
+    pub report_html: PathBuf,
+}
+
+/// Everything one `reduce` did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineOutcome {
+    pub reduction: Reduction,
+    pub fits: FitSet,
+    pub report: ReportOutcome,
+    /// Where the recording went.
+    pub recording: String,
+}
+
+/// The prediction to compare with: the one given, else the one kept with the reduction.
+/// Returns the beams and, when a new one was given, its path (to keep once it is used).
+fn prediction(paths: &ReductionPaths, given: Option<&Path>) -> Result<(Vec<BeamEntry>, Option<PathBuf>)> {
+    let kept = paths.predicted();
+    let given = given.filter(|p| *p != kept);
+    let source = given.map(Path::to_path_buf).or_else(|| kept.exists().then(|| kept.clone()));
+    let beams = source.as_deref().map(read_predicted).transpose()?.unwrap_or_default();
+    Ok((beams, given.map(Path::to_path_buf)))
+}
+
+/// Keeps a prediction with the reduction, so later `publish`/`report` runs see it too. It
+/// is copied only once it has been read and fitted, so a bad file leaves nothing behind.
+fn keep_prediction(paths: &ReductionPaths, given: Option<PathBuf>) -> Result<()> {
+    if let Some(p) = given {
+        let kept = paths.predicted();
+        std::fs::copy(&p, &kept).map_err(|e| Error::writing(&kept, e))?;
+    }
+    Ok(())
+}
+
+/// FITS and PNG maps, the panel, `report.md` and `report.html`.
+fn write_report_files(
+    paths: &ReductionPaths,
+    run: Option<&Path>,
+    maps: &Maps,
+    fits: &FitSet,
+    provenance: Option<&Provenance>,
+) -> Result<ReportOutcome> {
+    let context = ReportContext::gather(run, provenance);
+    let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
+    let map_dir = paths.map_dir();
+    std::fs::create_dir_all(&map_dir).map_err(|e| Error::writing(&map_dir, e))?;
+    let images = maps.images();
+    let run_id = Path::new(&context.run_dir)
+        .file_name()
+        .map_or_else(|| context.run_dir.clone(), |n| n.to_string_lossy().into_owned());
+    for image in &images {
+        let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
+        write_map_fits(&paths.map_fits(image.feed, image.pol), image, &mirror, &run_id, result)?;
+        plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror)?;
+    }
+    plot_panel(&paths.panel(), &images, &fits.results, &mirror)?;
+    write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
+    Ok(ReportOutcome {
+        maps: images.len(),
+        map_dir,
+        report_md: paths.report_md(),
+        report_html: paths.report_html(),
+    })
+}
+
+/// How many samples of a timestream the recording keeps at most.
+const RECORDED_SAMPLES: usize = 100_000;
+
+/// A few timestreams for the recording: one channel of each of the first two distinct
+/// feeds with converged fits, decimated.
+fn recorded_timestreams(
+    timestreams: &[PathBuf],
+    channel_map: Option<&Path>,
+    results: &[FeedResult],
+) -> Result<Vec<(u32, String, Vec<f64>, Vec<f32>)>> {
+    let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else { return Ok(Vec::new()) };
+    let map = ChannelMap::read(map_path)?;
+    let set = StreamSet::open(timestreams, None)?;
+    let mut feeds: Vec<u32> = Vec::new();
+    for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
+        if !feeds.contains(&r.feed) && feeds.len() < 2 {
+            feeds.push(r.feed);
+        }
+    }
+    let mut series = Vec::new();
+    for feed in feeds {
+        let column =
+            map.channels.iter().filter(|c| c.feed == feed).find_map(|c| set.channels.iter().position(|n| n == &c.channel));
+        if let Some(j) = column {
+            let step = (set.frames() / RECORDED_SAMPLES).max(1);
+            let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
+            let values: Vec<f32> = set.read(0..set.frames(), &[j])?.iter().step_by(step).copied().collect();
+            series.push((feed, set.channels[j].clone(), times, values));
+        }
+    }
+    Ok(series)
+}
+
+/// The recording of a reduction (and its run).
+fn record(
+    paths: &ReductionPaths,
+    run: Option<&Path>,
+    maps: &Maps,
+    results: &[FeedResult],
+    timestreams: &[PathBuf],
+    channel_map: Option<&Path>,
+    target: &RerunTarget,
+) -> Result<String> {
+    let series = recorded_timestreams(timestreams, channel_map, results)?;
+    let images = maps.images();
+    publish_recording(
+        &PublishInputs { reduced: &paths.dir, run, maps: &images, results, timestreams: &series },
+        target,
+    )
+}
+
+/// `reduce` as the CLI and batch files run it: the reduction, then one fit of every map,
+/// the report and the recording, all from the results in memory.
+pub fn reduce_report_publish(
+    inputs: &ReduceInputs,
+    config: &ReduceConfig,
+    predicted: Option<&Path>,
+    progress: &dyn Progress,
+) -> Result<PipelineOutcome> {
+    let paths = ReductionPaths::new(&inputs.out);
+    // The prediction is read before anything is reduced, so a bad file costs nothing.
+    let (beams, given) = prediction(&paths, predicted)?;
+    let reduction = reduce(inputs, config, progress)?;
+    let fits = fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits())?;
+    keep_prediction(&paths, given)?;
+    let report = write_report_files(&paths, Some(&inputs.run), &reduction.maps, &fits, Some(&reduction.provenance))?;
+    let recording = record(
+        &paths,
+        Some(&inputs.run),
+        &reduction.maps,
+        &fits.results,
+        &inputs.timestreams,
+        Some(&inputs.channels),
+        &RerunTarget::Save(paths.recording()),
+    )?;
+    Ok(PipelineOutcome { reduction, fits, report, recording })
+}
+
+/// The provenance of an existing reduction, if it has a readable one.
+fn existing_provenance(paths: &ReductionPaths) -> Option<Provenance> {
+    Provenance::read(&paths.provenance()).ok()
+}
+
+/// `hotspot report` on an existing reduction: fits its maps (against the prediction
+/// given or kept), then writes the maps, the panel and the report.
+pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> Result<(FitSet, ReportOutcome)> {
+    let paths = ReductionPaths::new(reduced);
+    let maps = Maps::read(&paths.maps())?;
+    let (beams, given) = prediction(&paths, predicted)?;
+    let fits = fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits())?;
+    keep_prediction(&paths, given)?;
+    let provenance = existing_provenance(&paths);
+    let outcome = write_report_files(&paths, run, &maps, &fits, provenance.as_ref())?;
+    Ok((fits, outcome))
+}
+
+/// `hotspot fit`: fits a maps file against a prediction into `out/fits.csv`.
+pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> Result<FitSet> {
+    let maps = Maps::read(maps)?;
+    let beams = predicted.map(read_predicted).transpose()?.unwrap_or_default();
+    std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
+    fit_maps(&maps, &beams, snr_min, &ReductionPaths::new(out).fits())
+}
+
+/// The fits of an existing reduction: its `fits.csv` when there is one, else fitted anew
+/// (without writing anything).
+fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>> {
+    if paths.fits().exists() {
+        return read_fits(&paths.fits());
+    }
+    let kept = paths.predicted();
+    let beams = if kept.exists() { read_predicted(&kept)? } else { Vec::new() };
+    Ok(fit_all(&maps.samples(), &beams, DETECTION_SNR))
+}
+
+/// `hotspot publish` on an existing reduction: its maps, fits and inputs as a recording.
+pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Result<String> {
+    let paths = ReductionPaths::new(reduced);
+    let maps = Maps::read(&paths.maps())?;
+    let results = existing_fits(&paths, &maps)?;
+    let provenance = existing_provenance(&paths);
+    let run = run.map(Path::to_path_buf).or_else(|| provenance.as_ref().and_then(Provenance::run_dir));
+    let timestreams = provenance.as_ref().map(Provenance::timestreams).unwrap_or_default();
+    let channel_map = provenance.as_ref().and_then(Provenance::channel_map);
+    record(&paths, run.as_deref(), &maps, &results, &timestreams, channel_map.as_deref(), target)
+}

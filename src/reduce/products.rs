@@ -1,0 +1,445 @@
+//! The files a reduction leaves in its output directory, each with its one typed writer
+//! and reader: `lockin.parquet`, `maps.parquet`, `qa.csv`, `phases.csv` and
+//! `provenance.json` (columns in docs/formats.md), plus the names of every other file
+//! later stages put there, so no stage spells a file name itself.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use polars::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::beam::fit::Sample;
+use crate::csvio::{fmt_f64, write_atomically, write_csv};
+use crate::error::{Error, Location, Result};
+use crate::geometry::Point;
+use crate::reduce::calibrate::PhaseCal;
+use crate::reduce::coadd::Pixel;
+use crate::reduce::qa::ChannelQa;
+
+/// Where each output of a reduction lives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReductionPaths {
+    pub dir: PathBuf,
+}
+
+impl ReductionPaths {
+    pub fn new(dir: &Path) -> ReductionPaths {
+        ReductionPaths { dir: dir.to_path_buf() }
+    }
+    pub fn lockin(&self) -> PathBuf {
+        self.dir.join("lockin.parquet")
+    }
+    pub fn maps(&self) -> PathBuf {
+        self.dir.join("maps.parquet")
+    }
+    pub fn qa(&self) -> PathBuf {
+        self.dir.join("qa.csv")
+    }
+    pub fn phases(&self) -> PathBuf {
+        self.dir.join("phases.csv")
+    }
+    pub fn provenance(&self) -> PathBuf {
+        self.dir.join("provenance.json")
+    }
+    pub fn fits(&self) -> PathBuf {
+        self.dir.join("fits.csv")
+    }
+    /// The prediction a report used, kept with the reduction.
+    pub fn predicted(&self) -> PathBuf {
+        self.dir.join("predicted_beams.csv")
+    }
+    pub fn map_dir(&self) -> PathBuf {
+        self.dir.join("maps")
+    }
+    pub fn map_fits(&self, feed: u32, pol: u32) -> PathBuf {
+        self.map_dir().join(format!("feed{feed:02}_pol{pol}.fits"))
+    }
+    pub fn map_png(&self, feed: u32, pol: u32) -> PathBuf {
+        self.map_dir().join(format!("feed{feed:02}_pol{pol}.png"))
+    }
+    pub fn panel(&self) -> PathBuf {
+        self.map_dir().join("panel.png")
+    }
+    pub fn report_md(&self) -> PathBuf {
+        self.dir.join("report.md")
+    }
+    pub fn report_html(&self) -> PathBuf {
+        self.dir.join("report.html")
+    }
+    pub fn recording(&self) -> PathBuf {
+        self.dir.join("beammap.rrd")
+    }
+}
+
+fn polars_write(path: &Path, columns: Vec<Column>) -> Result<()> {
+    let mut frame = DataFrame::new_infer_height(columns).map_err(|e| Error::Runtime(e.to_string()))?;
+    write_atomically(path, |out| ParquetWriter::new(out).finish(&mut frame).map(drop).map_err(std::io::Error::other))
+}
+
+/// A Parquet file read whole, with typed column access that names the file and column.
+struct ParquetTable<'a> {
+    path: &'a Path,
+    frame: DataFrame,
+}
+
+impl<'a> ParquetTable<'a> {
+    fn read(path: &'a Path) -> Result<ParquetTable<'a>> {
+        let file = std::fs::File::open(path).map_err(|e| Error::reading(path, e))?;
+        let frame = ParquetReader::new(file)
+            .finish()
+            .map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))?;
+        Ok(ParquetTable { path, frame })
+    }
+
+    /// A numeric column as f64 (NaN for nulls).
+    fn f64s(&self, name: &str) -> Result<Vec<f64>> {
+        let at = || Location::file(self.path).at_column(name);
+        let c = self.frame.column(name).map_err(|_| Error::input(at(), "missing column"))?;
+        let c = c.cast(&DataType::Float64).map_err(|e| Error::input(at(), e.to_string()))?;
+        Ok(c.f64().map_err(|e| Error::input(at(), e.to_string()))?.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+    }
+
+    /// A numeric column as whole numbers of type `T`, refusing fractions and out-of-range values.
+    fn integers<T: TryFrom<i64>>(&self, name: &str) -> Result<Vec<T>> {
+        self.f64s(name)?
+            .into_iter()
+            .enumerate()
+            .map(|(k, v)| {
+                let whole = (v.fract() == 0.0 && v.abs() < 9e15).then_some(v as i64);
+                whole.and_then(|w| T::try_from(w).ok()).ok_or_else(|| {
+                    Error::input(
+                        Location::file(self.path).at_column(name),
+                        format!("row {}: {v} is not a valid {name}", k + 1),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    fn strings(&self, name: &str) -> Result<Vec<String>> {
+        let at = || Location::file(self.path).at_column(name);
+        let c = self.frame.column(name).map_err(|_| Error::input(at(), "missing column"))?;
+        let c = c.str().map_err(|e| Error::input(at(), e.to_string()))?;
+        Ok(c.iter().map(|v| v.unwrap_or_default().to_string()).collect())
+    }
+}
+
+/// One dwell × channel lock-in: in units of the on–off step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LockinRow {
+    pub point_id: u32,
+    pub channel: String,
+    pub i: f64,
+    pub q: f64,
+    pub amp: f64,
+    pub phase: f64,
+    pub sigma: f64,
+    pub n_used: u32,
+    pub n_masked: u32,
+}
+
+/// Writes `lockin.parquet`.
+pub fn write_lockin(path: &Path, rows: &[LockinRow]) -> Result<()> {
+    let f = |get: fn(&LockinRow) -> f64| rows.iter().map(get).collect::<Vec<f64>>();
+    polars_write(
+        path,
+        vec![
+            Column::new("point_id".into(), rows.iter().map(|r| r.point_id).collect::<Vec<_>>()),
+            Column::new("channel".into(), rows.iter().map(|r| r.channel.clone()).collect::<Vec<_>>()),
+            Column::new("i".into(), f(|r| r.i)),
+            Column::new("q".into(), f(|r| r.q)),
+            Column::new("amp".into(), f(|r| r.amp)),
+            Column::new("phase".into(), f(|r| r.phase)),
+            Column::new("sigma".into(), f(|r| r.sigma)),
+            Column::new("n_used".into(), rows.iter().map(|r| r.n_used).collect::<Vec<_>>()),
+            Column::new("n_masked".into(), rows.iter().map(|r| r.n_masked).collect::<Vec<_>>()),
+        ],
+    )
+}
+
+/// Reads `lockin.parquet`.
+pub fn read_lockin(path: &Path) -> Result<Vec<LockinRow>> {
+    let table = ParquetTable::read(path)?;
+    let (ids, channels) = (table.integers::<u32>("point_id")?, table.strings("channel")?);
+    let (i, q, amp, phase, sigma) =
+        (table.f64s("i")?, table.f64s("q")?, table.f64s("amp")?, table.f64s("phase")?, table.f64s("sigma")?);
+    let (used, masked) = (table.integers::<u32>("n_used")?, table.integers::<u32>("n_masked")?);
+    Ok((0..ids.len())
+        .map(|k| LockinRow {
+            point_id: ids[k],
+            channel: channels[k].clone(),
+            i: i[k],
+            q: q[k],
+            amp: amp[k],
+            phase: phase[k],
+            sigma: sigma[k],
+            n_used: used[k],
+            n_masked: masked[k],
+        })
+        .collect())
+}
+
+/// One map pixel of one (feed, pol).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapRow {
+    pub feed: u32,
+    pub pol: u32,
+    pub pixel: Pixel,
+}
+
+/// Every map of a reduction, pixel by pixel, in file order.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Maps {
+    pub rows: Vec<MapRow>,
+}
+
+/// One gridded map, ready to draw or save as an image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapImage {
+    pub feed: u32,
+    pub pol: u32,
+    pub cols: usize,
+    pub rows: usize,
+    /// Centre of pixel (0, 0) and the pixel pitch (m).
+    pub x0: f64,
+    pub y0: f64,
+    pub dx: f64,
+    pub dy: f64,
+    /// Row-major, row 0 = lowest y; NaN where there is no value.
+    pub values: Vec<f64>,
+    pub sigmas: Vec<f64>,
+}
+
+impl MapImage {
+    pub fn extent_mm(&self) -> ((f64, f64), (f64, f64)) {
+        let half = (self.dx.abs() / 2.0, self.dy.abs() / 2.0);
+        let x1 = self.x0 + (self.cols as f64 - 1.0) * self.dx;
+        let y1 = self.y0 + (self.rows as f64 - 1.0) * self.dy;
+        (((self.x0 - half.0) * 1e3, (x1 + half.0) * 1e3), ((self.y0 - half.1) * 1e3, (y1 + half.1) * 1e3))
+    }
+}
+
+/// Least-squares line v = a + b·i through (index, value) pairs: a grid's origin and pitch
+/// from its pixels' indices and positions.
+fn line(points: &[(f64, f64)]) -> (f64, f64) {
+    let n = points.len() as f64;
+    let (sx, sy) = points.iter().fold((0.0, 0.0), |(a, b), p| (a + p.0, b + p.1));
+    let (mx, my) = (sx / n, sy / n);
+    let sxx: f64 = points.iter().map(|p| (p.0 - mx).powi(2)).sum();
+    let sxy: f64 = points.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    (my - b * mx, b)
+}
+
+impl Maps {
+    /// Writes `maps.parquet`.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let rows = &self.rows;
+        let f = |get: fn(&MapRow) -> f64| rows.iter().map(get).collect::<Vec<f64>>();
+        polars_write(
+            path,
+            vec![
+                Column::new("feed".into(), rows.iter().map(|r| r.feed).collect::<Vec<_>>()),
+                Column::new("pol".into(), rows.iter().map(|r| r.pol).collect::<Vec<_>>()),
+                Column::new("row".into(), rows.iter().map(|r| r.pixel.row).collect::<Vec<_>>()),
+                Column::new("col".into(), rows.iter().map(|r| r.pixel.col).collect::<Vec<_>>()),
+                Column::new("x_m".into(), f(|r| r.pixel.position.x)),
+                Column::new("y_m".into(), f(|r| r.pixel.position.y)),
+                Column::new("value".into(), f(|r| r.pixel.value)),
+                Column::new("sigma".into(), f(|r| r.pixel.sigma)),
+                Column::new("n_channels".into(), rows.iter().map(|r| r.pixel.n_channels as u32).collect::<Vec<_>>()),
+            ],
+        )
+    }
+
+    /// Reads `maps.parquet`.
+    pub fn read(path: &Path) -> Result<Maps> {
+        let table = ParquetTable::read(path)?;
+        let (feed, pol) = (table.integers::<u32>("feed")?, table.integers::<u32>("pol")?);
+        let (row, col) = (table.integers::<i32>("row")?, table.integers::<i32>("col")?);
+        let (x, y, value, sigma) = (table.f64s("x_m")?, table.f64s("y_m")?, table.f64s("value")?, table.f64s("sigma")?);
+        // Older files may lack the channel count; it is informative only.
+        let n = table.integers::<u32>("n_channels").unwrap_or_else(|_| vec![0; feed.len()]);
+        let rows = (0..feed.len())
+            .map(|k| MapRow {
+                feed: feed[k],
+                pol: pol[k],
+                pixel: Pixel {
+                    row: row[k],
+                    col: col[k],
+                    position: Point::new(x[k], y[k]),
+                    value: value[k],
+                    sigma: sigma[k],
+                    n_channels: n[k] as usize,
+                },
+            })
+            .collect();
+        Ok(Maps { rows })
+    }
+
+    fn groups(&self) -> BTreeMap<(u32, u32), Vec<&MapRow>> {
+        let mut groups: BTreeMap<(u32, u32), Vec<&MapRow>> = BTreeMap::new();
+        for r in &self.rows {
+            groups.entry((r.feed, r.pol)).or_default().push(r);
+        }
+        groups
+    }
+
+    /// The fitter's samples per (feed, pol).
+    pub fn samples(&self) -> BTreeMap<(u32, u32), Vec<Sample>> {
+        self.groups()
+            .into_iter()
+            .map(|(key, rows)| {
+                let samples = rows
+                    .iter()
+                    .map(|r| Sample { position: r.pixel.position, value: r.pixel.value, sigma: r.pixel.sigma })
+                    .collect();
+                (key, samples)
+            })
+            .collect()
+    }
+
+    /// One image per (feed, pol); pixels with a negative row or column are left out.
+    pub fn images(&self) -> Vec<MapImage> {
+        self.groups()
+            .into_iter()
+            .map(|((feed, pol), members)| {
+                let members: Vec<&MapRow> =
+                    members.into_iter().filter(|r| r.pixel.row >= 0 && r.pixel.col >= 0).collect();
+                let rows = members.iter().map(|r| r.pixel.row as usize).max().unwrap_or(0) + 1;
+                let cols = members.iter().map(|r| r.pixel.col as usize).max().unwrap_or(0) + 1;
+                let along_x: Vec<(f64, f64)> =
+                    members.iter().map(|r| (f64::from(r.pixel.col), r.pixel.position.x)).collect();
+                let along_y: Vec<(f64, f64)> =
+                    members.iter().map(|r| (f64::from(r.pixel.row), r.pixel.position.y)).collect();
+                let ((x0, dx), (y0, dy)) = (line(&along_x), line(&along_y));
+                let mut values = vec![f64::NAN; rows * cols];
+                let mut sigmas = vec![f64::NAN; rows * cols];
+                for r in &members {
+                    let index = r.pixel.row as usize * cols + r.pixel.col as usize;
+                    values[index] = r.pixel.value;
+                    sigmas[index] = r.pixel.sigma;
+                }
+                MapImage { feed, pol, cols, rows, x0, y0, dx, dy, values, sigmas }
+            })
+            .collect()
+    }
+}
+
+/// Writes `qa.csv`: each selected channel's QA.
+pub fn write_qa(path: &Path, channels: &[&str], quality: &[ChannelQa]) -> Result<()> {
+    let rows = channels.iter().zip(quality).map(|(c, q)| {
+        vec![
+            c.to_string(),
+            fmt_f64(q.sigma),
+            fmt_f64(q.nan_fraction),
+            fmt_f64(q.railed_fraction),
+            q.jumps.to_string(),
+            q.flag.map_or_else(String::new, |f| f.to_string()),
+        ]
+    });
+    write_csv(path, &["channel", "sigma", "nan_fraction", "railed_fraction", "flux_jumps", "flag"], rows)
+}
+
+/// Writes `phases.csv`: each channel's phase calibration.
+pub fn write_phases(path: &Path, channels: &[&str], phases: &[Option<PhaseCal>]) -> Result<()> {
+    let rows = channels.iter().zip(phases).map(|(c, p)| {
+        vec![
+            c.to_string(),
+            p.map_or_else(String::new, |p| fmt_f64(p.phase)),
+            p.and_then(|p| p.tau).map_or_else(String::new, fmt_f64),
+            p.map_or(0, |p| p.dwells_used).to_string(),
+        ]
+    });
+    write_csv(path, &["channel", "phase_rad", "tau_s", "dwells_used"], rows)
+}
+
+/// `provenance.json`: what was reduced, how, and what came out. Fields are in the
+/// alphabetical order the file has always had.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    pub inputs: Vec<InputFile>,
+    pub parameters: Parameters,
+    pub results: ResultsRecord,
+    pub software: Software,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputFile {
+    pub path: String,
+    pub sha256: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Software {
+    pub name: String,
+    pub version: String,
+}
+
+/// Every setting of the reduction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Parameters {
+    pub baseline_order: usize,
+    /// "auto (±R s)" or "S s".
+    pub clock_offset: String,
+    pub combine_pols: bool,
+    pub drift_correction: bool,
+    pub max_masked_fraction: f64,
+    pub memory_mb: f64,
+    pub phase_snr_min: f64,
+    pub pixel_m: Option<[f64; 2]>,
+    pub pols: Option<Vec<u32>>,
+    pub specs: Option<Vec<u32>>,
+    pub spike_dilate_samples: usize,
+    pub spike_threshold_sigma: f64,
+}
+
+/// What the reduction found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResultsRecord {
+    pub blocks: usize,
+    pub channels_flagged: BTreeMap<String, usize>,
+    pub channels_used: usize,
+    pub clock_offset_interval_s: Option<[f64; 2]>,
+    pub clock_offset_s: f64,
+    pub dwells: usize,
+    pub dwells_flagged: usize,
+    pub maps: usize,
+    pub tie_point_gain_scatter: Option<f64>,
+}
+
+impl Provenance {
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| Error::Runtime(e.to_string()))?;
+        write_atomically(path, |out| out.write_all(text.as_bytes()))
+    }
+
+    pub fn read(path: &Path) -> Result<Provenance> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
+        serde_json::from_str(&text).map_err(|e| {
+            Error::input(Location::file(path).at_line(e.line() as u64), format!("not a hotspot provenance record: {e}"))
+        })
+    }
+
+    /// The run directory the reduction read (the folder of its `dwells.csv`).
+    pub fn run_dir(&self) -> Option<PathBuf> {
+        self.inputs.iter().map(|i| Path::new(&i.path)).find(|p| p.ends_with("dwells.csv"))?.parent().map(Path::to_path_buf)
+    }
+
+    /// The timestream files it read (Parquet or MCE flat files).
+    pub fn timestreams(&self) -> Vec<PathBuf> {
+        self.inputs
+            .iter()
+            .map(|i| PathBuf::from(&i.path))
+            .filter(|p| p.extension().is_some_and(|e| e == "parquet" || e == "dat"))
+            .collect()
+    }
+
+    /// The channel map it used.
+    pub fn channel_map(&self) -> Option<PathBuf> {
+        self.inputs.iter().map(|i| PathBuf::from(&i.path)).find(|p| {
+            p.extension().is_some_and(|e| e == "csv") && !p.ends_with("dwells.csv") && !p.ends_with("chop_edges.csv")
+        })
+    }
+}
