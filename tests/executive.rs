@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{hotspot, path_str, stderr, stdout};
-use hotspot::commands::Setup;
+use hotspot::setup::Setup;
 use hotspot::executive::{Executive, HardwareSpec, StderrEvents};
 use hotspot::hardware::sim::faults::FaultSpec;
 use hotspot::hardware::sim::SimConfig;

@@ -5,7 +5,6 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::{fixture, hotspot, path_str, repo_file, stderr, stdout};
 use hotspot::instrument::channels::ChannelMap;
