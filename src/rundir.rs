@@ -189,7 +189,7 @@ impl RunDir {
         if dwells_path.exists() {
             return Err(Error::input(
                 Location::file(&dwells_path),
-                "this run directory already holds dwells; pass --resume to continue it or choose another --out",
+                "this run directory already holds dwells: resume the run to continue it, or choose another output directory",
             ));
         }
         fs::create_dir_all(path).map_err(io_error(path))?;

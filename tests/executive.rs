@@ -167,7 +167,7 @@ fn a_dead_board_stops_the_run() {
 fn resume_refuses_another_plan_and_a_used_directory_needs_resume() {
     let (dir, plan, out) = setup_run();
     assert_eq!(run_sim(&plan, &out, &["--sim-faults", "stall=se@3"]).status.code(), Some(1));
-    common::assert_exit(&run_sim(&plan, &out, &[]), 2, "--resume");
+    common::assert_exit(&run_sim(&plan, &out, &[]), 2, "resume the run");
     let other = dir.path().join("other.csv");
     let mut text = std::fs::read_to_string(&plan).unwrap();
     text = text.replacen("0.15,", "0.151,", 1);

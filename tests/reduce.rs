@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use common::{hotspot, path_str, stderr};
 use hotspot::beam::{read_beam_table, GaussianBeam};
 use hotspot::hardware::emitter::lit_emitters;
+use common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
 use polars::prelude::*;
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.27,0.24,0.10,0.08,0.4\n5,*,0.32,0.22,0.11,0.10,1.1\n9,*,0.60,0.60,0.05,0.05,0\n";
@@ -54,14 +55,6 @@ fn reduce(run: &Path, synth: &Path, out: &Path, extra: &[&str]) -> std::process:
     args.extend_from_slice(&["--out", path_str(out)]);
     args.extend_from_slice(extra);
     hotspot(&args)
-}
-
-fn read_frame(path: &Path) -> DataFrame {
-    ParquetReader::new(std::fs::File::open(path).unwrap()).finish().unwrap()
-}
-
-fn f64s(frame: &DataFrame, name: &str) -> Vec<f64> {
-    frame.column(name).unwrap().cast(&DataType::Float64).unwrap().f64().unwrap().into_no_null_iter().collect()
 }
 
 /// The map of one feed against the true beam (summed over the lit emitters): the best
@@ -335,109 +328,8 @@ fn lockin_amplitudes_are_unbiased_and_100_sigma_spikes_move_them_below_one_perce
     assert!((spiky_ratio - 1.0).abs() < 0.01, "with 100 σ spikes: bias {}", spiky_ratio - 1.0);
 }
 
-/// Time the chop has been on between 0 and `t` (on during the first `duty` of each period).
-fn on_time(t: f64, chop_hz: f64, duty: f64) -> f64 {
-    let period = 1.0 / chop_hz;
-    let cycles = (t / period).floor();
-    cycles * duty * period + (t - cycles * period).clamp(0.0, duty * period)
-}
-
-/// Many independent dwells of a 0/`step` square wave of the given duty chopped at 5 Hz for 10 periods, sampled
-/// at 100 Hz on a detector clock unrelated to the chop, with 5 % of frames dropped, a
-/// sloping baseline and white noise of `noise` per sample. Returns (I, |Z|, reported σ) per dwell.
-fn lockin_trials(step: f64, duty: f64, noise: f64, trials: usize, seed: u64) -> Vec<(f64, f64, f64)> {
-    use hotspot::reduce::lockin::{demodulate, FitSpec};
-    use rand::{Rng, SeedableRng};
-    use rand_distr::{Distribution, Normal};
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
-    let gauss = Normal::new(0.0, noise).unwrap();
-    let (chop_hz, periods) = (5.0, 10.0);
-    let spec = FitSpec { omega: 2.0 * std::f64::consts::PI * chop_hz, t_on: 0.0, order: 1, duty, harmonics: 9 };
-    (0..trials)
-        .map(|_| {
-            let first_frame: f64 = rng.random_range(0.0..0.01);
-            let (mut t, mut y) = (Vec::new(), Vec::new());
-            let mut time = first_frame;
-            while time < periods / chop_hz {
-                if rng.random::<f64>() > 0.05 {
-                    // Each sample integrates the source over the 10 ms around it, as a
-                    // detector does; edges then show at their true, not quantised, times.
-                    let lit = (on_time(time + 0.005, chop_hz, duty) - on_time(time - 0.005, chop_hz, duty)) / 0.01;
-                    let baseline = 3.0 + 0.4 * time;
-                    t.push(time);
-                    y.push((baseline + step * lit + gauss.sample(&mut rng)) as f32);
-                }
-                time += 0.01;
-            }
-            let fit = demodulate(&t, &y, &spec, 0).unwrap();
-            (fit.i, fit.amplitude(), fit.sigma)
-        })
-        .collect()
-}
-
-#[test]
-fn in_phase_amplitudes_are_unbiased_at_per_dwell_snr_10_and_their_sigma_is_honest() {
-    // 190 samples: σ_I ≈ noise · √(2/190) · π/2 ≈ 0.16 noise, so noise 0.62 gives SNR ≈ 10.
-    let trials = lockin_trials(1.0, 0.5, 0.62, 3000, 41);
-    let n = trials.len() as f64;
-    let mean_i = trials.iter().map(|t| t.0).sum::<f64>() / n;
-    let scatter = (trials.iter().map(|t| (t.0 - mean_i).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-    let reported = trials.iter().map(|t| t.2).sum::<f64>() / n;
-    let snr = 1.0 / scatter;
-    assert!((8.0..12.0).contains(&snr), "per-dwell SNR {snr}");
-    assert!((mean_i - 1.0).abs() < 0.01, "amplitude bias {:+.4} (± {:.4})", mean_i - 1.0, scatter / n.sqrt());
-    assert!((reported / scatter - 1.0).abs() < 0.05, "reported σ {reported} vs scatter {scatter}");
-}
-
-#[test]
-fn at_bright_dwells_sigma_is_the_noise_not_the_square_wave_harmonics() {
-    // Per-dwell SNR ≈ 300: the square wave's power beyond its fundamental (0.22 of the
-    // step, rms) is 11× the noise; fitted as harmonics it leaves σ to the noise alone, so
-    // σ matches that of noise-only dwells, whose scatter it reproduces.
-    // At 50 % duty the square wave carries only odd harmonics; at 30 % the even ones too,
-    // and they must be fitted as well.
-    let mean = |values: &[f64]| values.iter().sum::<f64>() / values.len() as f64;
-    for (duty, seed) in [(0.5, 47), (0.3, 57)] {
-        let bright = lockin_trials(1.0, duty, 0.02, 1000, seed);
-        let dark = lockin_trials(0.0, duty, 0.02, 1000, seed + 1);
-        let sigma_bright = mean(&bright.iter().map(|t| t.2).collect::<Vec<_>>());
-        let sigma_dark = mean(&dark.iter().map(|t| t.2).collect::<Vec<_>>());
-        let scatter_dark = (mean(&dark.iter().map(|t| t.0 * t.0).collect::<Vec<_>>())).sqrt();
-        assert!(
-            (sigma_bright / sigma_dark - 1.0).abs() < 0.03,
-            "duty {duty}: σ bright {sigma_bright} vs dark {sigma_dark}"
-        );
-        assert!(
-            (sigma_dark / scatter_dark - 1.0).abs() < 0.05,
-            "duty {duty}: σ {sigma_dark} vs scatter {scatter_dark}"
-        );
-        // The 10 ms integration passes the 5 Hz fundamental with sinc(π·5 Hz·10 ms).
-        let x = std::f64::consts::PI * 5.0 * 0.01;
-        let mean_i = mean(&bright.iter().map(|t| t.0).collect::<Vec<_>>());
-        assert!((mean_i - x.sin() / x).abs() < 1e-3, "duty {duty}: in-phase mean {mean_i} vs {}", x.sin() / x);
-    }
-}
-
-#[test]
-fn at_low_snr_the_modulus_is_biased_and_the_in_phase_value_is_not() {
-    // Per-dwell SNR ≈ 1.5: E|Z| ≈ A + σ²/(2A) noticeably above A; the in-phase mean stays at A.
-    let trials = lockin_trials(1.0, 0.5, 4.1, 3000, 43);
-    let n = trials.len() as f64;
-    let mean_i = trials.iter().map(|t| t.0).sum::<f64>() / n;
-    let mean_modulus = trials.iter().map(|t| t.1).sum::<f64>() / n;
-    let sigma = trials.iter().map(|t| t.2).sum::<f64>() / n;
-    assert!((mean_i - 1.0).abs() < 4.0 * sigma / n.sqrt(), "in-phase mean {mean_i} ± {}", sigma / n.sqrt());
-    assert!(mean_modulus > 1.0 + 0.25 * sigma * sigma, "|Z| mean {mean_modulus} with σ {sigma}");
-}
-
 /// Eight beams inside the 7 × 5 snake's area, for statistics over many maps.
 const PULL_BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.26,0.22,0.10,0.08,0.4\n1,*,0.30,0.24,0.09,0.09,0\n2,*,0.28,0.21,0.11,0.09,1.0\n3,*,0.31,0.22,0.10,0.085,2.0\n4,*,0.27,0.25,0.095,0.08,0.7\n5,*,0.29,0.23,0.12,0.10,1.4\n6,*,0.32,0.24,0.10,0.09,2.6\n7,*,0.28,0.24,0.105,0.08,0.1\n";
-
-fn mean_and_spread(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
-}
 
 #[test]
 fn at_the_papers_snr_the_errors_match_the_reported_uncertainties() {
@@ -493,44 +385,6 @@ fn at_the_papers_snr_the_errors_match_the_reported_uncertainties() {
         pixels.extend(pixel_pulls(&read_frame(&out.join("maps.parquet")), &truth));
     }
     assert_pulls_are_honest(&[("centroid", &centroid), ("FWHM", &width), ("map pixel", &pixels)]);
-}
-
-/// Every map pixel against the true beam of its feed and pol (best scale per map), in
-/// units of its σ.
-fn pixel_pulls(maps: &DataFrame, truth: &[hotspot::beam::BeamEntry]) -> Vec<f64> {
-    let (feeds, pols) = (f64s(maps, "feed"), f64s(maps, "pol"));
-    let (x, y, v, s) = (f64s(maps, "x_m"), f64s(maps, "y_m"), f64s(maps, "value"), f64s(maps, "sigma"));
-    let mut groups: std::collections::BTreeMap<(u32, u32), Vec<usize>> = Default::default();
-    for k in 0..feeds.len() {
-        groups.entry((feeds[k] as u32, pols[k] as u32)).or_default().push(k);
-    }
-    let mut pulls = Vec::new();
-    for ((feed, pol), rows) in groups {
-        let beam = truth.iter().find(|b| b.feed == feed && b.pol.is_none_or(|p| p == pol)).unwrap().beam;
-        let model: Vec<f64> = rows
-            .iter()
-            .map(|&k| {
-                let at = hotspot::geometry::Point::new(x[k], y[k]);
-                lit_emitters(1).iter().map(|o| beam.response(at + o)).sum::<f64>()
-            })
-            .collect();
-        let w: Vec<f64> = rows.iter().map(|&k| s[k].powi(-2)).collect();
-        let scale = rows.iter().zip(&model).zip(&w).map(|((&k, m), w)| w * v[k] * m).sum::<f64>()
-            / model.iter().zip(&w).map(|(m, w)| w * m * m).sum::<f64>();
-        pulls.extend(rows.iter().zip(&model).map(|(&k, m)| (v[k] - scale * m) / s[k]));
-    }
-    pulls
-}
-
-/// Pulls (error ÷ reported σ) are honest: spread 0.8–1.25 and no bias beyond 2σ.
-fn assert_pulls_are_honest(sets: &[(&str, &Vec<f64>)]) {
-    for (name, pulls) in sets {
-        let (mean, spread) = mean_and_spread(pulls);
-        let n = pulls.len() as f64;
-        assert!((0.8..1.25).contains(&spread), "{name} pulls: spread {spread} over {n}");
-        assert!(mean.abs() < 2.0 * spread / n.sqrt(), "{name} pulls: mean {mean} ± {}", spread / n.sqrt());
-        println!("{name}: {n} pulls, mean {mean:+.3}, spread {spread:.3}");
-    }
 }
 
 #[test]
@@ -602,7 +456,7 @@ fn plans_without_a_grid_are_binned_to_the_pixel_size() {
     }
     std::fs::write(free.join("dwells.csv"), text).unwrap();
     let refused = reduce(&free, &data, &dir.path().join("refused"), &["--clock-offset", "0", "--no-drift"]);
-    common::assert_exit(&refused, 2, "--pixel");
+    common::assert_exit(&refused, 2, "pixel size");
     // At the plan's own 40 mm spacing every dwell is its own pixel, as in the gridded map.
     let fine = dir.path().join("fine");
     let output = reduce(&free, &data, &fine, &["--clock-offset", "0", "--no-drift", "--pixel", "0.04,0.04"]);
@@ -671,120 +525,3 @@ fn combined_polarisations_add_their_information() {
     assert!(value("dx_m").hypot(value("dy_m")) < 1e-3, "{row:?}");
 }
 
-/// Runs the independent generator (`tests/independent/beam_map_truth.py`) into `out`.
-/// False (the caller skips) where python3 is missing.
-fn independent_measurement(out: &Path, snr: &str, seed: &str) -> bool {
-    let script = common::repo_file("tests/independent/beam_map_truth.py");
-    let runfile = common::fixture("mce/time_iteration_1.run");
-    let Some(mut python) = common::python3("the independent beam-map measurement") else {
-        return false;
-    };
-    let output = python
-        .arg(script)
-        .args([path_str(&runfile), path_str(out), "--snr", snr, "--seed", seed])
-        .output()
-        .unwrap();
-    assert!(output.status.success(), "{}", stderr(&output));
-    true
-}
-
-fn reduce_independent(data: &Path) -> (PathBuf, String) {
-    let out = data.join("reduced");
-    let output = hotspot(&[
-        "reduce",
-        "--timestreams",
-        path_str(&data.join("mce0.dat")),
-        "--channels",
-        path_str(&data.join("channels.csv")),
-        "--run",
-        path_str(&data.join("run")),
-        "--predicted",
-        path_str(&data.join("truth.csv")),
-        "--out",
-        path_str(&out),
-    ]);
-    assert!(output.status.success(), "{}", stderr(&output));
-    (out, String::from_utf8_lossy(&output.stdout).into_owned())
-}
-
-/// fits.csv rows as maps from column name to text.
-fn fit_rows(out: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(out.join("fits.csv")).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    text.lines()
-        .skip(1)
-        .map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect())
-        .collect()
-}
-
-#[test]
-fn an_independently_generated_mce_measurement_reduces_to_its_true_beams() {
-    // A real-format MCE flat file written by a separate program (Python, standard library)
-    // with spikes, 1/f, gain drift, detector lag, dropped frames, a 0.37 s clock offset and
-    // dead, noisy and flux-jumping channels; per-sample SNR 20 at the peak.
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("measured");
-    if !independent_measurement(&data, "20", "1") {
-        return;
-    }
-    let (out, stdout) = reduce_independent(&data);
-    let truth: std::collections::BTreeMap<String, String> = std::fs::read_to_string(data.join("truth.txt"))
-        .unwrap()
-        .lines()
-        .filter_map(|l| l.split_once('=').map(|(k, v)| (k.to_string(), v.to_string())))
-        .collect();
-    let offset: f64 = stdout.split("clock offset ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
-    let true_offset: f64 = truth["clock_offset"].parse().unwrap();
-    assert!((offset - true_offset).abs() < 5e-3, "clock offset {offset} vs {true_offset}");
-    let fits = fit_rows(&out);
-    assert_eq!(fits.len(), 4, "two feeds × two pols");
-    for fit in &fits {
-        let value = |name: &str| fit[name].parse::<f64>().unwrap();
-        assert_eq!(fit["status"], "converged");
-        assert!(value("dx_m").hypot(value("dy_m")) < 1e-3, "feed {} pol {}: {fit:?}", fit["feed"], fit["pol"]);
-        for ratio in ["fwhm_major_ratio", "fwhm_minor_ratio"] {
-            assert!(
-                (value(ratio) - 1.0).abs() < 0.03,
-                "feed {} pol {}: {ratio} {}",
-                fit["feed"],
-                fit["pol"],
-                value(ratio)
-            );
-        }
-    }
-    // The bad channels are flagged for what they are, and no map co-adds more than its
-    // seven good spectral channels.
-    let qa = std::fs::read_to_string(out.join("qa.csv")).unwrap();
-    for (kind, flag) in [("dead", "dead"), ("noisy", "noisy"), ("jumps", "flux_jumps")] {
-        for channel in truth[kind].split_whitespace() {
-            let line = qa.lines().find(|l| l.starts_with(&format!("{channel},"))).unwrap();
-            assert!(line.ends_with(&format!(",{flag}")), "{line}");
-        }
-    }
-    assert_eq!(qa.lines().skip(1).filter(|l| !l.ends_with(',')).count(), 4, "{qa}");
-    assert!(f64s(&read_frame(&out.join("maps.parquet")), "n_channels").iter().all(|&n| n <= 7.0));
-}
-
-#[test]
-fn at_the_papers_snr_an_independent_measurement_has_honest_errors() {
-    // Per-sample SNR 1 at the peak: the fitted errors and the map σ against the truth of
-    // the independent generator, over three noise realisations (12 maps, 972 pixels).
-    let dir = tempfile::tempdir().unwrap();
-    let (mut centroid, mut pixels) = (Vec::new(), Vec::new());
-    for seed in ["11", "12", "13"] {
-        let data = dir.path().join(format!("measured{seed}"));
-        if !independent_measurement(&data, "1", seed) {
-            return;
-        }
-        let (out, _) = reduce_independent(&data);
-        for fit in fit_rows(&out) {
-            assert_eq!(fit["status"], "converged", "{fit:?}");
-            centroid.extend(["dx_sig", "dy_sig"].map(|k| fit[k].parse::<f64>().unwrap()));
-            assert!(fit["fwhm_major_sig"].parse::<f64>().unwrap().abs() < 4.0, "{fit:?}");
-        }
-        let truth = read_beam_table(&data.join("truth.csv")).unwrap();
-        pixels.extend(pixel_pulls(&read_frame(&out.join("maps.parquet")), &truth));
-    }
-    assert!(centroid.iter().all(|p| p.abs() < 4.0), "centroid pulls {centroid:?}");
-    assert_pulls_are_honest(&[("map pixel", &pixels)]);
-}

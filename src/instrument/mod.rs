@@ -174,7 +174,7 @@ pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
         FrameTiming::Ctime => Some(runfile.frameacq::<f64>("CTIME").ok_or_else(|| {
             Error::input(
                 Location::file(&runfile.source),
-                "no <CTIME> in FRAMEACQ: give the start time (--t0) or a sync table",
+                "no <CTIME> in FRAMEACQ: give the start time or a sync table",
             )
         })?),
         FrameTiming::SyncTable(_) => None,

@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests: fixture paths and running the binary.
 #![allow(dead_code)] // each test crate uses its own subset
 
+pub mod reduction;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

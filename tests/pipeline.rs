@@ -1,0 +1,74 @@
+//! One reduction end to end in memory: every map is fitted exactly once per `reduce`, and
+//! every file it leaves reads back, through its one typed reader, to what was handed
+//! along in memory. (One test in this binary: the fit counter is process-wide.)
+
+mod common;
+
+use common::{path_str, stderr};
+use hotspot::beam::fit::fits_performed;
+use hotspot::beam::results::read_fits;
+use hotspot::pipeline::reduce_report_publish;
+use hotspot::progress::Silent;
+use hotspot::reduce::products::{read_lockin, Maps, Provenance, ReductionPaths};
+use hotspot::reduce::{ClockOffset, ReduceConfig, ReduceInputs};
+use hotspot::rundir::{read_run_log, RunMeta};
+
+const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.27,0.24,0.10,0.08,0.4\n5,*,0.32,0.22,0.11,0.10,1.1\n";
+
+#[test]
+fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = common::simulated_run(
+        d,
+        &["snake", "--geometry", "K1", "--nx", "5", "--ny", "4", "--span", "0.16,0.1", "--center", "0.29,0.23"],
+    );
+    let beams = d.join("beams.csv");
+    std::fs::write(&beams, BEAMS).unwrap();
+    let synth = d.join("synth");
+    common::synthesize(&run, &beams, &synth, &["--feeds", "0,5", "--specs", "0-2", "--snr", "10", "--format", "parquet"]);
+    let out = d.join("reduced");
+    let inputs = ReduceInputs {
+        timestreams: vec![synth.join("timestreams.parquet")],
+        runfile: None,
+        channels: synth.join("channels.csv"),
+        run: run.clone(),
+        out: out.clone(),
+    };
+    let config = ReduceConfig { clock_offset: ClockOffset::Fixed(0.0), ..Default::default() };
+
+    let before = fits_performed();
+    // A Gaussian-table prediction needs no fit of its own, so every fit counted is a map's.
+    let result = reduce_report_publish(&inputs, &config, Some(&beams), &Silent).unwrap();
+    let fitted = fits_performed() - before;
+    assert_eq!(result.reduction.outcome.maps, 4, "2 feeds × 2 pols");
+    assert_eq!(fitted, result.reduction.outcome.maps, "each map fitted once, not once per stage");
+    assert_eq!(result.fits.results.len(), 4);
+    assert!(result.fits.summary.is_some(), "the prediction was compared with");
+
+    // Every output, read back through its owner, is what the stages handed along.
+    let paths = ReductionPaths::new(&out);
+    assert_eq!(Maps::read(&paths.maps()).unwrap(), result.reduction.maps);
+    assert_eq!(Provenance::read(&paths.provenance()).unwrap(), result.reduction.provenance);
+    // NaN (the angle of a round beam) is a value here, so compare the printed forms.
+    assert_eq!(format!("{:?}", read_fits(&paths.fits()).unwrap()), format!("{:?}", result.fits.results));
+    let lockins = read_lockin(&paths.lockin()).unwrap();
+    let dwells = read_run_log(&run).unwrap().dwells.len();
+    assert_eq!(lockins.len(), dwells * result.reduction.outcome.channels_used);
+    assert!(lockins.iter().all(|l| l.sigma > 0.0 && l.channel.starts_with('m')));
+    let meta = RunMeta::read(&run).unwrap();
+    assert_eq!(meta.geometry, "K1");
+    assert_eq!(meta.frame_eyelets().unwrap()[0], [0.05819, 0.07788], "sw eyelet of the K1 preset");
+    for file in [paths.report_md(), paths.report_html(), paths.recording(), paths.panel(), paths.map_fits(0, 0)] {
+        assert!(file.exists(), "{} missing", file.display());
+    }
+
+    // `publish` on the existing directory reads fits.csv instead of fitting again.
+    let before = fits_performed();
+    let output = common::hotspot(&["publish", "--reduced", path_str(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = hotspot::pipeline::publish(&out, None, &hotspot::publish::rerun_log::RerunTarget::Save(d.join("again.rrd")))
+        .unwrap();
+    assert!(text.contains("again.rrd"), "{text}");
+    assert_eq!(fits_performed(), before, "publishing an existing reduction fits nothing");
+}
