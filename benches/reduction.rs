@@ -15,10 +15,10 @@ use std::process::Command;
 use std::time::Instant;
 
 use hotspot::csvio::{fmt_f64, write_csv};
-use hotspot::rundir::{DWELL_COLUMNS, EDGE_COLUMNS};
 use hotspot::instrument::stream::StreamSet;
 use hotspot::instrument::synth::{synthesize, SynthConfig, SynthFormat};
 use hotspot::reduce::{reduce, ClockOffset, ReduceConfig, ReduceInputs};
+use hotspot::rundir::{DWELL_COLUMNS, EDGE_COLUMNS};
 
 /// Seconds between dwell starts (move + settle + a 10-flash 5 Hz chop), as in the paper's
 /// ~42 min for 625 points.
@@ -140,7 +140,10 @@ fn measure(phase: &str, run: &Path, data: &Path) {
         "fixed" | "auto" => {
             let clock_offset =
                 if phase == "fixed" { ClockOffset::Fixed(0.0) } else { ClockOffset::Auto { range: 1.5 } };
-            let outcome = reduce(&inputs, &ReduceConfig { clock_offset, ..Default::default() }).unwrap();
+            let outcome =
+                reduce(&inputs, &ReduceConfig { clock_offset, ..Default::default() }, &hotspot::progress::Silent)
+                    .unwrap()
+                    .outcome;
             // The clock stops before the files are opened again just to count the samples.
             let seconds = start.elapsed().as_secs_f64();
             assert!(outcome.maps >= 32, "{outcome:?}");

@@ -17,14 +17,14 @@ pub mod hardware;
 pub mod instrument;
 pub mod kinematics;
 pub mod pipeline;
+pub mod plan;
 pub mod plot;
 pub mod progress;
-pub mod plan;
 pub mod publish;
 pub mod reduce;
+pub mod rig;
 pub mod rundir;
 pub mod setup;
-pub mod rig;
 pub mod workspace;
 
 pub use error::{Error, Result};

@@ -309,7 +309,9 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         }
         Command::Synth(args) => println!("{}", synthesize(&args.run, &args.beams, &args.out, &args.config())?),
         Command::Channels { layout, out } => println!("{}", timestreams::channel_map(&layout, &out)?),
-        Command::Requirements { requirements } => println!("{}", commands::accuracy::requirements(requirements.inputs())),
+        Command::Requirements { requirements } => {
+            println!("{}", commands::accuracy::requirements(requirements.inputs()))
+        }
         Command::Home { setup, hardware } => {
             let setup = hardware.setup(&setup)?;
             println!("{}", robot::home(&setup, &hardware.choice())?);
@@ -403,4 +405,3 @@ fn main() -> ExitCode {
         }
     }
 }
-

@@ -10,10 +10,10 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{hotspot, path_str, stderr, stdout};
-use hotspot::setup::Setup;
 use hotspot::executive::{Executive, HardwareSpec, StderrEvents};
 use hotspot::hardware::sim::faults::FaultSpec;
 use hotspot::hardware::sim::SimConfig;
+use hotspot::setup::Setup;
 
 /// A temporary directory with a 10 × 10 K1 snake (100 points) and a run directory path.
 fn setup_run() -> (tempfile::TempDir, PathBuf, PathBuf) {

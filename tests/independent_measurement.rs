@@ -8,8 +8,8 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
-use hotspot::beam::read_beam_table;
 use common::{hotspot, path_str, stderr};
+use hotspot::beam::read_beam_table;
 
 /// Runs the independent generator (`tests/independent/beam_map_truth.py`) into `out`.
 /// False (the caller skips) where python3 is missing.
@@ -19,11 +19,8 @@ fn independent_measurement(out: &Path, snr: &str, seed: &str) -> bool {
     let Some(mut python) = common::python3("the independent beam-map measurement") else {
         return false;
     };
-    let output = python
-        .arg(script)
-        .args([path_str(&runfile), path_str(out), "--snr", snr, "--seed", seed])
-        .output()
-        .unwrap();
+    let output =
+        python.arg(script).args([path_str(&runfile), path_str(out), "--snr", snr, "--seed", seed]).output().unwrap();
     assert!(output.status.success(), "{}", stderr(&output));
     true
 }
@@ -128,4 +125,3 @@ fn at_the_papers_snr_an_independent_measurement_has_honest_errors() {
     assert!(centroid.iter().all(|p| p.abs() < 4.0), "centroid pulls {centroid:?}");
     assert_pulls_are_honest(&[("map pixel", &pixels)]);
 }
-

@@ -87,7 +87,10 @@ fn independent_writer_files_decode_to_the_same_numbers() {
     let dir = tempfile::tempdir().unwrap();
     for mode in [1, 2, 10] {
         let data = dir.path().join(format!("mode{mode}.dat"));
-        let Some(_) = python("independent_writer_files_decode_to_the_same_numbers", &["write", path_str(&data), &mode.to_string(), "12"]) else {
+        let Some(_) = python(
+            "independent_writer_files_decode_to_the_same_numbers",
+            &["write", path_str(&data), &mode.to_string(), "12"],
+        ) else {
             return;
         };
         let runfile = Runfile::read(&runfile_for(&data, mode)).unwrap();
@@ -113,7 +116,8 @@ fn corrupted_checksums_truncated_tails_and_counter_gaps_are_reported_not_decoded
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("bad.dat");
     let test = "corrupted_checksums_truncated_tails_and_counter_gaps_are_reported_not_decoded";
-    let Some(_) = python(test, &["write", path_str(&data), "1", "20", "--corrupt", "5", "--gap", "8", "--truncate"]) else {
+    let Some(_) = python(test, &["write", path_str(&data), "1", "20", "--corrupt", "5", "--gap", "8", "--truncate"])
+    else {
         return;
     };
     let runfile = Runfile::read(&runfile_for(&data, 1)).unwrap();

@@ -96,4 +96,3 @@ fn at_low_snr_the_modulus_is_biased_and_the_in_phase_value_is_not() {
     assert!((mean_i - 1.0).abs() < 4.0 * sigma / n.sqrt(), "in-phase mean {mean_i} ± {}", sigma / n.sqrt());
     assert!(mean_modulus > 1.0 + 0.25 * sigma * sigma, "|Z| mean {mean_modulus} with σ {sigma}");
 }
-

@@ -26,7 +26,12 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     let beams = d.join("beams.csv");
     std::fs::write(&beams, BEAMS).unwrap();
     let synth = d.join("synth");
-    common::synthesize(&run, &beams, &synth, &["--feeds", "0,5", "--specs", "0-2", "--snr", "10", "--format", "parquet"]);
+    common::synthesize(
+        &run,
+        &beams,
+        &synth,
+        &["--feeds", "0,5", "--specs", "0-2", "--snr", "10", "--format", "parquet"],
+    );
     let out = d.join("reduced");
     let inputs = ReduceInputs {
         timestreams: vec![synth.join("timestreams.parquet")],
@@ -67,8 +72,9 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     let before = fits_performed();
     let output = common::hotspot(&["publish", "--reduced", path_str(&out)]);
     assert!(output.status.success(), "{}", stderr(&output));
-    let text = hotspot::pipeline::publish(&out, None, &hotspot::publish::rerun_log::RerunTarget::Save(d.join("again.rrd")))
-        .unwrap();
+    let text =
+        hotspot::pipeline::publish(&out, None, &hotspot::publish::rerun_log::RerunTarget::Save(d.join("again.rrd")))
+            .unwrap();
     assert!(text.contains("again.rrd"), "{text}");
     assert_eq!(fits_performed(), before, "publishing an existing reduction fits nothing");
 }

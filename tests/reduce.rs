@@ -7,10 +7,10 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
+use common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
 use common::{hotspot, path_str, stderr};
 use hotspot::beam::{read_beam_table, GaussianBeam};
 use hotspot::hardware::emitter::lit_emitters;
-use common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
 use polars::prelude::*;
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.27,0.24,0.10,0.08,0.4\n5,*,0.32,0.22,0.11,0.10,1.1\n9,*,0.60,0.60,0.05,0.05,0\n";
@@ -524,4 +524,3 @@ fn combined_polarisations_add_their_information() {
     assert_eq!((row[0], row[1]), ("0", "2"));
     assert!(value("dx_m").hypot(value("dy_m")) < 1e-3, "{row:?}");
 }
-

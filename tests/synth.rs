@@ -7,12 +7,12 @@ use std::path::{Path, PathBuf};
 
 use common::{hotspot, path_str, stderr, stdout};
 use hotspot::beam::GaussianBeam;
-use hotspot::rundir::read_run_log;
 use hotspot::geometry::Point;
+use hotspot::hardware::emitter::lit_emitters;
 use hotspot::instrument::parquet::read_parquet;
 use hotspot::instrument::runfile::Runfile;
-use hotspot::hardware::emitter::lit_emitters;
 use hotspot::instrument::{read_mce, FrameTiming, Timestreams};
+use hotspot::rundir::read_run_log;
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.26,0.25,0.07,0.05,0.4\n3,0,0.33,0.21,0.08,0.08,0\n3,1,0.34,0.22,0.08,0.07,1.0\n";
 

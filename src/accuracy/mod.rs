@@ -234,8 +234,14 @@ impl AccuracyReport {
         checks
     }
 
+    /// Writes `accuracy_points.csv`: `point_id,x_target_m,y_target_m,dx_m,dy_m,z_dev_m`.
+    pub fn write_points(&self, path: &Path) -> Result<()> {
+        let header = ["point_id", "x_target_m", "y_target_m", "dx_m", "dy_m", "z_dev_m"];
+        crate::csvio::write_csv(path, &header, self.point_rows())
+    }
+
     /// Per-point CSV rows: `point_id,x_target_m,y_target_m,dx_m,dy_m,z_dev_m`.
-    pub fn point_rows(&self) -> Vec<Vec<String>> {
+    fn point_rows(&self) -> Vec<Vec<String>> {
         self.points
             .iter()
             .map(|p| {

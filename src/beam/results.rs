@@ -5,7 +5,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-
 use crate::beam::fit::{fit_map, BeamFit, FitStatus, Sample};
 use crate::beam::{beam_for, BeamEntry};
 use crate::csvio::{fmt_f64, write_csv, CsvTable};
@@ -93,19 +92,21 @@ pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
     header.extend(names.iter().map(|n| format!("{n}_err")));
     header.extend(["chi2_red", "status", "round"].map(String::from));
     header.extend(
-        PREDICTED_PARAMETERS.into_iter().chain([
-            "dx_m",
-            "dy_m",
-            "fwhm_major_ratio",
-            "fwhm_minor_ratio",
-            "dx_sig",
-            "dy_sig",
-            "fwhm_major_sig",
-            "fwhm_minor_sig",
-            "theta_diff_rad",
-            "theta_diff_sig",
-        ])
-        .map(String::from),
+        PREDICTED_PARAMETERS
+            .into_iter()
+            .chain([
+                "dx_m",
+                "dy_m",
+                "fwhm_major_ratio",
+                "fwhm_minor_ratio",
+                "dx_sig",
+                "dy_sig",
+                "fwhm_major_sig",
+                "fwhm_minor_sig",
+                "theta_diff_rad",
+                "theta_diff_sig",
+            ])
+            .map(String::from),
     );
     let rows = results.iter().map(|r| {
         let f = &r.fit;
@@ -217,7 +218,8 @@ pub fn read_fits(path: &Path) -> Result<Vec<FeedResult>> {
             round: r.raw(round) == "1",
         };
         let prediction = if predicted.iter().all(|c| c.is_some_and(|c| !r.raw(c).is_empty())) {
-            let p: Vec<f64> = predicted.iter().map(|c| r.parse::<f64>(c.expect("checked"), "a number")).collect::<Result<_>>()?;
+            let p: Vec<f64> =
+                predicted.iter().map(|c| r.parse::<f64>(c.expect("checked"), "a number")).collect::<Result<_>>()?;
             Some(crate::beam::GaussianBeam {
                 center: Point::new(p[0], p[1]),
                 fwhm_major: p[2],

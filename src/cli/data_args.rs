@@ -189,6 +189,11 @@ impl ReduceArgs {
             combine_pols: self.combine_pols,
             memory_mb: self.memory_mb,
         };
+        // The CLI names its own flags for the settings it cannot use.
+        if let Some((name, problem)) = config.invalid_setting() {
+            let flag = name.replace('_', "-");
+            return Err(hotspot::Error::Rejected(format!("--{flag} {problem}")));
+        }
         let inputs = ReduceInputs {
             timestreams: self.timestreams.clone(),
             runfile: self.runfile.clone(),
@@ -306,4 +311,3 @@ pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {
         .map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
     <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))
 }
-

@@ -147,4 +147,3 @@ pub(crate) fn parse_span(text: &str) -> Result<Span, String> {
         parse_point(text).map(Span::Given)
     }
 }
-

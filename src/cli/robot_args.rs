@@ -81,4 +81,3 @@ impl HardwareArgs {
 pub(crate) fn parse_faults(text: &str) -> Result<FaultSpec, String> {
     text.parse()
 }
-

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use crate::accuracy::field::ErrorSamples;
 use crate::accuracy::requirements::{RequirementInputs, Requirements};
 use crate::accuracy::{analyse, plots, read_measured, AccuracyReport};
-use crate::csvio::{write_atomically, write_csv};
+use crate::csvio::write_atomically;
 use crate::error::Result;
 use crate::plan::io::read_plan;
 use crate::plan::Plan;
@@ -41,8 +41,7 @@ pub fn accuracy(
     let requirements = Requirements::derive(inputs);
     let repeat = requirements.repeatability_rounded.min(requirements.repeatability);
     let checks = report.checks(requirements.xy, requirements.z, repeat);
-    let header = ["point_id", "x_target_m", "y_target_m", "dx_m", "dy_m", "z_dev_m"];
-    write_csv(&out.join("accuracy_points.csv"), &header, report.point_rows())?;
+    report.write_points(&out.join("accuracy_points.csv"))?;
     let measured = read_measured(&run.measured, run.origin)?;
     ErrorSamples::of_run(&plan, &measured).write(&out.join("error_field.csv"))?;
     let title = run.plan.file_stem().map_or_else(|| "run".to_string(), |s| s.to_string_lossy().into_owned());
@@ -97,4 +96,3 @@ before -> after: in-plane RMSE {:.2} -> {:.2} mm ({:.1}x), worst {:.2} -> {:.2} 
 pub fn requirements(inputs: RequirementInputs) -> String {
     Requirements::derive(inputs).to_string()
 }
-

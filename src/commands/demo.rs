@@ -69,12 +69,8 @@ pub fn demo(out_dir: &Path, full: bool, progress: &dyn Progress) -> Result<Strin
         // follow the clock, so a run started "now" differs from the last one.
         sim_start: Some(DEMO_START),
     };
-    let request = RunRequest {
-        plan_path: plan_path.clone(),
-        out: run_dir.clone(),
-        resume: false,
-        spool_correction: true,
-    };
+    let request =
+        RunRequest { plan_path: plan_path.clone(), out: run_dir.clone(), resume: false, spool_correction: true };
     let outcome = run(&setup, &hardware, &request, Arc::new(AtomicBool::new(false)), progress)?;
 
     let predicted = out_dir.join("predicted_beams.csv");
@@ -91,11 +87,7 @@ pub fn demo(out_dir: &Path, full: bool, progress: &dyn Progress) -> Result<Strin
         dropped_frames: 20,
         dead: 2,
         clock_offset: 0.25,
-        format: if full {
-            SynthFormat::Mce
-        } else {
-            SynthFormat::Parquet
-        },
+        format: if full { SynthFormat::Mce } else { SynthFormat::Parquet },
         seed: 1,
         ..Default::default()
     };
@@ -127,4 +119,3 @@ pub fn demo(out_dir: &Path, full: bool, progress: &dyn Progress) -> Result<Strin
         published.report_html().display()
     ))
 }
-

@@ -42,7 +42,6 @@ pub fn check_plan_file(setup: &Setup, plan: &Path, spool_correction: Option<bool
 }
 
 /// Columns of the `hotspot kinematics` table.
-
 pub const KINEMATICS_COLUMNS: [&str; 16] = [
     "point_id", "x_m", "y_m", "l_sw", "l_nw", "l_ne", "l_se", "theta_sw", "theta_nw", "theta_ne", "theta_se",
     "ticks_sw", "ticks_nw", "ticks_ne", "ticks_se", "t_move_s",
@@ -103,4 +102,3 @@ pub fn workspace_map(setup: &Setup, out_dir: &Path, step_m: f64) -> Result<Strin
         png.display()
     ))
 }
-

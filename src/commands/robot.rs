@@ -114,4 +114,3 @@ pub fn console(
     };
     session.run(std::io::stdin().lock(), std::io::stdout().lock(), stop)
 }
-

@@ -58,4 +58,3 @@ pub fn channel_map(layout: &Path, out: &Path) -> Result<String> {
     map.write(out)?;
     Ok(format!("wrote {}: {} channels (2 MCEs = 2 polarisations)", out.display(), map.channels.len()))
 }
-

@@ -10,11 +10,11 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 use crate::error::{Error, Result};
-use crate::rundir::HardwareMeta;
 use crate::executive::runner::{run_connected, RunRequest};
 use crate::executive::{Executive, StderrEvents};
 use crate::hardware::emitter::ALL_GROUPS;
 use crate::progress::Silent;
+use crate::rundir::HardwareMeta;
 use crate::setup::Setup;
 
 const HELP: &str = "commands: c calibrate (home) | g go home (centre) | s PATH select plan | r run plan | \

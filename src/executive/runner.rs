@@ -9,12 +9,12 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::executive::bus::BusStats;
-use crate::rundir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
 use crate::executive::{EventSink, Executive, Fault, HardwareSpec};
 use crate::plan::check::check_plan;
 use crate::plan::io::read_plan;
 use crate::plan::Plan;
 use crate::progress::{Progress, Stage};
+use crate::rundir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
 use crate::setup::Setup;
 use crate::workspace::check_pose;
 

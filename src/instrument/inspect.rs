@@ -102,4 +102,3 @@ pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameT
     }
     Ok(text)
 }
-

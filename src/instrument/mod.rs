@@ -36,10 +36,8 @@ impl Timestreams {
     /// Only the named channels, in the order named; names the timestreams lack are left out
     /// (check them against the map first to refuse those).
     pub fn keep(self, names: &[&str]) -> Timestreams {
-        let (kept, indices): (Vec<String>, Vec<usize>) = names
-            .iter()
-            .filter_map(|n| self.channels.iter().position(|c| c == n).map(|j| (n.to_string(), j)))
-            .unzip();
+        let (kept, indices): (Vec<String>, Vec<usize>) =
+            names.iter().filter_map(|n| self.channels.iter().position(|c| c == n).map(|j| (n.to_string(), j))).unzip();
         Timestreams { times: self.times, channels: kept, data: self.data.select(ndarray::Axis(1), &indices) }
     }
 
@@ -172,10 +170,7 @@ pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
     let t0 = match timing {
         FrameTiming::Start(t) => Some(*t),
         FrameTiming::Ctime => Some(runfile.frameacq::<f64>("CTIME").ok_or_else(|| {
-            Error::input(
-                Location::file(&runfile.source),
-                "no <CTIME> in FRAMEACQ: give the start time or a sync table",
-            )
+            Error::input(Location::file(&runfile.source), "no <CTIME> in FRAMEACQ: give the start time or a sync table")
         })?),
         FrameTiming::SyncTable(_) => None,
     };

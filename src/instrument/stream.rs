@@ -10,10 +10,10 @@ use ndarray::Array2;
 use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
-use crate::rundir::sha256_file;
 use crate::instrument::parquet::{parquet_shape, read_parquet_chunk, read_parquet_columns};
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{check_increasing, open_mce, FrameTiming, OpenedMce, Timestreams};
+use crate::rundir::sha256_file;
 
 enum Backing {
     Mce(Box<OpenedMce>),

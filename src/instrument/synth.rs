@@ -32,12 +32,12 @@ use rand_distr::{Distribution, Normal};
 use crate::beam::{beam_for, read_beam_table, BeamEntry, GaussianBeam};
 use crate::csvio::{fmt_f64, write_atomically, write_csv};
 use crate::error::{Error, Result};
-use crate::rundir::{read_run_log, RunLog};
+use crate::hardware::emitter::lit_emitters;
 use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::mce::{FlatWriter, Layout, MCE_CLOCK_HZ};
 use crate::instrument::parquet::ChunkedParquetWriter;
-use crate::hardware::emitter::lit_emitters;
 use crate::instrument::Timestreams;
+use crate::rundir::{read_run_log, RunLog};
 
 /// TIME's band edges (Hz).
 pub const BAND: (f64, f64) = (186e9, 324e9);
@@ -117,7 +117,6 @@ impl Default for SynthConfig {
         }
     }
 }
-
 
 /// Band-centre-relative frequency of spectral channel `spec` of 60.
 fn frequency(spec: u32) -> f64 {

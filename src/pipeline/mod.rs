@@ -16,7 +16,7 @@ use crate::instrument::stream::StreamSet;
 use crate::progress::Progress;
 use crate::publish::maps::{plot_map, plot_panel, write_map_fits};
 use crate::publish::report::{write_report, ReportContext};
-use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget};
+use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
 use crate::reduce::products::{Maps, Provenance, ReductionPaths};
 use crate::reduce::{reduce, ReduceConfig, ReduceInputs, Reduction};
 
@@ -102,12 +102,7 @@ fn write_report_files(
     }
     plot_panel(&paths.panel(), &images, &fits.results, &mirror)?;
     write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
-    Ok(ReportOutcome {
-        maps: images.len(),
-        map_dir,
-        report_md: paths.report_md(),
-        report_html: paths.report_html(),
-    })
+    Ok(ReportOutcome { maps: images.len(), map_dir, report_md: paths.report_md(), report_html: paths.report_html() })
 }
 
 /// How many samples of a timestream the recording keeps at most.
@@ -119,7 +114,7 @@ fn recorded_timestreams(
     timestreams: &[PathBuf],
     channel_map: Option<&Path>,
     results: &[FeedResult],
-) -> Result<Vec<(u32, String, Vec<f64>, Vec<f32>)>> {
+) -> Result<Vec<Series>> {
     let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else { return Ok(Vec::new()) };
     let map = ChannelMap::read(map_path)?;
     let set = StreamSet::open(timestreams, None)?;
@@ -131,8 +126,11 @@ fn recorded_timestreams(
     }
     let mut series = Vec::new();
     for feed in feeds {
-        let column =
-            map.channels.iter().filter(|c| c.feed == feed).find_map(|c| set.channels.iter().position(|n| n == &c.channel));
+        let column = map
+            .channels
+            .iter()
+            .filter(|c| c.feed == feed)
+            .find_map(|c| set.channels.iter().position(|n| n == &c.channel));
         if let Some(j) = column {
             let step = (set.frames() / RECORDED_SAMPLES).max(1);
             let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
@@ -155,10 +153,7 @@ fn record(
 ) -> Result<String> {
     let series = recorded_timestreams(timestreams, channel_map, results)?;
     let images = maps.images();
-    publish_recording(
-        &PublishInputs { reduced: &paths.dir, run, maps: &images, results, timestreams: &series },
-        target,
-    )
+    publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: &images, results, timestreams: &series }, target)
 }
 
 /// `reduce` as the CLI and batch files run it: the reduction, then one fit of every map,

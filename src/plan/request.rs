@@ -47,7 +47,8 @@ fn resolve_grid(setup: &Setup, request: &GridRequest) -> Result<GridSpec> {
         (Some(span), None, Some(pixel)) => GridSpec::from_pixel(center, span, pixel),
         (None, Some((nx, ny)), Some(pixel)) => Ok(GridSpec::from_pixel_count(center, pixel, nx, ny)),
         _ => Err(Error::Rejected(
-            "give the grid as a span with point counts, a span with a pixel size, or a pixel size with point counts".into(),
+            "give the grid as a span with point counts, a span with a pixel size, or a pixel size with point counts"
+                .into(),
         )),
     }
 }
@@ -68,4 +69,3 @@ pub fn build_plan(setup: &Setup, pattern: &PatternRequest, sources: Option<u8>) 
         PatternRequest::Repeat { a, b, n } => patterns::repeat(*a, *b, *n, sources),
     }
 }
-

@@ -10,21 +10,15 @@ use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 
 use crate::beam::results::FeedResult;
-use crate::reduce::products::MapImage;
 use crate::beam::GaussianBeam;
 use crate::error::Result;
 use crate::hardware::emitter::OUTER_RING_RADIUS;
-use crate::publish::fits::{linear_wcs, write_fits, Card, Image, Value};
 use crate::plot::{drawing_error, mm_chart, render_png, FONT};
+use crate::publish::fits::{linear_wcs, write_fits, Card, Image, Value};
+use crate::reduce::products::MapImage;
 
 /// Writes `feed{FF}_pol{P}.fits`: the map and its σ, with axes in metres.
-pub fn write_map_fits(
-    path: &Path,
-    map: &MapImage,
-    mirror: &str,
-    run_id: &str,
-    fit: Option<&FeedResult>,
-) -> Result<()> {
+pub fn write_map_fits(path: &Path, map: &MapImage, mirror: &str, run_id: &str, fit: Option<&FeedResult>) -> Result<()> {
     let mut cards = linear_wcs(map.x0, map.y0, map.dx, map.dy);
     cards.extend([
         Card::new("BUNIT", Value::Text("relative".into()), "co-added in-phase response, mean gain 1"),

@@ -20,9 +20,9 @@ use plotters::style::RGBColor;
 
 use crate::beam::results::FeedResult;
 use crate::error::{Error, Result};
-use crate::rundir::{read_run_log, read_truth, RunMeta};
 use crate::publish::maps::{half_max_contour, value_range};
 use crate::reduce::products::{MapImage, ReductionPaths};
+use crate::rundir::{read_run_log, read_truth, RunMeta};
 
 /// Where the recording goes.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,6 +36,9 @@ fn rerun_error(e: impl std::fmt::Display) -> Error {
     Error::Runtime(format!("Rerun: {e}"))
 }
 
+/// A few samples of one channel: (feed, channel name, times, values).
+pub type Series = (u32, String, Vec<f64>, Vec<f32>);
+
 /// Everything published.
 pub struct PublishInputs<'a> {
     pub reduced: &'a Path,
@@ -43,7 +46,7 @@ pub struct PublishInputs<'a> {
     pub maps: &'a [MapImage],
     pub results: &'a [FeedResult],
     /// A few channels' timestreams: (feed, channel name, times, values).
-    pub timestreams: &'a [(u32, String, Vec<f64>, Vec<f32>)],
+    pub timestreams: &'a [Series],
 }
 
 /// Publishes; returns a one-line description of where it went.

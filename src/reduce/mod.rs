@@ -86,25 +86,32 @@ impl Default for ReduceConfig {
 }
 
 impl ReduceConfig {
-    /// Refuses settings no reduction can use, naming the setting (in the words of the
-    /// reduction, not of any one front end: the CLI and batch files name them alike).
-    pub fn validate(&self) -> Result<()> {
+    /// The first setting no reduction can use, as (its name, what is wrong). Names are
+    /// the fields' (as batch files spell them); a front end may map them to its own.
+    pub fn invalid_setting(&self) -> Option<(&'static str, &'static str)> {
         let checks = [
             (
                 self.spike_threshold.is_finite() && self.spike_threshold > 0.0,
-                "the spike threshold must be a positive number of σ",
+                "spike_threshold",
+                "must be a positive number of σ",
             ),
-            ((0.0..=1.0).contains(&self.max_masked_fraction), "the largest masked fraction must lie in [0, 1]"),
+            ((0.0..=1.0).contains(&self.max_masked_fraction), "max_masked_fraction", "must lie in [0, 1]"),
             (
                 self.phase_snr_min.is_finite() && self.phase_snr_min >= 0.0,
-                "the phase SNR minimum must be a non-negative SNR",
+                "phase_snr_min",
+                "must be a non-negative SNR",
             ),
-            (self.memory_mb.is_finite() && self.memory_mb > 0.0, "the memory budget (MB) must be a positive size"),
-            (self.baseline_order <= 5, "the baseline order must be 0 to 5"),
-            (self.pixel.is_none_or(|p| p.x > 0.0 && p.y > 0.0), "the pixel size must be two positive sizes (m)"),
+            (self.memory_mb.is_finite() && self.memory_mb > 0.0, "memory_mb", "must be a positive size"),
+            (self.baseline_order <= 5, "baseline_order", "must be 0 to 5"),
+            (self.pixel.is_none_or(|p| p.x > 0.0 && p.y > 0.0), "pixel", "must be two positive sizes (m)"),
         ];
-        match checks.iter().find(|(ok, _)| !ok) {
-            Some((_, message)) => Err(Error::Rejected((*message).to_string())),
+        checks.into_iter().find(|(ok, _, _)| !ok).map(|(_, name, problem)| (name, problem))
+    }
+
+    /// Refuses settings no reduction can use, naming the setting.
+    pub fn validate(&self) -> Result<()> {
+        match self.invalid_setting() {
+            Some((name, problem)) => Err(Error::Rejected(format!("the reduction setting {name} {problem}"))),
             None => Ok(()),
         }
     }

@@ -107,7 +107,12 @@ impl Pass<'_> {
 }
 
 /// Adds a block's core samples to each channel's QA.
-pub(crate) fn accumulate_qa(accumulators: &mut [QaAccumulator], block: &ChannelBlock, segments: &Segments, segment: usize) {
+pub(crate) fn accumulate_qa(
+    accumulators: &mut [QaAccumulator],
+    block: &ChannelBlock,
+    segments: &Segments,
+    segment: usize,
+) {
     let (rows, core) = (segments.extended(segment), segments.core_range(segment));
     let local = core.start - rows.start..core.end - rows.start;
     accumulators

@@ -424,7 +424,12 @@ impl Provenance {
 
     /// The run directory the reduction read (the folder of its `dwells.csv`).
     pub fn run_dir(&self) -> Option<PathBuf> {
-        self.inputs.iter().map(|i| Path::new(&i.path)).find(|p| p.ends_with("dwells.csv"))?.parent().map(Path::to_path_buf)
+        self.inputs
+            .iter()
+            .map(|i| Path::new(&i.path))
+            .find(|p| p.ends_with("dwells.csv"))?
+            .parent()
+            .map(Path::to_path_buf)
     }
 
     /// The timestream files it read (Parquet or MCE flat files).

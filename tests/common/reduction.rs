@@ -56,4 +56,3 @@ pub fn assert_pulls_are_honest(sets: &[(&str, &Vec<f64>)]) {
         println!("{name}: {n} pulls, mean {mean:+.3}, spread {spread:.3}");
     }
 }
-

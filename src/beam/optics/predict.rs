@@ -43,8 +43,8 @@ use crate::beam::optics::rs::{pair_count, propagate, Kernel};
 use crate::beam::optics::zbf::BeamFile;
 use crate::csvio::{fmt_f64, parse_toml, write_csv};
 use crate::error::{Error, Location, Result};
-use crate::progress::Progress;
 use crate::plot::{drawing_error, mm_chart, render_png};
+use crate::progress::Progress;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
