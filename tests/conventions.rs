@@ -104,13 +104,14 @@ fn snakes_start_north_west_stepping_south_and_rasters_start_south_west_stepping_
     let grid = |plan: &hotspot::plan::Plan| -> Vec<Point> {
         plan.points.iter().filter(|p| p.role == Role::Grid).map(|p| p.position).collect()
     };
+    let near = |a: Point, b: Point| (a - b).norm() < 1e-12;
     let s = grid(&snake(&spec, 1, None).unwrap());
     // First row along +x at the north edge, the next row back along −x one step south.
-    assert_eq!(s[0], Point::new(0.25, 0.22));
+    assert!(near(s[0], Point::new(0.25, 0.22)), "{s:?}");
     assert!(s[1].x > s[0].x && s[1].y == s[0].y);
     assert!(s[3].y < s[0].y && s[3].x == s[2].x, "the second row starts where the first ended: {s:?}");
     let r = grid(&raster(&spec, 1, None).unwrap());
-    assert_eq!(r[0], Point::new(0.25, 0.18));
+    assert!(near(r[0], Point::new(0.25, 0.18)), "{r:?}");
     assert!(r[1].x > r[0].x && r[3].x == r[0].x && r[3].y > r[0].y, "{r:?}");
     // Rows count with y and columns with x whatever the visiting order.
     let plan = raster(&spec, 1, None).unwrap();

@@ -78,7 +78,12 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
     let outcome = &result.reduction.outcome;
     let fits = report_summary(&result.fits, &result.report, &ReductionPaths::new(out).fits());
     let published = &result.recording;
-    format!(
+    let gaps = if outcome.timestream_gaps.is_empty() {
+        String::new()
+    } else {
+        format!("\ntimestream gaps (masked, {}): {}", outcome.timestream_gaps.len(), outcome.timestream_gaps.join("; "))
+    };
+    let text = format!(
         "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
@@ -94,7 +99,8 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
         outcome.tie_scatter.map_or_else(|| "n/a".to_string(), |s| format!("{:.2} %", s * 100.0)),
         outcome.maps,
         out.display()
-    )
+    );
+    text.replacen('\n', &format!("{gaps}\n"), 1)
 }
 
 /// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.

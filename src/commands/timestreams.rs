@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use crate::error::Result;
 use crate::instrument::channels::ChannelMap;
-use crate::instrument::inspect::{describe, runfile_beside};
+use crate::instrument::inspect::{describe, read_archive, runfile_beside};
+use crate::instrument::netcdf::{is_archive, Archive};
 use crate::instrument::parquet::write_parquet;
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{read_mce, FrameTiming};
@@ -33,22 +34,34 @@ pub fn inspect(source: &TimestreamSource) -> Result<String> {
 /// `hotspot convert`: an MCE flat file to the wide Parquet contract, optionally keeping
 /// only (and checking) the channels of a channel map.
 pub fn convert(source: &TimestreamSource, channels: Option<&Path>, out: &Path) -> Result<String> {
-    let runfile = source.runfile()?;
-    let timing = source.timing.clone().unwrap_or(FrameTiming::Ctime);
-    let decoded = read_mce(&source.file, &runfile, &timing, source.mce)?;
-    let mut streams = decoded.timestreams;
-    if let Some(map_path) = channels {
-        let subset = ChannelMap::read(map_path)?.of_mce(source.mce);
+    // An archive holds both MCEs; a flat file one.
+    let (mut streams, left_out, channel_map) = if is_archive(&source.file) {
+        let t0 = match source.timing {
+            Some(FrameTiming::Start(t)) => Some(t),
+            _ => None,
+        };
+        let archive = Archive::open(std::slice::from_ref(&source.file), t0)?;
+        let gaps = archive.gaps.len();
+        let map = channels.map(ChannelMap::read).transpose()?;
+        (read_archive(&archive)?, format!("{gaps} gaps, their frames absent"), map)
+    } else {
+        let runfile = source.runfile()?;
+        let timing = source.timing.clone().unwrap_or(FrameTiming::Ctime);
+        let decoded = read_mce(&source.file, &runfile, &timing, source.mce)?;
+        let bad = decoded.bad.checksum.len() + usize::from(decoded.bad.truncated_tail_bytes > 0);
+        let map = channels.map(|p| ChannelMap::read(p).map(|m| m.of_mce(source.mce))).transpose()?;
+        (decoded.timestreams, format!("{bad} bad frames left out"), map)
+    };
+    if let (Some(map_path), Some(subset)) = (channels, channel_map) {
         subset.check_against(&streams.channels, map_path, &source.file)?;
         streams = streams.keep(&subset.names());
     }
     write_parquet(out, &streams)?;
     Ok(format!(
-        "wrote {}: {} samples x {} channels ({} bad frames left out)",
+        "wrote {}: {} samples x {} channels ({left_out})",
         out.display(),
         streams.samples(),
         streams.channels.len(),
-        decoded.bad.checksum.len() + usize::from(decoded.bad.truncated_tail_bytes > 0)
     ))
 }
 

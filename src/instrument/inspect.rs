@@ -4,8 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::instrument::mce::{is_raw_mode, FlatFile};
+use crate::instrument::netcdf::{is_archive, Archive, SYNC_RATE_HZ};
 use crate::instrument::parquet::read_parquet;
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{read_mce, summarise, ChannelSummary, FrameTiming, Timestreams};
@@ -23,6 +24,64 @@ pub fn runfile_beside(path: &Path) -> PathBuf {
     PathBuf::from(p)
 }
 
+/// Every frame of every channel of an archive file set.
+pub fn read_archive(archive: &Archive) -> Result<Timestreams> {
+    let n = archive.times.len();
+    let columns: Vec<usize> = (0..archive.channels.len()).collect();
+    checked_samples(n, columns.len())?;
+    let mut buffer = vec![0f32; n * columns.len()];
+    archive.read_into(0..n, &columns, &mut buffer)?;
+    let data = ndarray::Array2::from_shape_vec((columns.len(), n), buffer).expect("shape").reversed_axes();
+    Ok(Timestreams {
+        times: archive.times.clone(),
+        channels: archive.channels.clone(),
+        data: data.as_standard_layout().to_owned(),
+    })
+}
+
+/// Refuses a whole-file read larger than this process should hold (use `reduce`, which streams).
+fn checked_samples(frames: usize, channels: usize) -> Result<usize> {
+    const MAX_SAMPLES: usize = 2_000_000_000;
+    frames
+        .checked_mul(channels)
+        .filter(|&n| n <= MAX_SAMPLES)
+        .ok_or_else(|| Error::Rejected(format!("{frames} frames × {channels} channels is too large to read whole")))
+}
+
+/// The archive's files, time sources, rate, gaps and MCEs.
+fn describe_archive(path: &Path, archive: &Archive) -> String {
+    let mut text = format!(
+        "{}: TIME netCDF archive, {} file(s), MCEs {:?}, {} frames\n",
+        path.display(),
+        archive.hashes().len(),
+        archive.mces,
+        archive.times.len()
+    );
+    for line in archive.describe_files() {
+        text.push_str(&format!("  {line}\n"));
+    }
+    let span = archive.times.last().unwrap_or(&0.0) - archive.times.first().unwrap_or(&0.0);
+    let expected = (span * SYNC_RATE_HZ).round() + 1.0;
+    text.push_str(&format!(
+        "  sample rate {SYNC_RATE_HZ} Hz (one frame per sync number); {} of {} frames present\n",
+        archive.times.len(),
+        expected
+    ));
+    if archive.gaps.is_empty() {
+        text.push_str("  gaps: none\n");
+    }
+    for gap in &archive.gaps {
+        text.push_str(&format!(
+            "  gap: {} record {}: {} ({} frames missing)\n",
+            gap.file.display(),
+            gap.record,
+            gap.reason,
+            gap.frames
+        ));
+    }
+    text
+}
+
 /// Describes a timestream file (a runfile other than `FILE.run`, a frame timing and the
 /// MCE index apply to flat files).
 pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameTiming>, mce: usize) -> Result<String> {
@@ -30,6 +89,14 @@ pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameT
     let (streams, limits): (Timestreams, Option<Vec<(f64, f64)>>) = if is_parquet(file_path) {
         text.push_str(&format!("{}: Parquet timestreams\n", file_path.display()));
         (read_parquet(file_path)?, None)
+    } else if is_archive(file_path) {
+        let t0 = match timing {
+            Some(FrameTiming::Start(t)) => Some(*t),
+            _ => None,
+        };
+        let archive = Archive::open(&[file_path.to_path_buf()], t0)?;
+        text.push_str(&describe_archive(file_path, &archive));
+        (read_archive(&archive)?, None)
     } else {
         let runfile = Runfile::read(&runfile.map_or_else(|| runfile_beside(file_path), Path::to_path_buf))?;
         let file = FlatFile::open(file_path, &runfile)?;

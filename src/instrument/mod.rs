@@ -5,6 +5,7 @@
 pub mod channels;
 pub mod inspect;
 pub mod mce;
+pub mod netcdf;
 pub mod parquet;
 pub mod runfile;
 pub mod stream;

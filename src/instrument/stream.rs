@@ -1,4 +1,4 @@
-//! A set of timestream files (MCE flat files or Parquet) on one time axis, opened for
+//! A set of timestream files (MCE flat files, Parquet, or TIME netCDF archives) on one time axis, opened for
 //! streaming: the sample times and channel names are known up front, and any block of
 //! frames of any channels is decoded on demand, so a reduction holds one block at a time
 //! however long the run was.
@@ -10,6 +10,7 @@ use ndarray::Array2;
 use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
+use crate::instrument::netcdf::{is_archive, Archive};
 use crate::instrument::parquet::{parquet_shape, read_parquet_chunk, read_parquet_columns};
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{check_increasing, open_mce, FrameTiming, OpenedMce, Timestreams};
@@ -17,16 +18,21 @@ use crate::rundir::sha256_file;
 
 enum Backing {
     Mce(Box<OpenedMce>),
-    Parquet { path: PathBuf },
+    Parquet {
+        path: PathBuf,
+    },
+    /// A whole archive file set is one member.
+    Archive(Box<Archive>),
 }
 
-/// One file of the set and where its channels sit in the set's channel list.
+/// One file (or archive file set) of the set and where its channels sit in the set's
+/// channel list.
 struct Member {
     backing: Backing,
     first_column: usize,
     channels: Vec<String>,
-    path: PathBuf,
-    sha256: String,
+    /// Its files with their SHA-256.
+    files: Vec<(PathBuf, String)>,
 }
 
 impl Member {
@@ -40,6 +46,7 @@ impl Member {
                 let (_, data) = read_parquet_columns(path, &names, rows.start, rows.len())?;
                 out.copy_from_slice(data.as_slice().expect("standard layout"));
             }
+            Backing::Archive(archive) => archive.read_into(rows, columns, out)?,
         }
         Ok(())
     }
@@ -64,10 +71,23 @@ fn mce_index(path: &Path, position: usize) -> usize {
 }
 
 impl StreamSet {
-    /// Opens every file (a flat file's runfile is `--runfile` or `FILE.run`), checks each
-    /// time axis increases and that all files share it.
+    /// Opens every file (a flat file's runfile is `runfile` or `FILE.run`; `.nc` files and
+    /// folders of them form one archive file set), checks each time axis increases and that
+    /// all members share it.
     pub fn open(paths: &[PathBuf], runfile: Option<&Path>) -> Result<StreamSet> {
+        let (archives, paths): (Vec<PathBuf>, Vec<PathBuf>) = paths.iter().cloned().partition(|p| is_archive(p));
         let mut set: Option<StreamSet> = None;
+        if !archives.is_empty() {
+            let archive = Archive::open(&archives, None)?;
+            let (times, channels, files) = (archive.times.clone(), archive.channels.clone(), archive.hashes());
+            let member = Member {
+                backing: Backing::Archive(Box::new(archive)),
+                first_column: 0,
+                channels: channels.clone(),
+                files,
+            };
+            set = Some(StreamSet { times, channels, members: vec![member] });
+        }
         // Files are opened (scanned and hashed) in parallel; they are joined in order.
         let opened: Vec<Result<Opened>> = paths
             .par_iter()
@@ -95,10 +115,10 @@ impl StreamSet {
         for (path, opened) in paths.iter().zip(opened) {
             let (backing, times, channels, sha256) = opened?;
             check_increasing(&times, path)?;
+            let files = vec![(path.clone(), sha256)];
             match &mut set {
                 None => {
-                    let member =
-                        Member { backing, first_column: 0, channels: channels.clone(), path: path.clone(), sha256 };
+                    let member = Member { backing, first_column: 0, channels: channels.clone(), files };
                     set = Some(StreamSet { times, channels, members: vec![member] });
                 }
                 Some(set) => {
@@ -110,16 +130,31 @@ impl StreamSet {
                     }
                     let first_column = set.channels.len();
                     set.channels.extend(channels.iter().cloned());
-                    set.members.push(Member { backing, first_column, channels, path: path.clone(), sha256 });
+                    set.members.push(Member { backing, first_column, channels, files });
                 }
             }
         }
         set.ok_or_else(|| Error::Rejected("no timestream files given".into()))
     }
 
+    /// Breaks in the frames that the files themselves record (archive records of all zeros,
+    /// sync jumps): the missing frames are absent from `times`, so no window sees them.
+    pub fn gaps(&self) -> Vec<String> {
+        let mut lines = Vec::new();
+        for member in &self.members {
+            if let Backing::Archive(archive) = &member.backing {
+                for gap in &archive.gaps {
+                    let name = gap.file.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+                    lines.push(format!("{name} record {}: {} ({} frames)", gap.record, gap.reason, gap.frames));
+                }
+            }
+        }
+        lines
+    }
+
     /// Each file with its SHA-256 (hex), in the order given.
     pub fn hashes(&self) -> Vec<(PathBuf, String)> {
-        self.members.iter().map(|m| (m.path.clone(), m.sha256.clone())).collect()
+        self.members.iter().flat_map(|m| m.files.iter().cloned()).collect()
     }
 
     pub fn frames(&self) -> usize {

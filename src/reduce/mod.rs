@@ -182,6 +182,8 @@ pub struct ReduceOutcome {
     pub maps: usize,
     /// Blocks the timestreams were streamed in.
     pub blocks: usize,
+    /// Gaps the timestream files record (masked: their frames are absent).
+    pub timestream_gaps: Vec<String>,
 }
 
 /// A finished reduction, handed to the fits, the report and the recording in memory.
@@ -461,6 +463,7 @@ fn provenance(
             dwells_flagged: outcome.dwells_flagged,
             maps: outcome.maps,
             tie_point_gain_scatter: outcome.tie_scatter,
+            timestream_gaps: outcome.timestream_gaps.clone(),
         },
         software: Software { name: "hotspot".into(), version: env!("CARGO_PKG_VERSION").into() },
     })
@@ -520,6 +523,7 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig, progress: &dyn Progr
         tie_scatter: calibrated.tie_scatter,
         maps: map_count,
         blocks: segments.count(),
+        timestream_gaps: set.gaps(),
     };
     let provenance = provenance(inputs, &set.hashes(), config, &outcome)?;
     provenance.write(&paths.provenance())?;

@@ -407,6 +407,9 @@ pub struct ResultsRecord {
     pub dwells_flagged: usize,
     pub maps: usize,
     pub tie_point_gain_scatter: Option<f64>,
+    /// Gaps the timestream files record; older records have none.
+    #[serde(default)]
+    pub timestream_gaps: Vec<String>,
 }
 
 impl Provenance {
@@ -437,7 +440,7 @@ impl Provenance {
         self.inputs
             .iter()
             .map(|i| PathBuf::from(&i.path))
-            .filter(|p| p.extension().is_some_and(|e| e == "parquet" || e == "dat"))
+            .filter(|p| p.extension().is_some_and(|e| e == "parquet" || e == "dat" || e == "nc"))
             .collect()
     }
 

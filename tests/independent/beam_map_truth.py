@@ -3,7 +3,8 @@ only; shares nothing with hotspot but the file contracts of docs/formats.md and 
 flat-file layout of mce_tool.py).
 
 usage:
-  beam_map_truth.py FIXTURE_RUNFILE OUTDIR [--snr S] [--seed N]
+  beam_map_truth.py FIXTURE_RUNFILE OUTDIR [--snr S] [--seed N] [--side N] [--no-drops]
+                    [--netcdf DIR [--drop-record K] [--records-per-file N]]
 
 writes into OUTDIR:
   run/dwells.csv, run/chop_edges.csv   a 9 x 9 snake with a tie point after every row
@@ -11,6 +12,11 @@ writes into OUTDIR:
   channels.csv                         2 feeds x 2 pols x 7 spectral channels + 4 bad ones
   truth.csv                            the true beams (predicted-beam table)
   truth.txt                            clock offset and the bad channels, key=value
+
+--side N makes the snake N x N (default 9); --no-drops writes every frame (the length is
+then a whole number of seconds). --netcdf DIR also writes the same measurement as TIME's
+netCDF archive (needs the netCDF4 package; see time_netcdf.py), where --drop-record K
+leaves record K as the writer's all-zero fallback and the flat file without those frames.
 
 The detectors see: each dwell's 5 Hz chop (the first source, at the raft centre) through
 the feed's elliptical Gaussian beam, integrated over each 10 ms sample and lagged by a
@@ -59,14 +65,14 @@ def response(beam, x, y):
     return math.exp(-0.5 * ((along / sa) ** 2 + (across / sb) ** 2))
 
 
-def plan():
+def plan(side):
     """(point_id, role, row, col, x, y) in the order visited."""
     points = []
-    for row in range(SIDE):
-        cols = range(SIDE) if row % 2 == 0 else reversed(range(SIDE))
+    for row in range(side):
+        cols = range(side) if row % 2 == 0 else reversed(range(side))
         for col in cols:
-            x = CENTRE[0] + (col - (SIDE - 1) / 2) * STEP
-            y = CENTRE[1] + (row - (SIDE - 1) / 2) * STEP
+            x = CENTRE[0] + (col - (side - 1) / 2) * STEP
+            y = CENTRE[1] + (row - (side - 1) / 2) * STEP
             points.append(("grid", row, col, x, y))
         points.append(("tie", -1, -1, CENTRE[0], CENTRE[1]))
     return [(k,) + p for k, p in enumerate(points)]
@@ -115,6 +121,10 @@ def lit_fraction(flashes, cursor, a, b):
     return lit / (b - a), cursor
 
 
+def signed32(word):
+    return word - (1 << 32) if word >> 31 else word
+
+
 def write_runfile(fixture, path):
     with open(fixture) as f:
         text = f.read()
@@ -139,6 +149,11 @@ def main():
     args = sys.argv[3:]
     snr = float(args[args.index("--snr") + 1]) if "--snr" in args else 20.0
     seed = int(args[args.index("--seed") + 1]) if "--seed" in args else 1
+    side = int(args[args.index("--side") + 1]) if "--side" in args else SIDE
+    drops = "--no-drops" not in args
+    netcdf = args[args.index("--netcdf") + 1] if "--netcdf" in args else None
+    drop_record = int(args[args.index("--drop-record") + 1]) if "--drop-record" in args else None
+    per_file = int(args[args.index("--records-per-file") + 1]) if "--records-per-file" in args else 100
     rng = random.Random(seed)
     os.makedirs(out, exist_ok=True)
 
@@ -161,10 +176,13 @@ def main():
         c["red"] = [0.0, 0.0, 0.0]
     peak = snr * noise  # signal of the peak at unit gain (counts)
 
-    points = plan()
+    points = plan(side)
     t_first_mapper = CTIME - CLOCK_OFFSET + 1.0
     flashes, t_last_mapper = write_run(os.path.join(out, "run"), points, t_first_mapper)
     frames = int((t_last_mapper + CLOCK_OFFSET - CTIME) * RATE)
+    if not drops:
+        frames = -(-frames // 100) * 100  # whole records of 100 frames
+    kept = []  # (frame, values) of every frame written, for the netCDF copy
     burst = frames // 2
     jump_frame = frames // 3
 
@@ -208,10 +226,20 @@ def main():
                     value += 400.0 * c["sigma"]
                 words.append(int(round(value)) & 0xFFFFFFFF)
             # (Never the first frame: its time is the runfile's CTIME.)
-            if burst <= frame < burst + 20 or (frame > 0 and rng.random() < DROP_RATE):
+            dropped = burst <= frame < burst + 20 or (frame > 0 and rng.random() < DROP_RATE)
+            if drop_record is not None and frame // 100 == drop_record:
+                continue  # the record the archive lost: neither copy has these frames
+            if drops and dropped:
                 continue  # dropped: the counter moves on, the frame is not written
+            kept.append((frame, [signed32(w) for w in words]))
             frame_data = frame_words(status, frame, ROWS, words, row_len=100, data_rate=1250, sync=frame)
             data_file.write(struct.pack("<%dI" % len(frame_data), *frame_data))
+
+    if netcdf is not None:
+        # Imported only here: the flat-file generator needs nothing beyond the standard library.
+        from time_netcdf import write_archive
+
+        write_archive(netcdf, kept, frames, ROWS, COLS, CTIME, RATE, drop_record, per_file, seed)
 
     with open(os.path.join(out, "channels.csv"), "w") as f:
         f.write("channel,mce,mux_row,mux_col,feed,pol,spec,good\n")

@@ -1,0 +1,489 @@
+//! TIME's netCDF archives as a timestream source (docs/formats.md): `raw_mce_<UTC>.nc`
+//! files, netCDF4-classic (HDF5 storage), one record per second of 100 frames of both
+//! MCEs, read with the pure-Rust `netcdf-reader`.
+//!
+//! A file set is ordered by sync number (not by name) and must not overlap. Sample times
+//! are `offset + sync / 100 Hz`; each file's offset comes from its `time` variable where
+//! that holds real stamps, else from `hk_time` (the median of NTP − sync/100, its spread
+//! reported), else from a given start time. Records the writer left all zero (its "frame
+//! size changed" fallback), sync jumps and frame-counter jumps are reported as gaps; the
+//! missing frames are absent from the time axis — gaps in time, never interpolated.
+//! An MCE whose variables are all zero is simply absent; channels are named
+//! `m{mce}r{row:02}c{col:02}` for every row/column that reported (`mce{m}_on_off`).
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use netcdf_reader::{NcFile, NcSliceInfo, NcSliceInfoElem};
+use rayon::prelude::*;
+
+use crate::error::{Error, Location, Result};
+use crate::rundir::sha256_file;
+
+/// Rows, columns and frames per record of `mce{m}_raw_data_all`.
+pub const RAW_ROWS: usize = 33;
+pub const RAW_COLS: usize = 32;
+pub const FRAMES_PER_RECORD: usize = 100;
+/// Header values per frame, and where the frame counter and sync number sit among them.
+const HEADER_VALUES: usize = 17;
+const FRAME_COUNTER: usize = 6;
+const SYNC_BOX_NUM: usize = 15;
+/// Sync numbers advance at this rate (Hz).
+pub const SYNC_RATE_HZ: f64 = 100.0;
+/// Largest archive accepted: records per file (a file holds 100 by the writer's rule).
+const MAX_RECORDS: usize = 100_000;
+
+/// Where a file's sample times come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TimeSource {
+    /// The `time` variable's UTC stamps.
+    Time,
+    /// `hk_time`'s NTP stamps; the spread (s, half the 16–84 % range) of NTP − sync/100.
+    HkTime { spread: f64 },
+    /// A start time given by the user for the first frame of the set.
+    Given,
+}
+
+impl std::fmt::Display for TimeSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TimeSource::Time => write!(f, "`time` (UTC stamps)"),
+            TimeSource::HkTime { spread } => write!(f, "`hk_time` (NTP, spread {:.2} ms)", spread * 1e3),
+            TimeSource::Given => write!(f, "the given start time"),
+        }
+    }
+}
+
+/// A break in the frames of a file set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    pub file: PathBuf,
+    /// Record of the file where the break is seen.
+    pub record: usize,
+    /// Frames missing (by sync number).
+    pub frames: u64,
+    pub reason: String,
+}
+
+/// One archive file, opened.
+struct ArchiveFile {
+    path: PathBuf,
+    nc: NcFile,
+    sha256: String,
+    records: usize,
+    time_source: TimeSource,
+    other_variables: Vec<String>,
+    strings: Vec<(String, String)>,
+}
+
+/// Where a kept frame lives: file, record, frame within the record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FrameAt {
+    file: u32,
+    record: u32,
+    k: u8,
+}
+
+/// A channel's place in the raw array.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ChannelAt {
+    mce: usize,
+    row: usize,
+    col: usize,
+}
+
+/// A set of archive files on one time axis, opened for streaming.
+pub struct Archive {
+    files: Vec<ArchiveFile>,
+    pub times: Vec<f64>,
+    pub channels: Vec<String>,
+    frames: Vec<FrameAt>,
+    places: Vec<ChannelAt>,
+    pub gaps: Vec<Gap>,
+    /// MCEs read out (0, 1).
+    pub mces: Vec<usize>,
+}
+
+fn nc_error(path: &Path, variable: &str, e: impl std::fmt::Display) -> Error {
+    Error::input(Location::file(path).at_column(variable), format!("netCDF: {e}"))
+}
+
+/// The `.nc` files named: files as given, directories expanded to the `.nc` files in them.
+pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for path in paths {
+        if path.is_dir() {
+            let entries = std::fs::read_dir(path).map_err(|e| Error::reading(path, e))?;
+            let mut found: Vec<PathBuf> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|e| e == "nc"))
+                .collect();
+            if found.is_empty() {
+                return Err(Error::input(Location::file(path), "no .nc archive files in this folder"));
+            }
+            found.sort();
+            out.extend(found);
+        } else {
+            out.push(path.clone());
+        }
+    }
+    Ok(out)
+}
+
+/// Whether a path names archive files (a `.nc` file, or a folder holding some).
+pub fn is_archive(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e == "nc")
+        || (path.is_dir()
+            && std::fs::read_dir(path)
+                .map(|mut d| d.any(|e| e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "nc"))))
+                .unwrap_or(false))
+}
+
+/// Checks a variable's shape against the layout (None = any length for `t`).
+fn check_shape(nc: &NcFile, path: &Path, name: &str, tail: &[usize]) -> Result<usize> {
+    let variable = nc.variable(name).map_err(|_| nc_error(path, name, "variable missing"))?;
+    let shape = variable.shape();
+    let ok = shape.len() == tail.len() + 1 && shape[1..].iter().zip(tail).all(|(&a, &b)| a as usize == b);
+    if !ok {
+        return Err(Error::input(
+            Location::file(path).at_column(name),
+            format!(
+                "shape {shape:?}, expected (t, {})",
+                tail.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")
+            ),
+        ));
+    }
+    let records = shape[0] as usize;
+    if records > MAX_RECORDS {
+        return Err(Error::input(
+            Location::file(path).at_column(name),
+            format!("{records} records: too many for one file"),
+        ));
+    }
+    Ok(records)
+}
+
+fn read_f64(nc: &NcFile, path: &Path, name: &str) -> Result<Vec<f64>> {
+    let array = nc.read_variable_as_f64(name).map_err(|e| nc_error(path, name, e))?;
+    Ok(array.iter().copied().collect())
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+/// Half the 16–84 % range: a robust σ.
+fn spread(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
+    (at(0.84) - at(0.16)) / 2.0
+}
+
+/// What one file holds, before the set is assembled.
+struct Scanned {
+    file: ArchiveFile,
+    /// Per record and frame: sync number and frame counter; None for an all-zero record.
+    frames: Vec<Option<Vec<(f64, f64)>>>,
+    /// `offset` of t = offset + sync/100 (None: no time in the file).
+    offset: Option<f64>,
+    present: [bool; 2],
+    reported: [Vec<bool>; 2],
+}
+
+fn scan(path: &Path) -> Result<Scanned> {
+    let nc = NcFile::open(path)
+        .map_err(|e| Error::input(Location::file(path), format!("not a readable netCDF file: {e}")))?;
+    let mut records = None;
+    let mut present = [false; 2];
+    let mut reported = [vec![false; RAW_ROWS * RAW_COLS], vec![false; RAW_ROWS * RAW_COLS]];
+    let mut headers: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for mce in 0..2 {
+        let raw = format!("mce{mce}_raw_data_all");
+        if nc.variable(&raw).is_err() {
+            continue;
+        }
+        let n = check_shape(&nc, path, &raw, &[RAW_ROWS, RAW_COLS, FRAMES_PER_RECORD])?;
+        let header = format!("mce{mce}_header");
+        check_shape(&nc, path, &header, &[HEADER_VALUES * FRAMES_PER_RECORD, 1])?;
+        let on_off = format!("mce{mce}_on_off");
+        check_shape(&nc, path, &on_off, &[RAW_ROWS, RAW_COLS])?;
+        if records.is_some_and(|r| r != n) {
+            return Err(Error::input(Location::file(path).at_column(raw), "the two MCEs hold different record counts"));
+        }
+        records = Some(n);
+        let flags = read_f64(&nc, path, &on_off)?;
+        for (k, &flag) in flags.iter().enumerate() {
+            if flag != 0.0 {
+                reported[mce][k % (RAW_ROWS * RAW_COLS)] = true;
+            }
+        }
+        headers[mce] = read_f64(&nc, path, &header)?;
+        present[mce] = reported[mce].iter().any(|&r| r) && headers[mce].iter().any(|&v| v != 0.0);
+    }
+    let records = records.ok_or_else(|| {
+        nc_error(path, "mce0_raw_data_all", "neither mce0_raw_data_all nor mce1_raw_data_all: not a TIME archive file")
+    })?;
+    let Some(first) = (0..2).find(|&m| present[m]) else {
+        return Err(nc_error(path, "mce0_raw_data_all", "no MCE reported any data in this file"));
+    };
+    // Sync numbers and frame counters per record, from the first MCE read out; the other
+    // must agree frame by frame.
+    let per_record = HEADER_VALUES * FRAMES_PER_RECORD;
+    let frame_values = |mce: usize, record: usize| -> Option<Vec<(f64, f64)>> {
+        let block = &headers[mce][record * per_record..(record + 1) * per_record];
+        if block.iter().all(|&v| v == 0.0) {
+            return None;
+        }
+        Some(
+            (0..FRAMES_PER_RECORD)
+                .map(|k| (block[k * HEADER_VALUES + SYNC_BOX_NUM], block[k * HEADER_VALUES + FRAME_COUNTER]))
+                .collect(),
+        )
+    };
+    let mut frames = Vec::with_capacity(records);
+    for record in 0..records {
+        let mine = frame_values(first, record);
+        if let (Some(other), Some(own)) =
+            ((0..2).find(|&m| m != first && present[m]).and_then(|m| frame_values(m, record)), &mine)
+        {
+            if other.iter().zip(own).any(|(a, b)| a.0 != b.0) {
+                return Err(Error::input(
+                    Location::file(path).at_column("mce1_header"),
+                    format!("record {record}: the two MCEs' sync numbers differ"),
+                ));
+            }
+        }
+        frames.push(mine);
+    }
+    // The time offset: `time` when it holds real stamps, else hk_time.
+    let valid = |t: f64| t.is_finite() && t > 1e9 && t < 1e11;
+    let mut time_source = None;
+    let mut offset = None;
+    if check_shape(&nc, path, "time", &[FRAMES_PER_RECORD, 2]).is_ok() {
+        let time = read_f64(&nc, path, "time")?;
+        let mut offsets: Vec<f64> =
+            time.chunks_exact(2).filter(|p| valid(p[0])).map(|p| p[0] - p[1] / SYNC_RATE_HZ).collect();
+        if !offsets.is_empty() {
+            offset = Some(median(&mut offsets));
+            time_source = Some(TimeSource::Time);
+        }
+    }
+    if offset.is_none() && check_shape(&nc, path, "hk_time", &[2, FRAMES_PER_RECORD]).is_ok() {
+        let hk = read_f64(&nc, path, "hk_time")?;
+        let mut offsets: Vec<f64> = hk
+            .chunks_exact(2 * FRAMES_PER_RECORD)
+            .flat_map(|r| (0..FRAMES_PER_RECORD).map(move |k| (r[k], r[FRAMES_PER_RECORD + k])))
+            .filter(|&(ntp, _)| valid(ntp))
+            .map(|(ntp, sync)| ntp - sync / SYNC_RATE_HZ)
+            .collect();
+        if !offsets.is_empty() {
+            let s = spread(&mut offsets);
+            offset = Some(median(&mut offsets));
+            time_source = Some(TimeSource::HkTime { spread: s });
+        }
+    }
+    let known = [
+        "mce0_raw_data_all",
+        "mce1_raw_data_all",
+        "mce0_header",
+        "mce1_header",
+        "mce0_on_off",
+        "mce1_on_off",
+        "hk_time",
+        "time",
+    ];
+    let variables = nc.variables().map_err(|e| nc_error(path, "", e))?;
+    let mut other_variables = Vec::new();
+    let mut strings = Vec::new();
+    for v in variables.iter().filter(|v| !known.contains(&v.name())) {
+        other_variables.push(format!("{} {:?}", v.name(), v.shape()));
+        if let Ok(text) = nc.read_variable_as_string(v.name()) {
+            strings.push((v.name().to_string(), text.trim_matches(char::from(0)).trim().to_string()));
+        }
+    }
+    let file = ArchiveFile {
+        path: path.to_path_buf(),
+        sha256: sha256_file(path)?,
+        records,
+        time_source: time_source.unwrap_or(TimeSource::Given),
+        other_variables,
+        strings,
+        nc,
+    };
+    Ok(Scanned { file, frames, offset, present, reported })
+}
+
+impl Archive {
+    /// Opens a file set; `t0` (UNIX s of the first frame) stands in for files without time.
+    pub fn open(paths: &[PathBuf], t0: Option<f64>) -> Result<Archive> {
+        let paths = expand(paths)?;
+        let scanned: Vec<Result<Scanned>> = paths.par_iter().map(|p| scan(p)).collect();
+        let mut scanned: Vec<Scanned> = scanned.into_iter().collect::<Result<_>>()?;
+        let first_sync = |s: &Scanned| s.frames.iter().flatten().next().map_or(f64::INFINITY, |f| f[0].0);
+        // Ordered by sync number, not by name.
+        scanned.sort_by(|a, b| first_sync(a).total_cmp(&first_sync(b)));
+        let mces: Vec<usize> = (0..2).filter(|&m| scanned.iter().any(|s| s.present[m])).collect();
+        let mut places = Vec::new();
+        for &mce in &mces {
+            for row in 0..RAW_ROWS {
+                for col in 0..RAW_COLS {
+                    if scanned.iter().any(|s| s.reported[mce][row * RAW_COLS + col]) {
+                        places.push(ChannelAt { mce, row, col });
+                    }
+                }
+            }
+        }
+        let channels = places.iter().map(|p| format!("m{}r{:02}c{:02}", p.mce, p.row, p.col)).collect();
+        let (mut times, mut frames, mut gaps) = (Vec::new(), Vec::new(), Vec::new());
+        let mut last: Option<(f64, f64)> = None;
+        // Frames an all-zero record accounts for: the sync jump after it is that record.
+        let mut explained = 0.0;
+        let given_offset = t0.map(|t| t - scanned.first().map_or(0.0, first_sync) / SYNC_RATE_HZ);
+        for (f, s) in scanned.iter().enumerate() {
+            let path = &s.file.path;
+            let Some(offset) = s.offset.or(given_offset) else {
+                return Err(Error::input(
+                    Location::file(path).at_column("time"),
+                    "neither `time` nor `hk_time` holds times in this file: give the start time of the first frame",
+                ));
+            };
+            for (record, values) in s.frames.iter().enumerate() {
+                let Some(values) = values else {
+                    gaps.push(Gap {
+                        file: path.clone(),
+                        record,
+                        frames: FRAMES_PER_RECORD as u64,
+                        reason: "record of all zeros (the writer's fallback)".into(),
+                    });
+                    explained += FRAMES_PER_RECORD as f64;
+                    continue;
+                };
+                for (k, &(sync, counter)) in values.iter().enumerate() {
+                    if let Some((previous_sync, previous_counter)) = last {
+                        if sync <= previous_sync {
+                            let reason = if record == 0 && k == 0 {
+                                "overlaps the previous file"
+                            } else {
+                                "sync numbers do not increase"
+                            };
+                            return Err(Error::input(
+                                Location::file(path).at_column("mce_header"),
+                                format!(
+                                    "record {record} frame {k}: sync number {sync} after {previous_sync}: {reason}"
+                                ),
+                            ));
+                        }
+                        let missing = sync - previous_sync - 1.0 - explained;
+                        if missing > 0.0 {
+                            gaps.push(Gap {
+                                file: path.clone(),
+                                record,
+                                frames: missing as u64,
+                                reason: "sync numbers jump".into(),
+                            });
+                        } else if sync - previous_sync == 1.0 && counter - previous_counter != 1.0 {
+                            gaps.push(Gap {
+                                file: path.clone(),
+                                record,
+                                frames: 0,
+                                reason: format!("frame counter jumps by {}", counter - previous_counter),
+                            });
+                        }
+                    }
+                    last = Some((sync, counter));
+                    explained = 0.0;
+                    times.push(offset + sync / SYNC_RATE_HZ);
+                    frames.push(FrameAt { file: f as u32, record: record as u32, k: k as u8 });
+                }
+            }
+        }
+        if frames.is_empty() {
+            return Err(Error::input(Location::file(&paths[0]), "no frames with data in the archive files"));
+        }
+        let files = scanned.into_iter().map(|s| s.file).collect();
+        Ok(Archive { files, times, channels, frames, places, gaps, mces })
+    }
+
+    /// Each file with its SHA-256, in time order.
+    pub fn hashes(&self) -> Vec<(PathBuf, String)> {
+        self.files.iter().map(|f| (f.path.clone(), f.sha256.clone())).collect()
+    }
+
+    /// Per file: path, records, time source, other variables and the character variables.
+    pub fn describe_files(&self) -> Vec<String> {
+        self.files
+            .iter()
+            .map(|f| {
+                let strings: Vec<String> =
+                    f.strings.iter().filter(|(_, v)| !v.is_empty()).map(|(k, v)| format!("{k} = {v:?}")).collect();
+                format!(
+                    "{}: {} records, times from {}; also {}{}",
+                    f.path.display(),
+                    f.records,
+                    f.time_source,
+                    f.other_variables.join(", "),
+                    if strings.is_empty() { String::new() } else { format!("; {}", strings.join(", ")) }
+                )
+            })
+            .collect()
+    }
+
+    /// Where the times of each file come from.
+    pub fn time_sources(&self) -> Vec<TimeSource> {
+        self.files.iter().map(|f| f.time_source).collect()
+    }
+
+    /// Frames `rows` of channels `columns` (indices into `channels`), channel-major, into `out`.
+    pub fn read_into(&self, rows: Range<usize>, columns: &[usize], out: &mut [f32]) -> Result<()> {
+        let n = rows.len();
+        let frames = &self.frames[rows];
+        // Consecutive frames of one file are read as one slice of whole records per MCE.
+        let mut start = 0;
+        while start < frames.len() {
+            let file = frames[start].file;
+            let end = start + frames[start..].iter().take_while(|f| f.file == file).count();
+            let (r0, r1) = (frames[start].record as usize, frames[end - 1].record as usize + 1);
+            let archive_file = &self.files[file as usize];
+            for &mce in &self.mces {
+                let wanted: Vec<(usize, ChannelAt)> = columns
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &c)| (j, self.places[c]))
+                    .filter(|(_, p)| p.mce == mce)
+                    .collect();
+                if wanted.is_empty() {
+                    continue;
+                }
+                let name = format!("mce{mce}_raw_data_all");
+                let all = |size: usize| NcSliceInfoElem::Slice { start: 0, end: size as u64, step: 1 };
+                let selection = NcSliceInfo {
+                    selections: vec![
+                        NcSliceInfoElem::Slice { start: r0 as u64, end: r1 as u64, step: 1 },
+                        all(RAW_ROWS),
+                        all(RAW_COLS),
+                        all(FRAMES_PER_RECORD),
+                    ],
+                };
+                let block = archive_file
+                    .nc
+                    .read_variable_slice::<f64>(&name, &selection)
+                    .map_err(|e| nc_error(&archive_file.path, &name, e))?;
+                let block = block.as_standard_layout();
+                let data = block.as_slice().expect("standard layout");
+                let record_size = RAW_ROWS * RAW_COLS * FRAMES_PER_RECORD;
+                for (j, place) in &wanted {
+                    let row = &mut out[j * n..(j + 1) * n];
+                    for (i, f) in frames[start..end].iter().enumerate() {
+                        let at = (f.record as usize - r0) * record_size
+                            + (place.row * RAW_COLS + place.col) * FRAMES_PER_RECORD
+                            + f.k as usize;
+                        row[start + i] = data[at] as f32;
+                    }
+                }
+            }
+            start = end;
+        }
+        Ok(())
+    }
+}

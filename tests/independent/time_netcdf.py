@@ -1,0 +1,155 @@
+"""TIME's netCDF archive layout, written with the real writer (netCDF4-python), for
+fixtures: the layout of TIME's acquisition writer (main/netcdf_files.py), from the
+description in the hotspot issue that introduced the reader. Not used by the tests
+themselves (CI has no netCDF4); the files it writes are committed under tests/fixtures/.
+
+write_archive(...) is called by beam_map_truth.py --netcdf DIR; run alone,
+
+  time_netcdf.py hk-only OUTDIR
+
+writes a three-record file whose `time` variable is left unwritten (fill values), so the
+sample times must come from `hk_time` (NTP stamps with 1 ms jitter);
+
+  time_netcdf.py bad-sync OUTDIR
+
+writes two records with the same sync numbers (a header that does not increase).
+"""
+import datetime
+import math
+import os
+import random
+import sys
+
+import netCDF4
+import numpy as np
+
+RAW_ROWS, RAW_COLS, RAW_NUM = 33, 32, 100
+# Each frame's header keys in sorted order (17 values per frame, frame-major).
+HEADER_KEYS = [
+    "_footer_size", "_header_size", "_rc_present", "address0_ctr", "aux_channel", "data_rate",
+    "frame_counter", "header_version", "num_rows", "num_rows_reported", "ramp_addr", "ramp_value",
+    "row_len", "runfile_id", "status", "sync_box_num", "userfield",
+]
+
+
+def iso(t):
+    return datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
+
+
+def new_file(path, write_time=True):
+    nc = netCDF4.Dataset(path, "w", format="NETCDF4_CLASSIC")
+    nc.createDimension("t", None)
+    for name, size in [("raw_rows", RAW_ROWS), ("raw_cols", RAW_COLS), ("raw_num", RAW_NUM), ("v", 17 * RAW_NUM),
+                       ("k", 1), ("hk_tuple", 2), ("hk_num", RAW_NUM), ("time_num", RAW_NUM), ("mode", 2),
+                       ("tel_num", 20), ("kms_num", 4), ("hk_data_num", 8), ("status_num", 4), ("string", 64)]:
+        nc.createDimension(name, size)
+    for mce in (0, 1):
+        nc.createVariable("mce%d_raw_data_all" % mce, "f8", ("t", "raw_rows", "raw_cols", "raw_num"),
+                          zlib=True, shuffle=True, complevel=4)
+        nc.createVariable("mce%d_header" % mce, "f8", ("t", "v", "k"), zlib=True)
+        nc.createVariable("mce%d_on_off" % mce, "i4", ("t", "raw_rows", "raw_cols"), zlib=True)
+    nc.createVariable("hk_time", "f8", ("t", "hk_tuple", "hk_num"))
+    nc.createVariable("time", "f8", ("t", "time_num", "mode"))
+    nc.createVariable("tel", "f8", ("t", "tel_num"))
+    nc.createVariable("kms", "f8", ("t", "kms_num"))
+    nc.createVariable("hk_data", "f8", ("t", "hk_data_num"))
+    nc.createVariable("status", "f8", ("t", "status_num"))
+    for name in ("observer", "datetime", "frames", "datamode", "rc"):
+        nc.createVariable(name, "S1", ("string",))
+    nc.variables["observer"][:] = netCDF4.stringtoarr("hotspot fixture", 64)
+    nc.variables["datamode"][:] = netCDF4.stringtoarr("2", 64)
+    nc.variables["rc"][:] = netCDF4.stringtoarr("1", 64)
+    nc.variables["frames"][:] = netCDF4.stringtoarr("100", 64)
+    return nc
+
+
+def header_block(first_frame, present, num_rows, row_len, data_rate):
+    block = np.zeros((17 * RAW_NUM, 1))
+    if not present:
+        return block
+    for k in range(RAW_NUM):
+        values = dict.fromkeys(HEADER_KEYS, 0.0)
+        values.update(frame_counter=first_frame + k, sync_box_num=first_frame + k, num_rows=num_rows,
+                      num_rows_reported=num_rows, row_len=row_len, data_rate=data_rate, header_version=7,
+                      _header_size=43, _footer_size=1, status=1 << 10, _rc_present=1)
+        for j, key in enumerate(HEADER_KEYS):
+            block[17 * k + j, 0] = values[key]
+    return block
+
+
+def write_record(nc, record, first_frame, values, rows, cols, ctime, rate, rng, write_time=True):
+    """One second: `values[frame][channel]` (None = the record is the all-zero fallback)."""
+    raw = np.zeros((RAW_ROWS, RAW_COLS, RAW_NUM))
+    on_off = np.zeros((RAW_ROWS, RAW_COLS), dtype="i4")
+    present = values is not None
+    if present:
+        for k, frame_values in enumerate(values):
+            for channel, value in enumerate(frame_values):
+                raw[channel // cols, channel % cols, k] = value
+        on_off[:rows, :cols] = 1
+    nc.variables["mce0_raw_data_all"][record] = raw
+    nc.variables["mce0_on_off"][record] = on_off
+    nc.variables["mce0_header"][record] = header_block(first_frame, present, rows, 100, 1250)
+    # The second MCE is not read out in this measurement: its variables stay all zero.
+    nc.variables["mce1_raw_data_all"][record] = np.zeros((RAW_ROWS, RAW_COLS, RAW_NUM))
+    nc.variables["mce1_on_off"][record] = np.zeros((RAW_ROWS, RAW_COLS), dtype="i4")
+    nc.variables["mce1_header"][record] = np.zeros((17 * RAW_NUM, 1))
+    sync = np.arange(first_frame, first_frame + RAW_NUM, dtype="f8")
+    ntp = ctime + sync / rate + np.array([rng.uniform(-1e-3, 1e-3) for _ in range(RAW_NUM)])
+    nc.variables["hk_time"][record] = np.stack([ntp, sync]) if present else np.zeros((2, RAW_NUM))
+    if write_time:
+        utc = ctime + sync / rate
+        nc.variables["time"][record] = np.stack([utc, sync], axis=1) if present else np.zeros((RAW_NUM, 2))
+    for name, size in (("tel", 20), ("kms", 4), ("hk_data", 8), ("status", 4)):
+        nc.variables[name][record] = np.zeros(size)
+
+
+def write_archive(directory, kept, frames, rows, cols, ctime, rate, drop_record, per_file, seed):
+    """The frames of a measurement as raw_mce_<UTC>.nc files of `per_file` records."""
+    os.makedirs(directory, exist_ok=True)
+    rng = random.Random(seed + 1000)
+    by_frame = dict(kept)
+    records = frames // RAW_NUM
+    nc = None
+    for record in range(records):
+        if record % per_file == 0:
+            if nc is not None:
+                nc.close()
+            nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime + record)))
+            nc.variables["datetime"][:] = netCDF4.stringtoarr(iso(ctime + record), 64)
+        first = record * RAW_NUM
+        values = None if record == drop_record else [by_frame[first + k] for k in range(RAW_NUM)]
+        write_record(nc, record % per_file, first, values, rows, cols, ctime, rate, rng)
+    nc.close()
+
+
+def hk_only(directory):
+    """Three records of two channels whose times only hk_time gives."""
+    os.makedirs(directory, exist_ok=True)
+    ctime, rate, rng = 1780000000.0, 100.0, random.Random(5)
+    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)))
+    for record in range(3):
+        first = 500 + record * RAW_NUM
+        values = [[math.sin(0.1 * (first + k)) * 1000.0, 7.0] for k in range(RAW_NUM)]
+        write_record(nc, record, first, values, 1, 2, ctime, rate, rng, write_time=False)
+    nc.close()
+
+
+def bad_sync(directory):
+    """Two records whose sync numbers repeat: a header that does not increase."""
+    os.makedirs(directory, exist_ok=True)
+    ctime, rate, rng = 1780000000.0, 100.0, random.Random(6)
+    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)))
+    for record in range(2):
+        values = [[float(k), 1.0] for k in range(RAW_NUM)]
+        write_record(nc, record, 700, values, 1, 2, ctime, rate, rng)
+    nc.close()
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["hk-only"]:
+        hk_only(sys.argv[2])
+    elif sys.argv[1:2] == ["bad-sync"]:
+        bad_sync(sys.argv[2])
+    else:
+        sys.exit(__doc__)

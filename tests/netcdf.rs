@@ -1,0 +1,207 @@
+//! TIME's netCDF archives, as written by netCDF4-python (fixtures in
+//! `tests/fixtures/netcdf/`, made by `tests/independent/time_netcdf.py`): a beam-map
+//! measurement in the archive reduces to its true beams with its dropped record reported
+//! and masked, gives the same lock-ins as the same measurement as an MCE flat file, and
+//! inspect/convert/bad input behave as for the other sources.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use common::{fixture, hotspot, path_str, stderr, stdout};
+use hotspot::instrument::netcdf::{Archive, TimeSource};
+use hotspot::reduce::products::{read_lockin, LockinRow};
+
+fn measurement() -> PathBuf {
+    fixture("netcdf/measurement")
+}
+
+fn reduce(timestreams: &[&Path], out: &Path, extra: &[&str]) -> std::process::Output {
+    let m = measurement();
+    let mut args = vec!["reduce"];
+    for t in timestreams {
+        args.extend(["--timestreams", path_str(t)]);
+    }
+    let (channels, run, truth) = (m.join("channels.csv"), m.join("run"), m.join("truth.csv"));
+    args.extend(["--channels", path_str(&channels), "--run", path_str(&run), "--predicted", path_str(&truth)]);
+    args.extend(["--out", path_str(out)]);
+    args.extend_from_slice(extra);
+    hotspot(&args)
+}
+
+/// fits.csv rows as maps from column name to value.
+fn fits(out: &Path) -> Vec<BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(out.join("fits.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    text.lines()
+        .skip(1)
+        .map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect())
+        .collect()
+}
+
+#[test]
+fn an_archive_measurement_reduces_to_its_true_beams_with_the_dropped_record_masked() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("reduced");
+    let output = reduce(&[&measurement().join("archive")], &out, &[]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    assert!(text.contains("timestream gaps (masked, 1)") && text.contains("record 42: record of all zeros"), "{text}");
+    let rows = fits(&out);
+    assert_eq!(rows.len(), 4);
+    for r in &rows {
+        let v = |k: &str| r[k].parse::<f64>().unwrap();
+        assert_eq!(r["status"], "converged");
+        assert!(v("dx_m").hypot(v("dy_m")) < 1e-3, "centroid within 1 mm: {r:?}");
+        assert!((v("fwhm_major_ratio") - 1.0).abs() < 0.03 && (v("fwhm_minor_ratio") - 1.0).abs() < 0.03, "{r:?}");
+    }
+    // The clock offset the generator put in (detector − mapper 0.37 s) is recovered.
+    let provenance = hotspot::reduce::products::Provenance::read(&out.join("provenance.json")).unwrap();
+    assert!((provenance.results.clock_offset_s - 0.37).abs() < 0.005, "{}", provenance.results.clock_offset_s);
+    assert_eq!(provenance.results.timestream_gaps.len(), 1);
+    assert_eq!(provenance.inputs.iter().filter(|i| i.path.ends_with(".nc")).count(), 2, "both files hashed");
+    // Masked, not interpolated: the dwells whose windows cross the lost second have fewer
+    // samples than the full 2 s × 100 Hz.
+    let lockins = read_lockin(&out.join("lockin.parquet")).unwrap();
+    let short: Vec<u32> = lockins.iter().filter(|l| l.n_used + l.n_masked < 150).map(|l| l.point_id).collect();
+    let full = lockins.iter().filter(|l| l.n_used + l.n_masked >= 190).count();
+    assert!(!short.is_empty() && full > lockins.len() / 2, "{} short, {full} full", short.len());
+    let archive = Archive::open(&[measurement().join("archive")], None).unwrap();
+    let lost = 1_780_000_000.0 + 42.0..1_780_000_000.0 + 43.0;
+    assert!(archive.times.iter().all(|t| !lost.contains(t)), "no frame of the lost record has a time");
+}
+
+#[test]
+fn files_are_ordered_by_sync_number_not_by_the_order_given() {
+    let files: Vec<PathBuf> = {
+        let mut f: Vec<PathBuf> =
+            std::fs::read_dir(measurement().join("archive")).unwrap().map(|e| e.unwrap().path()).collect();
+        f.sort();
+        f
+    };
+    let forward = Archive::open(&files, None).unwrap();
+    let reversed: Vec<PathBuf> = files.iter().rev().cloned().collect();
+    let backward = Archive::open(&reversed, None).unwrap();
+    assert_eq!(forward.times, backward.times);
+    assert_eq!(forward.channels, backward.channels);
+    assert_eq!(forward.channels.len(), 32, "4 rows × 8 columns reported; the absent MCE adds none");
+    assert_eq!(forward.mces, vec![0]);
+    assert_eq!(forward.times.len(), 107 * 100);
+    assert!(forward.time_sources().iter().all(|s| *s == TimeSource::Time));
+    // Overlapping sets are refused: the same file twice.
+    let twice = vec![files[0].clone(), files[0].clone()];
+    let error = Archive::open(&twice, None).err().unwrap().to_string();
+    assert!(error.contains("overlaps the previous file"), "{error}");
+}
+
+/// Lock-ins keyed by (dwell, channel).
+fn keyed(rows: Vec<LockinRow>) -> BTreeMap<(u32, String), LockinRow> {
+    rows.into_iter().map(|r| ((r.point_id, r.channel.clone()), r)).collect()
+}
+
+#[test]
+fn the_same_measurement_as_an_mce_flat_file_gives_identical_lockins() {
+    let dir = tempfile::tempdir().unwrap();
+    let generated = dir.path().join("flat");
+    // The committed archive was written by this generator with these arguments (and
+    // --netcdf); without --netcdf it writes the same frames as an MCE flat file.
+    let Some(mut python) = common::python3("the flat-file copy of the archive measurement") else {
+        return;
+    };
+    let output = python
+        .current_dir(common::repo_file("tests/independent"))
+        .arg("beam_map_truth.py")
+        .arg(fixture("mce/time_iteration_1.run"))
+        .arg(&generated)
+        .args(["--snr", "20", "--seed", "3", "--side", "5", "--no-drops", "--drop-record", "42"])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let (from_archive, from_flat) = (dir.path().join("nc"), dir.path().join("mce"));
+    let a = reduce(&[&measurement().join("archive")], &from_archive, &["--clock-offset", "0.37"]);
+    assert!(a.status.success(), "{}", stderr(&a));
+    let b = reduce(&[&generated.join("mce0.dat")], &from_flat, &["--clock-offset", "0.37"]);
+    assert!(b.status.success(), "{}", stderr(&b));
+    let (a, b) = (
+        keyed(read_lockin(&from_archive.join("lockin.parquet")).unwrap()),
+        keyed(read_lockin(&from_flat.join("lockin.parquet")).unwrap()),
+    );
+    assert_eq!(a.len(), b.len());
+    assert!(a.len() > 500);
+    for (key, x) in &a {
+        let y = &b[key];
+        assert_eq!((x.n_used, x.n_masked), (y.n_used, y.n_masked), "{key:?}");
+        for (p, q) in [(x.i, y.i), (x.q, y.q), (x.sigma, y.sigma)] {
+            assert!((p - q).abs() <= 1e-9 * (1.0 + q.abs()), "{key:?}: {p} vs {q}");
+        }
+    }
+}
+
+#[test]
+fn inspect_prints_frames_rate_span_time_source_and_gaps() {
+    let output = hotspot(&["inspect", path_str(&measurement().join("archive"))]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    for needle in [
+        "TIME netCDF archive, 2 file(s)",
+        "10700 frames",
+        "sample rate 100 Hz",
+        "times from `time`",
+        "gap: ",
+        "record 42: record of all zeros",
+        "32 channels, 10700 samples, 107.990 s",
+        "observer = \"hotspot fixture\"",
+    ] {
+        assert!(text.contains(needle), "{needle:?} in {text}");
+    }
+    // Without `time`, hk_time's NTP stamps give the times, with their spread.
+    let hk = fixture("netcdf/hk_only");
+    let output = hotspot(&["inspect", path_str(&hk)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    assert!(text.contains("times from `hk_time` (NTP, spread 0."), "{text}");
+    let archive = Archive::open(&[hk], None).unwrap();
+    // NTP jitter of ±1 ms: the median offset lands within a fraction of it.
+    assert!((archive.times[0] - (1_780_000_000.0 + 5.0)).abs() < 3e-4, "{}", archive.times[0]);
+}
+
+#[test]
+fn convert_writes_an_archive_as_parquet_timestreams() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ts.parquet");
+    let hk = fixture("netcdf/hk_only");
+    let output = hotspot(&["convert", path_str(&hk), "--to", path_str(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let streams = hotspot::instrument::parquet::read_parquet(&out).unwrap();
+    assert_eq!(streams.channels, ["m0r00c00", "m0r00c01"]);
+    assert_eq!(streams.samples(), 300);
+    // The generator's values: 1000 sin(0.1 · sync) from sync 500, and a constant 7.
+    assert!((f64::from(streams.data[[3, 0]]) - 1000.0 * (0.1f64 * 503.0).sin()).abs() < 1e-3);
+    assert_eq!(streams.data[[299, 1]], 7.0);
+}
+
+#[test]
+fn bad_archives_are_refused_naming_file_and_variable() {
+    let dir = tempfile::tempdir().unwrap();
+    // Sync numbers that repeat.
+    let output = hotspot(&["inspect", path_str(&fixture("netcdf/bad_sync"))]);
+    common::assert_exit(&output, 2, "sync numbers do not increase");
+    // A truncated file.
+    let source = std::fs::read_dir(fixture("netcdf/hk_only")).unwrap().next().unwrap().unwrap().path();
+    let bytes = std::fs::read(&source).unwrap();
+    let truncated = dir.path().join("raw_mce_truncated.nc");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 3]).unwrap();
+    let output = hotspot(&["inspect", path_str(&truncated)]);
+    assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
+    assert!(stderr(&output).contains("raw_mce_truncated.nc"), "{}", stderr(&output));
+    // Not netCDF at all.
+    let junk = dir.path().join("raw_mce_junk.nc");
+    std::fs::write(&junk, b"not an archive").unwrap();
+    common::assert_exit(&hotspot(&["inspect", path_str(&junk)]), 2, "raw_mce_junk.nc");
+    // Nothing is written by a reduce that fails.
+    let out = dir.path().join("reduced");
+    let output = reduce(&[&junk], &out, &[]);
+    assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
+    assert!(!out.exists());
+}
