@@ -84,10 +84,62 @@ fn bad_beam_files_name_the_file_and_the_field() {
     std::fs::write(&path, &bad_unit).unwrap();
     let message = BeamFile::read(&path).unwrap_err().to_string();
     assert!(message.contains("units") && message.contains('7'), "{message}");
-    let mut old = good;
+    // A version-1 body labelled version 0 has the wrong size for version 0's shorter header.
+    let mut old = good.clone();
     old[0..4].copy_from_slice(&0i32.to_le_bytes());
     std::fs::write(&path, &old).unwrap();
-    assert!(BeamFile::read(&path).unwrap_err().to_string().contains("version"));
+    let message = BeamFile::read(&path).unwrap_err().to_string();
+    assert!(message.contains("format version 0 has 212") && message.contains("292 bytes"), "{message}");
+    let mut future = good;
+    future[0..4].copy_from_slice(&2i32.to_le_bytes());
+    std::fs::write(&path, &future).unwrap();
+    assert!(BeamFile::read(&path).unwrap_err().to_string().contains("versions 0 and 1 are read"));
+}
+
+/// A format-version-0 file built by hand: five i32, 16 unused bytes, then ten doubles (dx,
+/// dy, x position, x Rayleigh range, wavelength, y position, y Rayleigh range, y waist,
+/// x waist, index) and the field straight after, at byte 116.
+fn hand_built_v0(polarised: bool) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    for v in [0i32, 3, 2, i32::from(polarised), 0, 0, 0, 0, 0] {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    for d in [0.5f64, 0.25, 10.0, 300.0, 0.922, 11.0, 310.0, 6.0, 5.0, 1.0] {
+        bytes.extend_from_slice(&d.to_le_bytes());
+    }
+    assert_eq!(bytes.len(), 116);
+    for component in 0..if polarised { 2 } else { 1 } {
+        for iy in 0..2 {
+            for ix in 0..3 {
+                let (re, im) = (f64::from(10 * iy + ix) + 100.0 * f64::from(component), -f64::from(ix));
+                bytes.extend_from_slice(&re.to_le_bytes());
+                bytes.extend_from_slice(&im.to_le_bytes());
+            }
+        }
+    }
+    bytes
+}
+
+#[test]
+fn version_0_beam_files_read_like_version_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let (v0, v1) = (dir.path().join("old.zbf"), dir.path().join("new.zbf"));
+    std::fs::write(&v0, hand_built_v0(true)).unwrap();
+    std::fs::write(&v1, hand_built(true)).unwrap();
+    let (old, new) = (BeamFile::read(&v0).unwrap(), BeamFile::read(&v1).unwrap());
+    // The same beam in both layouts: grid, pilot beam, wavelength and field agree; version 0
+    // has no efficiencies.
+    assert_eq!((old.dx, old.dy, old.wavelength, old.index), (new.dx, new.dy, new.wavelength, new.index));
+    assert_eq!(old.pilot, new.pilot);
+    assert_eq!(old.ex, new.ex);
+    assert_eq!(old.ey, new.ey);
+    assert_eq!(old.ex[[1, 2]], Complex64::new(12.0, -2.0));
+    assert_eq!(old.ey.as_ref().unwrap()[[0, 1]], Complex64::new(101.0, -1.0));
+    // A size that does not match the header is refused, naming both sizes.
+    let short = dir.path().join("short.zbf");
+    std::fs::write(&short, &hand_built_v0(true)[..200]).unwrap();
+    let message = BeamFile::read(&short).unwrap_err().to_string();
+    assert!(message.contains("200 bytes") && message.contains("has 308"), "{message}");
 }
 
 /// 1/e² intensity radius from the second moment of |E|² along x, and the centroid.

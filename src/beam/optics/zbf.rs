@@ -1,10 +1,16 @@
-//! Zemax beam files (ZBF, format version 1), as written by OpticStudio's physical-optics
-//! propagation: five little-endian i32 (version, nx, ny, is-polarised, units code 0–3 =
-//! mm/cm/in/m), 16 unused bytes; twelve f64 (dx, dy, then per direction x and y the pilot
-//! beam's z position, Rayleigh distance and waist, then wavelength, background index,
-//! receiver and system efficiency), 64 unused bytes; then Ex — and Ey for polarised files —
-//! as nx·ny interleaved (re, im) f64 with x varying fastest (Fortran order). Lengths,
-//! including the wavelength, are in the file's units.
+//! Zemax beam files (ZBF), as written by OpticStudio's physical-optics propagation:
+//! five little-endian i32 (version, nx, ny, is-polarised, units code 0–3 = mm/cm/in/m) and
+//! 16 unused bytes, then
+//! - format version 1: twelve f64 (dx, dy, then per direction x and y the pilot beam's z
+//!   position, Rayleigh distance and waist, then wavelength, background index, receiver and
+//!   system efficiency) and 64 unused bytes (field data at byte 196);
+//! - format version 0 (older OpticStudio): ten f64 — dx, dy, x position, x Rayleigh range,
+//!   wavelength, y position, y Rayleigh range, y waist, x waist, index — with no
+//!   efficiencies and no padding (field data at byte 116);
+//!
+//! then Ex — and Ey for polarised files — as nx·ny interleaved (re, im) f64 with x varying
+//! fastest (Fortran order). Lengths, including the wavelength, are in the file's units.
+//! Files are written in version 1.
 //!
 //! Field order checked against two public readers (OpticStudio's own description as
 //! reproduced in pyzdde's `readBeamFile` and Tidy3D's `read_zbf`): both read x fastest.
@@ -74,6 +80,8 @@ pub struct BeamFile {
 
 const VERSION: i32 = 1;
 const HEADER_BYTES: usize = 20 + 16 + 96 + 64;
+/// Version 0 ends its header after ten doubles.
+const HEADER_BYTES_V0: usize = 20 + 16 + 80;
 
 struct Reader<'a> {
     bytes: &'a [u8],
@@ -110,16 +118,29 @@ impl BeamFile {
     pub fn read(path: &Path) -> Result<BeamFile> {
         let bytes = std::fs::read(path).map_err(|e| Error::reading(path, e))?;
         let at = |field: &str| Location::file(path).at_column(field);
-        if bytes.len() < HEADER_BYTES {
+        if bytes.len() < HEADER_BYTES_V0 {
             return Err(Error::input(
                 Location::file(path),
-                format!("{} bytes: shorter than the {HEADER_BYTES}-byte ZBF header", bytes.len()),
+                format!("{} bytes: shorter than the {HEADER_BYTES_V0}-byte ZBF header", bytes.len()),
             ));
         }
         let mut r = Reader { bytes: &bytes, at: 0 };
         let (version, nx, ny, polarised, units) = (r.i32(), r.i32(), r.i32(), r.i32(), r.i32());
-        if version != VERSION {
-            return Err(Error::input(at("version"), format!("format version {version}; only version 1 is read")));
+        let header_bytes = match version {
+            0 => HEADER_BYTES_V0,
+            1 => HEADER_BYTES,
+            _ => {
+                return Err(Error::input(at("version"), format!("format version {version}; versions 0 and 1 are read")))
+            }
+        };
+        if bytes.len() < header_bytes {
+            return Err(Error::input(
+                Location::file(path),
+                format!(
+                    "{} bytes: shorter than the {header_bytes}-byte header of a version-{version} ZBF",
+                    bytes.len()
+                ),
+            ));
         }
         let size = |n: i32, name: &str| {
             usize::try_from(n)
@@ -139,18 +160,31 @@ impl BeamFile {
         r.at += 16;
         let (dx, dy) = (r.f64(), r.f64());
         let mut pilot = [Pilot::default(); 2];
-        for p in &mut pilot {
-            *p = Pilot { z_position: r.f64(), rayleigh: r.f64(), waist: r.f64() };
+        let (wavelength, index, receiver_efficiency, system_efficiency);
+        if version == 0 {
+            let (x_position, x_rayleigh) = (r.f64(), r.f64());
+            wavelength = r.f64();
+            let (y_position, y_rayleigh, y_waist, x_waist) = (r.f64(), r.f64(), r.f64(), r.f64());
+            index = r.f64();
+            pilot = [
+                Pilot { z_position: x_position, rayleigh: x_rayleigh, waist: x_waist },
+                Pilot { z_position: y_position, rayleigh: y_rayleigh, waist: y_waist },
+            ];
+            (receiver_efficiency, system_efficiency) = (0.0, 0.0);
+        } else {
+            for p in &mut pilot {
+                *p = Pilot { z_position: r.f64(), rayleigh: r.f64(), waist: r.f64() };
+            }
+            (wavelength, index, receiver_efficiency, system_efficiency) = (r.f64(), r.f64(), r.f64(), r.f64());
+            r.at += 64;
         }
-        let (wavelength, index, receiver_efficiency, system_efficiency) = (r.f64(), r.f64(), r.f64(), r.f64());
-        r.at += 64;
         let fields = if polarised { 2 } else { 1 };
-        let expected = HEADER_BYTES + fields * nx * ny * 16;
+        let expected = header_bytes + fields * nx * ny * 16;
         if bytes.len() != expected {
             return Err(Error::input(
                 Location::file(path),
                 format!(
-                    "{} bytes: a {}{nx} × {ny} beam file has {expected}",
+                    "{} bytes: a {}{nx} × {ny} beam file of format version {version} has {expected}",
                     bytes.len(),
                     if polarised { "polarised " } else { "" }
                 ),
