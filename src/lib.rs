@@ -25,6 +25,7 @@ pub mod reduce;
 pub mod rig;
 pub mod rundir;
 pub mod setup;
+pub mod telemetry;
 pub mod workspace;
 
 pub use error::{Error, Result};

@@ -13,7 +13,7 @@ use clap::{Parser, Subcommand};
 use cli::data_args::{parse_triple, ReduceArgs, RequirementArgs, SourceArgs, SynthArgs};
 use cli::plan_args::{GridPlanArgs, PlanCommand, SetupArgs};
 use cli::progress::TerminalProgress;
-use cli::robot_args::{HardwareArgs, SimCommand};
+use cli::robot_args::{HardwareArgs, ImportCommand, SimCommand};
 use hotspot::commands::accuracy::MeasuredRun;
 use hotspot::commands::{self, beams, demo, plan, robot, timestreams};
 use hotspot::executive::runner::{describe_run_dir, RunRequest, RunStatus};
@@ -112,6 +112,11 @@ enum Command {
     Sim {
         #[command(subcommand)]
         command: SimCommand,
+    },
+    /// Import another executive's logs as a run directory.
+    Import {
+        #[command(subcommand)]
+        command: ImportCommand,
     },
     /// Positioning accuracy and repeatability of a measured run, and its error field.
     Accuracy {
@@ -319,6 +324,10 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Console { setup, hardware, plan, out } => {
             let setup = hardware.setup(&setup)?;
             robot::console(&setup, &hardware.choice(), plan, out, &stop_flag())?;
+        }
+        Command::Import { command: ImportCommand::HotspotLog { log, profile, setup, out } } => {
+            let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;
+            println!("{}", robot::import_hotspot_log(&setup, &log, &profile, &out)?);
         }
         Command::Sim { command: SimCommand::Serve { setup, speedup, sim_faults, seed, truth } } => {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;

@@ -93,6 +93,12 @@ impl RunMeta {
         crate::csvio::parse_toml(&path, &text)
     }
 
+    /// `geometry_eyelets` of a geometry: the geometry CSV's order.
+    pub fn eyelets_of(g: &crate::geometry::Geometry) -> Vec<f64> {
+        let [sw, nw, ne, se] = g.frame;
+        vec![sw.x, sw.y, nw.x, nw.y, se.x, se.y, ne.x, ne.y, g.raft_width, g.raft_height]
+    }
+
     /// The frame eyelets (sw, nw, ne, se) as (x, y), from `geometry_eyelets`.
     pub fn frame_eyelets(&self) -> Option<[[f64; 2]; 4]> {
         let v = &self.geometry_eyelets;
@@ -105,8 +111,21 @@ impl RunMeta {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "mode", rename_all = "snake_case")]
 pub enum HardwareMeta {
-    Simulator { seed: u64, faults: String, speedup: Option<f64> },
-    Serial { stepper_port: String, emitter_port: String, speedup: Option<f64> },
+    Simulator {
+        seed: u64,
+        faults: String,
+        speedup: Option<f64>,
+    },
+    Serial {
+        stepper_port: String,
+        emitter_port: String,
+        speedup: Option<f64>,
+    },
+    /// Imported from another executive's logs; what was reconstructed rather than logged.
+    Imported {
+        logs: Vec<String>,
+        reconstructed: String,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

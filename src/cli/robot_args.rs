@@ -81,3 +81,23 @@ impl HardwareArgs {
 pub(crate) fn parse_faults(text: &str) -> Result<FaultSpec, String> {
     text.parse()
 }
+
+/// Logs of other executives to import.
+#[derive(Subcommand)]
+pub(crate) enum ImportCommand {
+    /// The reference (Python) executive's HDF5 telemetry and the profile it ran, as a run
+    /// directory `reduce` reads; the flash trains are reconstructed from its schedule.
+    HotspotLog {
+        /// A telemetry log (hotspot_<local time>.hdf5); repeat for the files of one sequence.
+        #[arg(long, required = true)]
+        log: Vec<PathBuf>,
+        /// The profile (plan) the executive ran.
+        #[arg(long)]
+        profile: PathBuf,
+        #[command(flatten)]
+        setup: SetupArgs,
+        /// The run directory to write (must not exist yet or be empty).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}

@@ -1,7 +1,7 @@
 //! Robot commands: run or resume a plan, home, and the interactive console, on the
 //! simulator or the serial hardware.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
@@ -113,4 +113,18 @@ pub fn console(
         spool_correction: correction,
     };
     session.run(std::io::stdin().lock(), std::io::stdout().lock(), stop)
+}
+
+/// `hotspot import hotspot-log`: the reference executive's telemetry as a run directory.
+pub fn import_hotspot_log(setup: &Setup, logs: &[PathBuf], profile: &Path, out: &Path) -> Result<String> {
+    let imported = crate::telemetry::import_hotspot_log(logs, profile, &setup.geometry, &setup.rig, out)?;
+    Ok(format!(
+        "imported {} dwells from {} log(s) into {} (chop edges reconstructed from the reference schedule: {} flashes at {} Hz after a {} ms settle)",
+        imported.dwells,
+        imported.logs.len(),
+        imported.run_dir.display(),
+        crate::telemetry::FLASHES,
+        crate::telemetry::CHOP_HZ,
+        crate::telemetry::SETTLE_S * 1e3
+    ))
 }

@@ -80,12 +80,6 @@ pub fn hardware_meta(spec: &HardwareSpec) -> HardwareMeta {
     }
 }
 
-fn geometry_eyelets(setup: &Setup) -> Vec<f64> {
-    let g = &setup.geometry;
-    let [sw, nw, ne, se] = g.frame;
-    vec![sw.x, sw.y, nw.x, nw.y, se.x, se.y, ne.x, ne.y, g.raft_width, g.raft_height]
-}
-
 /// A plan with its run directory, ready to execute.
 struct Prepared {
     plan: Plan,
@@ -114,7 +108,7 @@ fn prepare(setup: &Setup, hardware: HardwareMeta, simulated: bool, request: &Run
             plan_sha256,
             plan_points: plan.len(),
             geometry: setup.geometry.label(),
-            geometry_eyelets: geometry_eyelets(setup),
+            geometry_eyelets: RunMeta::eyelets_of(&setup.geometry),
             hardware,
             chop,
             spool_correction: request.spool_correction,
