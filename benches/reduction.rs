@@ -6,9 +6,14 @@
 //! Reading includes opening the files: the frame scan with checksums and the SHA-256 the
 //! provenance records.
 //!
+//! The same mirror as TIME's netCDF archives (both MCEs, 100 Hz, a file every 100 s; about
+//! 4 GB of f8 at side 25) is written by `benches/time_archive.py` where python3 has numpy
+//! and netCDF4, and measured the same way; without them that source is skipped, saying so.
+//!
 //! `cargo bench --bench reduction`. `HOTSPOT_BENCH_SIDE` sets the map side (default 25),
-//! `HOTSPOT_BENCH_REPEATS` the repeats (default 3), `HOTSPOT_BENCH_DIR` where the synthetic
-//! data are kept between runs (default: the system temporary directory).
+//! `HOTSPOT_BENCH_REPEATS` the repeats (default 3), `HOTSPOT_BENCH_SOURCES` the inputs
+//! (default `mce,netcdf`), `HOTSPOT_BENCH_DIR` where the synthetic data are kept between
+//! runs (default: the system temporary directory).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -81,9 +86,43 @@ fn prepare(dir: &Path, side: usize) -> (PathBuf, PathBuf) {
     (run, data)
 }
 
+/// Writes the mirror as netCDF archives beside the flat files, once; false (and says why)
+/// where python3 lacks numpy or netCDF4.
+fn prepare_archive(dir: &Path, side: usize) -> bool {
+    let (run, data) = (dir.join(format!("run{side}")), dir.join(format!("data{side}")));
+    let archive = data.join("archive");
+    if archive.exists() {
+        return true;
+    }
+    let available = Command::new("python3").args(["-c", "import numpy, netCDF4"]).output().is_ok_and(|o| o.status.success());
+    if !available {
+        println!("netcdf: skipped (python3 with numpy and netCDF4 is needed to write the archive)");
+        return false;
+    }
+    let start = Instant::now();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/time_archive.py");
+    let partial = data.join("archive.partial");
+    let _ = std::fs::remove_dir_all(&partial);
+    let output = Command::new("python3")
+        .arg(script)
+        .args([&run, &data.join("channels.csv"), &dir.join("beams.csv"), &partial])
+        .args(["--t0", &fmt_f64(T0)])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    std::fs::rename(&partial, &archive).unwrap();
+    eprintln!("generated {} in {:.1} s", archive.display(), start.elapsed().as_secs_f64());
+    true
+}
+
 fn inputs(run: &Path, data: &Path, out: &Path) -> ReduceInputs {
+    let netcdf = std::env::var("HOTSPOT_BENCH_SOURCE").is_ok_and(|s| s == "netcdf");
     ReduceInputs {
-        timestreams: vec![data.join("mce0.dat"), data.join("mce1.dat")],
+        timestreams: if netcdf {
+            vec![data.join("archive")]
+        } else {
+            vec![data.join("mce0.dat"), data.join("mce1.dat")]
+        },
         runfile: None,
         channels: data.join("channels.csv"),
         run: run.to_path_buf(),
@@ -174,6 +213,17 @@ fn main() {
     }
     std::fs::create_dir_all(&dir).unwrap();
     prepare(&dir, side);
+    let sources = std::env::var("HOTSPOT_BENCH_SOURCES").unwrap_or_else(|_| "mce,netcdf".into());
+    for source in sources.split(',') {
+        if source == "netcdf" && !prepare_archive(&dir, side) {
+            continue;
+        }
+        bench_source(source, &dir, side);
+    }
+}
+
+/// The three phases on one input format, each in fresh processes.
+fn bench_source(source: &str, dir: &Path, side: usize) {
     let repeats = env_usize("HOTSPOT_BENCH_REPEATS", 3);
     let exe = std::env::current_exe().unwrap();
     let mut results = Vec::new();
@@ -182,8 +232,9 @@ fn main() {
             .map(|_| {
                 let output = Command::new(&exe)
                     .env("HOTSPOT_BENCH_PHASE", phase)
+                    .env("HOTSPOT_BENCH_SOURCE", source)
                     .env("HOTSPOT_BENCH_SIDE", side.to_string())
-                    .env("HOTSPOT_BENCH_DIR", &dir)
+                    .env("HOTSPOT_BENCH_DIR", dir)
                     .output()
                     .unwrap();
                 assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
@@ -197,14 +248,14 @@ fn main() {
         let rss = median(runs.iter().map(|r| r.2).collect());
         let heap = median(runs.iter().map(|r| r.3).collect());
         println!(
-            "{phase:>6}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB (heap {heap:.0} MB; the rest is the mapped input)",
+            "{source:>6} {phase:>5}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB (heap {heap:.0} MB; the rest is the mapped input)",
             runs.iter().map(|r| (r.0 * 100.0).round() / 100.0).collect::<Vec<_>>(),
             samples / seconds / 1e6
         );
         results.push(seconds);
     }
     println!(
-        "{side}x{side} dwells, 1920 channels: reduction / read = {:.2} (fixed clock offset), {:.2} (automatic)",
+        "{source}: {side}x{side} dwells, 1920 channels: reduction / read = {:.2} (fixed clock offset), {:.2} (automatic)",
         results[1] / results[0],
         results[2] / results[0]
     );
