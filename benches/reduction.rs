@@ -94,7 +94,8 @@ fn prepare_archive(dir: &Path, side: usize) -> bool {
     if archive.exists() {
         return true;
     }
-    let available = Command::new("python3").args(["-c", "import numpy, netCDF4"]).output().is_ok_and(|o| o.status.success());
+    let available =
+        Command::new("python3").args(["-c", "import numpy, netCDF4"]).output().is_ok_and(|o| o.status.success());
     if !available {
         println!("netcdf: skipped (python3 with numpy and netCDF4 is needed to write the archive)");
         return false;
@@ -124,6 +125,7 @@ fn inputs(run: &Path, data: &Path, out: &Path) -> ReduceInputs {
             vec![data.join("mce0.dat"), data.join("mce1.dat")]
         },
         runfile: None,
+        archive_t0: None,
         channels: data.join("channels.csv"),
         run: run.to_path_buf(),
         out: out.to_path_buf(),

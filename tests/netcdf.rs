@@ -205,3 +205,17 @@ fn bad_archives_are_refused_naming_file_and_variable() {
     assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
     assert!(!out.exists());
 }
+
+#[test]
+fn an_archive_without_times_needs_a_start_time() {
+    let files = fixture("netcdf/no_time");
+    let output = hotspot(&["inspect", path_str(&files)]);
+    common::assert_exit(&output, 2, "neither `time` nor `hk_time` holds times");
+    // With the first frame's time given, frames follow at 100 Hz from it.
+    let output = hotspot(&["inspect", path_str(&files), "--t0", "1780000100"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(stdout(&output).contains("times from the given start time"), "{}", stdout(&output));
+    let archive = Archive::open(&[files], Some(1_780_000_100.0)).unwrap();
+    assert_eq!(archive.times[0], 1_780_000_100.0);
+    assert!((archive.times[199] - (1_780_000_100.0 + 1.99)).abs() < 1e-6);
+}

@@ -36,6 +36,7 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     let inputs = ReduceInputs {
         timestreams: vec![synth.join("timestreams.parquet")],
         runfile: None,
+        archive_t0: None,
         channels: synth.join("channels.csv"),
         run: run.clone(),
         out: out.clone(),

@@ -118,6 +118,9 @@ pub(crate) struct ReduceArgs {
     /// Runfile for MCE files (default: FILE.run).
     #[arg(long)]
     pub(crate) runfile: Option<PathBuf>,
+    /// UNIX time of the first frame, for netCDF archives whose `time` and `hk_time` hold none.
+    #[arg(long)]
+    pub(crate) t0: Option<f64>,
     /// Channel map (channels.csv).
     #[arg(long)]
     pub(crate) channels: PathBuf,
@@ -197,6 +200,7 @@ impl ReduceArgs {
         let inputs = ReduceInputs {
             timestreams: self.timestreams.clone(),
             runfile: self.runfile.clone(),
+            archive_t0: self.t0,
             channels: self.channels.clone(),
             run: self.run.clone(),
             out: self.out.clone(),

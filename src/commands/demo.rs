@@ -100,6 +100,7 @@ pub fn demo(out_dir: &Path, full: bool, progress: &dyn Progress) -> Result<Strin
     let inputs = ReduceInputs {
         timestreams,
         runfile: None,
+        archive_t0: None,
         channels: synth_dir.join("channels.csv"),
         run: run_dir.clone(),
         out: out_dir.join("reduced"),

@@ -75,10 +75,16 @@ impl StreamSet {
     /// folders of them form one archive file set), checks each time axis increases and that
     /// all members share it.
     pub fn open(paths: &[PathBuf], runfile: Option<&Path>) -> Result<StreamSet> {
+        StreamSet::open_with_start(paths, runfile, None)
+    }
+
+    /// [`StreamSet::open`], with `archive_t0` the UNIX time of the first frame of archive
+    /// files whose `time` and `hk_time` hold no times.
+    pub fn open_with_start(paths: &[PathBuf], runfile: Option<&Path>, archive_t0: Option<f64>) -> Result<StreamSet> {
         let (archives, paths): (Vec<PathBuf>, Vec<PathBuf>) = paths.iter().cloned().partition(|p| is_archive(p));
         let mut set: Option<StreamSet> = None;
         if !archives.is_empty() {
-            let archive = Archive::open(&archives, None)?;
+            let archive = Archive::open(&archives, archive_t0)?;
             let (times, channels, files) = (archive.times.clone(), archive.channels.clone(), archive.hashes());
             let member = Member {
                 backing: Backing::Archive(Box::new(archive)),

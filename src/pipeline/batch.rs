@@ -85,6 +85,7 @@ pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
             let inputs = ReduceInputs {
                 timestreams: job.timestreams.clone(),
                 runfile: None,
+                archive_t0: None,
                 channels: job.channels.clone(),
                 run: job.run.clone(),
                 out: job.out.clone(),

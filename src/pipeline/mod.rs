@@ -112,12 +112,13 @@ const RECORDED_SAMPLES: usize = 100_000;
 /// feeds with converged fits, decimated.
 fn recorded_timestreams(
     timestreams: &[PathBuf],
+    archive_t0: Option<f64>,
     channel_map: Option<&Path>,
     results: &[FeedResult],
 ) -> Result<Vec<Series>> {
     let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else { return Ok(Vec::new()) };
     let map = ChannelMap::read(map_path)?;
-    let set = StreamSet::open(timestreams, None)?;
+    let set = StreamSet::open_with_start(timestreams, None, archive_t0)?;
     let mut feeds: Vec<u32> = Vec::new();
     for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
         if !feeds.contains(&r.feed) && feeds.len() < 2 {
@@ -147,11 +148,11 @@ fn record(
     run: Option<&Path>,
     maps: &Maps,
     results: &[FeedResult],
-    timestreams: &[PathBuf],
+    timestreams: (&[PathBuf], Option<f64>),
     channel_map: Option<&Path>,
     target: &RerunTarget,
 ) -> Result<String> {
-    let series = recorded_timestreams(timestreams, channel_map, results)?;
+    let series = recorded_timestreams(timestreams.0, timestreams.1, channel_map, results)?;
     let images = maps.images();
     publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: &images, results, timestreams: &series }, target)
 }
@@ -176,7 +177,7 @@ pub fn reduce_report_publish(
         Some(&inputs.run),
         &reduction.maps,
         &fits.results,
-        &inputs.timestreams,
+        (&inputs.timestreams, inputs.archive_t0),
         Some(&inputs.channels),
         &RerunTarget::Save(paths.recording()),
     )?;
@@ -229,5 +230,6 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Resu
     let run = run.map(Path::to_path_buf).or_else(|| provenance.as_ref().and_then(Provenance::run_dir));
     let timestreams = provenance.as_ref().map(Provenance::timestreams).unwrap_or_default();
     let channel_map = provenance.as_ref().and_then(Provenance::channel_map);
-    record(&paths, run.as_deref(), &maps, &results, &timestreams, channel_map.as_deref(), target)
+    let t0 = provenance.as_ref().and_then(|p| p.parameters.archive_t0);
+    record(&paths, run.as_deref(), &maps, &results, (&timestreams, t0), channel_map.as_deref(), target)
 }

@@ -163,6 +163,8 @@ pub fn dwell_windows(log: &RunLog) -> Vec<DwellWindow> {
 pub struct ReduceInputs {
     pub timestreams: Vec<PathBuf>,
     pub runfile: Option<PathBuf>,
+    /// UNIX time of the first frame of archive files that hold no times of their own.
+    pub archive_t0: Option<f64>,
     pub channels: PathBuf,
     pub run: PathBuf,
     pub out: PathBuf,
@@ -218,7 +220,7 @@ fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
         ));
     }
     let map = ChannelMap::read(&inputs.channels)?;
-    let set = StreamSet::open(&inputs.timestreams, inputs.runfile.as_deref())?;
+    let set = StreamSet::open_with_start(&inputs.timestreams, inputs.runfile.as_deref(), inputs.archive_t0)?;
     let source = inputs.timestreams.first().cloned().unwrap_or_default();
     let selected: Vec<ChannelInfo> = map
         .channels
@@ -437,6 +439,7 @@ fn provenance(
     Ok(Provenance {
         inputs: files,
         parameters: Parameters {
+            archive_t0: inputs.archive_t0,
             baseline_order: config.baseline_order,
             clock_offset: match config.clock_offset {
                 ClockOffset::Auto { range } => format!("auto (±{range} s)"),

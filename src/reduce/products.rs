@@ -380,6 +380,9 @@ pub struct Software {
 /// Every setting of the reduction.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Parameters {
+    /// The start time given for archive files without times of their own.
+    #[serde(default)]
+    pub archive_t0: Option<f64>,
     pub baseline_order: usize,
     /// "auto (±R s)" or "S s".
     pub clock_offset: String,

@@ -10,6 +10,10 @@ write_archive(...) is called by beam_map_truth.py --netcdf DIR; run alone,
 writes a three-record file whose `time` variable is left unwritten (fill values), so the
 sample times must come from `hk_time` (NTP stamps with 1 ms jitter);
 
+  time_netcdf.py no-time OUTDIR
+
+writes two records with neither `time` nor `hk_time` stamps (a start time must be given);
+
   time_netcdf.py bad-sync OUTDIR
 
 writes two records with the same sync numbers (a header that does not increase).
@@ -77,7 +81,7 @@ def header_block(first_frame, present, num_rows, row_len, data_rate):
     return block
 
 
-def write_record(nc, record, first_frame, values, rows, cols, ctime, rate, rng, write_time=True):
+def write_record(nc, record, first_frame, values, rows, cols, ctime, rate, rng, write_time=True, write_hk=True):
     """One second: `values[frame][channel]` (None = the record is the all-zero fallback)."""
     raw = np.zeros((RAW_ROWS, RAW_COLS, RAW_NUM))
     on_off = np.zeros((RAW_ROWS, RAW_COLS), dtype="i4")
@@ -96,7 +100,7 @@ def write_record(nc, record, first_frame, values, rows, cols, ctime, rate, rng, 
     nc.variables["mce1_header"][record] = np.zeros((17 * RAW_NUM, 1))
     sync = np.arange(first_frame, first_frame + RAW_NUM, dtype="f8")
     ntp = ctime + sync / rate + np.array([rng.uniform(-1e-3, 1e-3) for _ in range(RAW_NUM)])
-    nc.variables["hk_time"][record] = np.stack([ntp, sync]) if present else np.zeros((2, RAW_NUM))
+    nc.variables["hk_time"][record] = np.stack([ntp, sync]) if present and write_hk else np.zeros((2, RAW_NUM))
     if write_time:
         utc = ctime + sync / rate
         nc.variables["time"][record] = np.stack([utc, sync], axis=1) if present else np.zeros((RAW_NUM, 2))
@@ -135,6 +139,17 @@ def hk_only(directory):
     nc.close()
 
 
+def no_time(directory):
+    """Two records with neither `time` nor `hk_time` stamps: a start time must be given."""
+    os.makedirs(directory, exist_ok=True)
+    ctime, rate, rng = 1780000000.0, 100.0, random.Random(7)
+    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)))
+    for record in range(2):
+        values = [[float(k), 2.0] for k in range(RAW_NUM)]
+        write_record(nc, record, 900 + record * RAW_NUM, values, 1, 2, ctime, rate, rng, write_time=False, write_hk=False)
+    nc.close()
+
+
 def bad_sync(directory):
     """Two records whose sync numbers repeat: a header that does not increase."""
     os.makedirs(directory, exist_ok=True)
@@ -149,6 +164,8 @@ def bad_sync(directory):
 if __name__ == "__main__":
     if sys.argv[1:2] == ["hk-only"]:
         hk_only(sys.argv[2])
+    elif sys.argv[1:2] == ["no-time"]:
+        no_time(sys.argv[2])
     elif sys.argv[1:2] == ["bad-sync"]:
         bad_sync(sys.argv[2])
     else:
