@@ -9,7 +9,9 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use common::reduction::{assert_pulls_are_honest, pixel_pulls, read_frame};
 use common::{fixture, hotspot, path_str, stderr, stdout};
+use hotspot::beam::read_beam_table;
 use hotspot::instrument::netcdf::{Archive, TimeSource};
 use hotspot::reduce::products::{read_lockin, LockinRow};
 
@@ -218,4 +220,66 @@ fn an_archive_without_times_needs_a_start_time() {
     let archive = Archive::open(&[files], Some(1_780_000_100.0)).unwrap();
     assert_eq!(archive.times[0], 1_780_000_100.0);
     assert!((archive.times[199] - (1_780_000_100.0 + 1.99)).abs() < 1e-6);
+}
+
+/// Whether python3 can write netCDF (the netCDF4 package); says so when it cannot.
+fn netcdf_writer(test: &str) -> bool {
+    let found =
+        std::process::Command::new("python3").args(["-c", "import netCDF4"]).output().is_ok_and(|o| o.status.success());
+    if !found {
+        eprintln!("skipping {test}: python3 with netCDF4 is not installed (the committed fixtures cover the rest)");
+    }
+    found
+}
+
+#[test]
+fn at_the_papers_snr_archives_written_by_netcdf4_have_honest_errors() {
+    // Needs the real writer at test time (three 9 × 9 measurements are too large to commit);
+    // where it is missing, the flat-file twin of this test (tests/independent_measurement.rs)
+    // and the identical-lock-in test above carry the claim.
+    let test = "at_the_papers_snr_archives_written_by_netcdf4_have_honest_errors";
+    if !netcdf_writer(test) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (mut centroid, mut pixels) = (Vec::new(), Vec::new());
+    for seed in ["21", "22", "23"] {
+        let data = dir.path().join(format!("measured{seed}"));
+        let Some(mut python) = common::python3(test) else {
+            return;
+        };
+        let output = python
+            .current_dir(common::repo_file("tests/independent"))
+            .arg("beam_map_truth.py")
+            .arg(fixture("mce/time_iteration_1.run"))
+            .arg(&data)
+            .args(["--snr", "1", "--seed", seed, "--no-drops", "--netcdf"])
+            .arg(data.join("archive"))
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        let out = data.join("reduced");
+        let output = hotspot(&[
+            "reduce",
+            "--timestreams",
+            path_str(&data.join("archive")),
+            "--channels",
+            path_str(&data.join("channels.csv")),
+            "--run",
+            path_str(&data.join("run")),
+            "--predicted",
+            path_str(&data.join("truth.csv")),
+            "--out",
+            path_str(&out),
+        ]);
+        assert!(output.status.success(), "{}", stderr(&output));
+        for r in fits(&out) {
+            assert_eq!(r["status"], "converged", "{r:?}");
+            centroid.extend(["dx_sig", "dy_sig"].map(|k| r[k].parse::<f64>().unwrap()));
+        }
+        let truth = read_beam_table(&data.join("truth.csv")).unwrap();
+        pixels.extend(pixel_pulls(&read_frame(&out.join("maps.parquet")), &truth));
+    }
+    assert!(centroid.iter().all(|p| p.abs() < 4.0), "centroid pulls {centroid:?}");
+    assert_pulls_are_honest(&[("map pixel", &pixels)]);
 }
