@@ -30,6 +30,8 @@ const FRAME_COUNTER: usize = 6;
 const SYNC_BOX_NUM: usize = 15;
 /// Sync numbers advance at this rate (Hz).
 pub const SYNC_RATE_HZ: f64 = 100.0;
+/// Records decoded per read: 16 s of both MCEs stage 2 × 16 × 845 kB of f64.
+const RECORDS_PER_READ: u32 = 16;
 /// Largest archive accepted: records per file (a file holds 100 by the writer's rule).
 const MAX_RECORDS: usize = 100_000;
 
@@ -435,55 +437,69 @@ impl Archive {
     }
 
     /// Frames `rows` of channels `columns` (indices into `channels`), channel-major, into `out`.
+    /// Runs of frames are read a few records at a time (bounded staging memory, whatever the
+    /// block size), the runs decoded in parallel.
     pub fn read_into(&self, rows: Range<usize>, columns: &[usize], out: &mut [f32]) -> Result<()> {
         let n = rows.len();
         let frames = &self.frames[rows];
-        // Consecutive frames of one file are read as one slice of whole records per MCE.
+        let mut runs = Vec::new();
         let mut start = 0;
         while start < frames.len() {
-            let file = frames[start].file;
-            let end = start + frames[start..].iter().take_while(|f| f.file == file).count();
-            let (r0, r1) = (frames[start].record as usize, frames[end - 1].record as usize + 1);
-            let archive_file = &self.files[file as usize];
-            for &mce in &self.mces {
-                let wanted: Vec<(usize, ChannelAt)> = columns
-                    .iter()
-                    .enumerate()
-                    .map(|(j, &c)| (j, self.places[c]))
-                    .filter(|(_, p)| p.mce == mce)
-                    .collect();
-                if wanted.is_empty() {
-                    continue;
-                }
-                let name = format!("mce{mce}_raw_data_all");
-                let all = |size: usize| NcSliceInfoElem::Slice { start: 0, end: size as u64, step: 1 };
-                let selection = NcSliceInfo {
-                    selections: vec![
-                        NcSliceInfoElem::Slice { start: r0 as u64, end: r1 as u64, step: 1 },
-                        all(RAW_ROWS),
-                        all(RAW_COLS),
-                        all(FRAMES_PER_RECORD),
-                    ],
-                };
-                let block = archive_file
-                    .nc
-                    .read_variable_slice::<f64>(&name, &selection)
-                    .map_err(|e| nc_error(&archive_file.path, &name, e))?;
-                let block = block.as_standard_layout();
-                let data = block.as_slice().expect("standard layout");
-                let record_size = RAW_ROWS * RAW_COLS * FRAMES_PER_RECORD;
-                for (j, place) in &wanted {
-                    let row = &mut out[j * n..(j + 1) * n];
-                    for (i, f) in frames[start..end].iter().enumerate() {
-                        let at = (f.record as usize - r0) * record_size
-                            + (place.row * RAW_COLS + place.col) * FRAMES_PER_RECORD
-                            + f.k as usize;
-                        row[start + i] = data[at] as f32;
-                    }
-                }
+            let (file, first) = (frames[start].file, frames[start].record);
+            let len = frames[start..]
+                .iter()
+                .take_while(|f| f.file == file && f.record < first + RECORDS_PER_READ)
+                .count();
+            runs.push(start..start + len);
+            start += len;
+        }
+        let decoded: Vec<Vec<f32>> =
+            runs.par_iter().map(|run| self.decode_run(&frames[run.clone()], columns)).collect::<Result<_>>()?;
+        for (run, values) in runs.iter().zip(decoded) {
+            for j in 0..columns.len() {
+                out[j * n + run.start..j * n + run.end].copy_from_slice(&values[j * run.len()..(j + 1) * run.len()]);
             }
-            start = end;
         }
         Ok(())
+    }
+
+    /// One run of frames of one file (whole records), channel-major.
+    fn decode_run(&self, frames: &[FrameAt], columns: &[usize]) -> Result<Vec<f32>> {
+        let m = frames.len();
+        let mut out = vec![0f32; columns.len() * m];
+        let (r0, r1) = (frames[0].record as usize, frames[m - 1].record as usize + 1);
+        let archive_file = &self.files[frames[0].file as usize];
+        for &mce in &self.mces {
+            let wanted: Vec<(usize, ChannelAt)> =
+                columns.iter().enumerate().map(|(j, &c)| (j, self.places[c])).filter(|(_, p)| p.mce == mce).collect();
+            if wanted.is_empty() {
+                continue;
+            }
+            let name = format!("mce{mce}_raw_data_all");
+            let all = |size: usize| NcSliceInfoElem::Slice { start: 0, end: size as u64, step: 1 };
+            let selection = NcSliceInfo {
+                selections: vec![
+                    NcSliceInfoElem::Slice { start: r0 as u64, end: r1 as u64, step: 1 },
+                    all(RAW_ROWS),
+                    all(RAW_COLS),
+                    all(FRAMES_PER_RECORD),
+                ],
+            };
+            let block = archive_file
+                .nc
+                .read_variable_slice::<f64>(&name, &selection)
+                .map_err(|e| nc_error(&archive_file.path, &name, e))?;
+            let block = block.as_standard_layout();
+            let data = block.as_slice().expect("standard layout");
+            let record_size = RAW_ROWS * RAW_COLS * FRAMES_PER_RECORD;
+            for (j, place) in &wanted {
+                let row = &mut out[j * m..(j + 1) * m];
+                let channel = (place.row * RAW_COLS + place.col) * FRAMES_PER_RECORD;
+                for (i, f) in frames.iter().enumerate() {
+                    row[i] = data[(f.record as usize - r0) * record_size + channel + f.k as usize] as f32;
+                }
+            }
+        }
+        Ok(out)
     }
 }
