@@ -14,7 +14,7 @@
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use netcdf_reader::{NcFile, NcSliceInfo, NcSliceInfoElem};
+use netcdf_reader::{NcFile, NcOpenOptions, NcSliceInfo, NcSliceInfoElem};
 use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
