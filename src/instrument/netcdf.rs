@@ -194,7 +194,10 @@ struct Scanned {
 }
 
 fn scan(path: &Path) -> Result<Scanned> {
-    let nc = NcFile::open(path)
+    // No chunk cache: each record is read once per pass, and 64 MiB a file over a night's
+    // files would be gigabytes held for nothing.
+    let options = NcOpenOptions { chunk_cache_bytes: 0, ..NcOpenOptions::default() };
+    let nc = NcFile::open_with_options(path, options)
         .map_err(|e| Error::input(Location::file(path), format!("not a readable netCDF file: {e}")))?;
     let mut records = None;
     let mut present = [false; 2];
