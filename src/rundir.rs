@@ -151,6 +151,28 @@ pub struct DwellRecord {
 }
 
 impl DwellRecord {
+    /// The record of a completed dwell at a plan point.
+    pub fn at_point(
+        point: &crate::plan::PlanPoint,
+        sources: u8,
+        (t_start, t_end): (f64, f64),
+        chop: ChopMeta,
+        encoders: [i64; 4],
+    ) -> DwellRecord {
+        DwellRecord {
+            point_id: point.id,
+            role: point.role.to_string(),
+            row: point.row,
+            col: point.col,
+            position: point.position,
+            sources,
+            t_start,
+            t_end,
+            chop,
+            encoders,
+        }
+    }
+
     fn csv_line(&self) -> String {
         let fields = [
             self.point_id.to_string(),

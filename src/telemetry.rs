@@ -288,18 +288,9 @@ fn write_run(
         let angles = moves.iter().take_while(|m| m.0 <= t).last().and_then(|m| m.2);
         let ticks = |a: f64| (a / std::f64::consts::TAU * TICKS_PER_TURN).round() as i64;
         let encoders = angles.map_or([0; 4], |a| [ticks(a[0]), ticks(a[1]), ticks(a[3]), ticks(a[2])]);
-        let dwell = DwellRecord {
-            point_id: point.id,
-            role: point.role.to_string(),
-            row: point.row,
-            col: point.col,
-            position: point.position,
-            sources: if sources == 0 { point.sources } else { sources },
-            t_start: edges[1].0,
-            t_end: edges[edges.len() - 1].0,
-            chop: meta.chop,
-            encoders,
-        };
+        let sources = if sources == 0 { point.sources } else { sources };
+        let window = (edges[1].0, edges[edges.len() - 1].0);
+        let dwell = DwellRecord::at_point(point, sources, window, meta.chop, encoders);
         run.commit_dwell(&dwell, &edges, None)?;
     }
     run.log(hawkeye.last().map_or(start, |h| h.0), &format!("import complete: {} dwells", plan.len()))

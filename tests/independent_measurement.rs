@@ -7,8 +7,8 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
-use common::{hotspot, path_str, stderr};
+use common::reduction::{assert_pulls_are_honest, f64s, fit_rows, pixel_pulls, read_frame, reduce_measurement};
+use common::{path_str, stderr};
 use hotspot::beam::read_beam_table;
 
 /// Runs the independent generator (`tests/independent/beam_map_truth.py`) into `out`.
@@ -26,32 +26,7 @@ fn independent_measurement(out: &Path, snr: &str, seed: &str) -> bool {
 }
 
 fn reduce_independent(data: &Path) -> (PathBuf, String) {
-    let out = data.join("reduced");
-    let output = hotspot(&[
-        "reduce",
-        "--timestreams",
-        path_str(&data.join("mce0.dat")),
-        "--channels",
-        path_str(&data.join("channels.csv")),
-        "--run",
-        path_str(&data.join("run")),
-        "--predicted",
-        path_str(&data.join("truth.csv")),
-        "--out",
-        path_str(&out),
-    ]);
-    assert!(output.status.success(), "{}", stderr(&output));
-    (out, String::from_utf8_lossy(&output.stdout).into_owned())
-}
-
-/// fits.csv rows as maps from column name to text.
-fn fit_rows(out: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(out.join("fits.csv")).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    text.lines()
-        .skip(1)
-        .map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect())
-        .collect()
+    reduce_measurement(data, &data.join("mce0.dat"))
 }
 
 #[test]

@@ -9,7 +9,7 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use common::reduction::{assert_pulls_are_honest, pixel_pulls, read_frame};
+use common::reduction::{assert_pulls_are_honest, fit_rows, pixel_pulls, read_frame, reduce_measurement};
 use common::{fixture, hotspot, path_str, stderr, stdout};
 use hotspot::beam::read_beam_table;
 use hotspot::instrument::netcdf::{Archive, TimeSource};
@@ -32,16 +32,6 @@ fn reduce(timestreams: &[&Path], out: &Path, extra: &[&str]) -> std::process::Ou
     hotspot(&args)
 }
 
-/// fits.csv rows as maps from column name to value.
-fn fits(out: &Path) -> Vec<BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(out.join("fits.csv")).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    text.lines()
-        .skip(1)
-        .map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect())
-        .collect()
-}
-
 #[test]
 fn an_archive_measurement_reduces_to_its_true_beams_with_the_dropped_record_masked() {
     let dir = tempfile::tempdir().unwrap();
@@ -50,7 +40,7 @@ fn an_archive_measurement_reduces_to_its_true_beams_with_the_dropped_record_mask
     assert!(output.status.success(), "{}", stderr(&output));
     let text = stdout(&output);
     assert!(text.contains("timestream gaps (masked, 1)") && text.contains("record 42: record of all zeros"), "{text}");
-    let rows = fits(&out);
+    let rows = fit_rows(&out);
     assert_eq!(rows.len(), 4);
     for r in &rows {
         let v = |k: &str| r[k].parse::<f64>().unwrap();
@@ -258,22 +248,8 @@ fn at_the_papers_snr_archives_written_by_netcdf4_have_honest_errors() {
             .output()
             .unwrap();
         assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-        let out = data.join("reduced");
-        let output = hotspot(&[
-            "reduce",
-            "--timestreams",
-            path_str(&data.join("archive")),
-            "--channels",
-            path_str(&data.join("channels.csv")),
-            "--run",
-            path_str(&data.join("run")),
-            "--predicted",
-            path_str(&data.join("truth.csv")),
-            "--out",
-            path_str(&out),
-        ]);
-        assert!(output.status.success(), "{}", stderr(&output));
-        for r in fits(&out) {
+        let (out, _) = reduce_measurement(&data, &data.join("archive"));
+        for r in fit_rows(&out) {
             assert_eq!(r["status"], "converged", "{r:?}");
             centroid.extend(["dx_sig", "dy_sig"].map(|k| r[k].parse::<f64>().unwrap()));
         }

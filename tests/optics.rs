@@ -30,8 +30,16 @@ fn hand_built(polarised: bool) -> Vec<u8> {
     for d in doubles.iter().chain(&[0.0f64; 8]) {
         bytes.extend_from_slice(&d.to_le_bytes());
     }
+    bytes.extend(field_bytes(polarised));
+    bytes
+}
+
+/// The 3 × 2 field (and a second component when polarised) in file order, x fastest:
+/// (ix, iy) = (0,0), (1,0), (2,0), (0,1), …; sample (ix, iy) of component c is
+/// (10 iy + ix + 100 c) − i ix.
+fn field_bytes(polarised: bool) -> Vec<u8> {
+    let mut bytes = Vec::new();
     for component in 0..if polarised { 2 } else { 1 } {
-        // x fastest: (ix, iy) = (0,0), (1,0), (2,0), (0,1), ...
         for iy in 0..2 {
             for ix in 0..3 {
                 let (re, im) = (f64::from(10 * iy + ix) + 100.0 * f64::from(component), -f64::from(ix));
@@ -108,15 +116,7 @@ fn hand_built_v0(polarised: bool) -> Vec<u8> {
         bytes.extend_from_slice(&d.to_le_bytes());
     }
     assert_eq!(bytes.len(), 116);
-    for component in 0..if polarised { 2 } else { 1 } {
-        for iy in 0..2 {
-            for ix in 0..3 {
-                let (re, im) = (f64::from(10 * iy + ix) + 100.0 * f64::from(component), -f64::from(ix));
-                bytes.extend_from_slice(&re.to_le_bytes());
-                bytes.extend_from_slice(&im.to_le_bytes());
-            }
-        }
-    }
+    bytes.extend(field_bytes(polarised));
     bytes
 }
 

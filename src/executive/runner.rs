@@ -263,18 +263,8 @@ fn drive(
         executive.clock.sleep(executive.rig.timing.settle_s);
         let edges = executive.chop(point.sources)?;
         let on_edges: Vec<f64> = edges.iter().filter(|(_, m)| *m != 0).map(|(t, _)| *t).collect();
-        let dwell = DwellRecord {
-            point_id: point.id,
-            role: point.role.to_string(),
-            row: point.row,
-            col: point.col,
-            position: point.position,
-            sources: point.sources,
-            t_start: on_edges.first().copied().unwrap_or(edges[0].0),
-            t_end: edges.last().map_or(edges[0].0, |e| e.0),
-            chop,
-            encoders,
-        };
+        let window = (on_edges.first().copied().unwrap_or(edges[0].0), edges.last().map_or(edges[0].0, |e| e.0));
+        let dwell = DwellRecord::at_point(&point, point.sources, window, chop, encoders);
         let truth = executive.true_position();
         run_dir.commit_dwell(&dwell, &edges, truth).map_err(Stop::Io)?;
         outcome.dwells_this_session += 1;

@@ -449,10 +449,8 @@ impl Archive {
         let mut start = 0;
         while start < frames.len() {
             let (file, first) = (frames[start].file, frames[start].record);
-            let len = frames[start..]
-                .iter()
-                .take_while(|f| f.file == file && f.record < first + RECORDS_PER_READ)
-                .count();
+            let len =
+                frames[start..].iter().take_while(|f| f.file == file && f.record < first + RECORDS_PER_READ).count();
             runs.push(start..start + len);
             start += len;
         }

@@ -1,6 +1,6 @@
 //! Helpers of the reduction tests: reading the Parquet outputs and judging pulls.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use hotspot::hardware::emitter::lit_emitters;
 use polars::prelude::*;
@@ -55,4 +55,35 @@ pub fn assert_pulls_are_honest(sets: &[(&str, &Vec<f64>)]) {
         assert!(mean.abs() < 2.0 * spread / n.sqrt(), "{name} pulls: mean {mean} ± {}", spread / n.sqrt());
         println!("{name}: {n} pulls, mean {mean:+.3}, spread {spread:.3}");
     }
+}
+
+/// Reduces a generated measurement folder (`channels.csv`, `run/`, `truth.csv` as the
+/// prediction) from `timestreams` into `DATA/reduced`; returns it and what reduce printed.
+pub fn reduce_measurement(data: &Path, timestreams: &Path) -> (PathBuf, String) {
+    let out = data.join("reduced");
+    let output = super::hotspot(&[
+        "reduce",
+        "--timestreams",
+        super::path_str(timestreams),
+        "--channels",
+        super::path_str(&data.join("channels.csv")),
+        "--run",
+        super::path_str(&data.join("run")),
+        "--predicted",
+        super::path_str(&data.join("truth.csv")),
+        "--out",
+        super::path_str(&out),
+    ]);
+    assert!(output.status.success(), "{}", super::stderr(&output));
+    (out, String::from_utf8_lossy(&output.stdout).into_owned())
+}
+
+/// fits.csv rows as maps from column name to text.
+pub fn fit_rows(out: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(out.join("fits.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    text.lines()
+        .skip(1)
+        .map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect())
+        .collect()
 }

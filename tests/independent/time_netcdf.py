@@ -127,38 +127,33 @@ def write_archive(directory, kept, frames, rows, cols, ctime, rate, drop_record,
     nc.close()
 
 
-def hk_only(directory):
-    """Three records of two channels whose times only hk_time gives."""
+def small_file(directory, seed, records, first_frame, values, **flags):
+    """A few records of two channels: `first_frame(record)` and `values(first)` give each
+    record's first sync number and its frames' values; `flags` go to write_record."""
     os.makedirs(directory, exist_ok=True)
-    ctime, rate, rng = 1780000000.0, 100.0, random.Random(5)
+    ctime, rate, rng = 1780000000.0, 100.0, random.Random(seed)
     nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)))
-    for record in range(3):
-        first = 500 + record * RAW_NUM
-        values = [[math.sin(0.1 * (first + k)) * 1000.0, 7.0] for k in range(RAW_NUM)]
-        write_record(nc, record, first, values, 1, 2, ctime, rate, rng, write_time=False)
+    for record in range(records):
+        first = first_frame(record)
+        write_record(nc, record, first, values(first), 1, 2, ctime, rate, rng, **flags)
     nc.close()
+
+
+def hk_only(directory):
+    """Three records whose times only hk_time gives."""
+    small_file(directory, 5, 3, lambda r: 500 + r * RAW_NUM,
+               lambda first: [[math.sin(0.1 * (first + k)) * 1000.0, 7.0] for k in range(RAW_NUM)], write_time=False)
 
 
 def no_time(directory):
     """Two records with neither `time` nor `hk_time` stamps: a start time must be given."""
-    os.makedirs(directory, exist_ok=True)
-    ctime, rate, rng = 1780000000.0, 100.0, random.Random(7)
-    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)))
-    for record in range(2):
-        values = [[float(k), 2.0] for k in range(RAW_NUM)]
-        write_record(nc, record, 900 + record * RAW_NUM, values, 1, 2, ctime, rate, rng, write_time=False, write_hk=False)
-    nc.close()
+    small_file(directory, 7, 2, lambda r: 900 + r * RAW_NUM, lambda first: [[float(k), 2.0] for k in range(RAW_NUM)],
+               write_time=False, write_hk=False)
 
 
 def bad_sync(directory):
     """Two records whose sync numbers repeat: a header that does not increase."""
-    os.makedirs(directory, exist_ok=True)
-    ctime, rate, rng = 1780000000.0, 100.0, random.Random(6)
-    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)))
-    for record in range(2):
-        values = [[float(k), 1.0] for k in range(RAW_NUM)]
-        write_record(nc, record, 700, values, 1, 2, ctime, rate, rng)
-    nc.close()
+    small_file(directory, 6, 2, lambda r: 700, lambda first: [[float(k), 1.0] for k in range(RAW_NUM)])
 
 
 if __name__ == "__main__":
