@@ -174,9 +174,11 @@ impl ReduceArgs {
     pub(crate) fn run(&self) -> hotspot::Result<String> {
         let clock_offset = match self.clock_offset.as_str() {
             "auto" => ClockOffset::Auto { range: 1.5 },
-            text => ClockOffset::Fixed(text.parse().map_err(|_| {
-                hotspot::Error::Rejected(format!("--clock-offset must be 'auto' or seconds, found {text:?}"))
-            })?),
+            text => {
+                ClockOffset::Fixed(text.parse::<f64>().ok().filter(|s| s.is_finite() && s.abs() < 1e6).ok_or_else(
+                    || hotspot::Error::Rejected(format!("--clock-offset must be 'auto' or seconds, found {text:?}")),
+                )?)
+            }
         };
         let config = ReduceConfig {
             specs: self.specs.clone().map(|l| l.0),
@@ -293,6 +295,9 @@ impl SynthArgs {
 pub(crate) struct IndexList(Vec<u32>);
 
 /// "0-15", "0,3,5" or "0-3,8".
+/// Most indices a list may name.
+const MAX_LIST: u32 = 10_000;
+
 pub(crate) fn parse_list(text: &str) -> Result<IndexList, String> {
     let mut values = Vec::new();
     for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
@@ -300,8 +305,18 @@ pub(crate) fn parse_list(text: &str) -> Result<IndexList, String> {
             s.trim().parse::<u32>().map_err(|_| format!("expected an index or a range like 0-15, found {part:?}"))
         };
         match part.split_once('-') {
-            Some((a, b)) => values.extend(number(a)?..=number(b)?),
+            Some((a, b)) => {
+                let (a, b) = (number(a)?, number(b)?);
+                // TIME has 60 spectral channels and 16 feeds: a list of millions is a typo.
+                if b.saturating_sub(a) >= MAX_LIST {
+                    return Err(format!("the range {part:?} names more than {MAX_LIST} indices"));
+                }
+                values.extend(a..=b);
+            }
             None => values.push(number(part)?),
+        }
+        if values.len() > MAX_LIST as usize {
+            return Err(format!("more than {MAX_LIST} indices"));
         }
     }
     Ok(IndexList(values))

@@ -103,7 +103,19 @@ impl ReduceConfig {
             ),
             (self.memory_mb.is_finite() && self.memory_mb > 0.0, "memory_mb", "must be a positive size"),
             (self.baseline_order <= 5, "baseline_order", "must be 0 to 5"),
-            (self.pixel.is_none_or(|p| p.x > 0.0 && p.y > 0.0), "pixel", "must be two positive sizes (m)"),
+            (
+                self.pixel.is_none_or(|p| p.x > 0.0 && p.y > 0.0 && p.x < 10.0 && p.y < 10.0),
+                "pixel",
+                "must be two positive sizes below 10 m",
+            ),
+            (
+                match self.clock_offset {
+                    ClockOffset::Fixed(s) => s.is_finite() && s.abs() < 1e6,
+                    ClockOffset::Auto { range } => range.is_finite() && range > 0.0 && range <= 3600.0,
+                },
+                "clock_offset",
+                "must be a finite offset in seconds (or an automatic search of at most an hour)",
+            ),
         ];
         checks.into_iter().find(|(ok, _, _)| !ok).map(|(_, name, problem)| (name, problem))
     }

@@ -1,0 +1,184 @@
+//! Run logs and settings no run can have are refused where they are read, naming the file,
+//! line and value, with nothing written — instead of panicking, hanging or "succeeding"
+//! (reproductions from the input-mutation sweep of issue 15).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{hotspot, path_str, stderr};
+
+const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.29,0.23,0.10,0.08,0.4\n";
+
+/// A small simulated run with synthetic timestreams: (run, timestreams dir).
+fn measurement(dir: &Path) -> (PathBuf, PathBuf) {
+    let run = common::simulated_run(
+        dir,
+        &["snake", "--geometry", "K1", "--nx", "4", "--ny", "3", "--span", "0.12,0.08", "--center", "0.29,0.23"],
+    );
+    let beams = dir.join("beams.csv");
+    std::fs::write(&beams, BEAMS).unwrap();
+    let synth = dir.join("synth");
+    common::synthesize(&run, &beams, &synth, &["--feeds", "0", "--specs", "0-1", "--format", "parquet"]);
+    (run, synth)
+}
+
+/// A copy of `run` with `edit(file name, line number, fields)` applied to its two logs.
+fn edited(run: &Path, to: &Path, edit: impl Fn(&str, usize, &mut Vec<String>)) -> PathBuf {
+    std::fs::create_dir_all(to).unwrap();
+    for name in ["dwells.csv", "chop_edges.csv"] {
+        let text = std::fs::read_to_string(run.join(name)).unwrap();
+        let lines: Vec<String> = text
+            .lines()
+            .enumerate()
+            .map(|(k, line)| {
+                let mut fields: Vec<String> = line.split(',').map(str::to_string).collect();
+                if k > 0 {
+                    edit(name, k + 1, &mut fields);
+                }
+                fields.join(",")
+            })
+            .collect();
+        std::fs::write(to.join(name), lines.join("\n") + "\n").unwrap();
+    }
+    to.to_path_buf()
+}
+
+fn reduce(run: &Path, synth: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let (timestreams, channels) = (synth.join("timestreams.parquet"), synth.join("channels.csv"));
+    let mut args = vec!["reduce", "--timestreams", path_str(&timestreams), "--channels", path_str(&channels)];
+    args.extend(["--run", path_str(run), "--out", path_str(out)]);
+    args.extend_from_slice(extra);
+    hotspot(&args)
+}
+
+#[test]
+fn impossible_run_logs_are_refused_naming_file_line_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, synth) = measurement(dir.path());
+    // (what, the edit, the words the error must hold)
+    type Edit = Box<dyn Fn(&str, usize, &mut Vec<String>)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "duty 1",
+            Box::new(|n, _, f| {
+                if n == "dwells.csv" {
+                    f[11] = "1".into()
+                }
+            }),
+            "duty cycle 1 lies outside",
+        ),
+        (
+            "duty 0",
+            Box::new(|n, _, f| {
+                if n == "dwells.csv" {
+                    f[11] = "0".into()
+                }
+            }),
+            "duty cycle 0 lies outside",
+        ),
+        (
+            "duty −0.5",
+            Box::new(|n, _, f| {
+                if n == "dwells.csv" {
+                    f[11] = "-0.5".into()
+                }
+            }),
+            "duty cycle -0.5",
+        ),
+        (
+            "chop 0 Hz",
+            Box::new(|n, _, f| {
+                if n == "dwells.csv" {
+                    f[9] = "0".into()
+                }
+            }),
+            "chop frequency (Hz) 0",
+        ),
+        (
+            "chop 1e-300 Hz",
+            Box::new(|n, _, f| {
+                if n == "dwells.csv" {
+                    f[9] = "1e-300".into()
+                }
+            }),
+            "chop frequency",
+        ),
+        (
+            "t_end 1e308",
+            Box::new(|n, _, f| {
+                if n == "dwells.csv" {
+                    f[8] = "1e308".into()
+                }
+            }),
+            "time 1",
+        ),
+        (
+            "row 1e6",
+            Box::new(|n, l, f| {
+                if n == "dwells.csv" && l == 2 {
+                    f[2] = "1000000".into()
+                }
+            }),
+            "grid row 1000000",
+        ),
+        (
+            "x 1e300",
+            Box::new(|n, l, f| {
+                if n == "dwells.csv" && l == 3 {
+                    f[4] = "1e300".into()
+                }
+            }),
+            "position (m)",
+        ),
+        (
+            "two dwells in one cell",
+            Box::new(|n, l, f| {
+                if n == "dwells.csv" && l == 3 {
+                    f[2] = "0".into();
+                    f[3] = "0".into();
+                }
+            }),
+            "already taken by dwell",
+        ),
+        (
+            "edges out of order",
+            Box::new(|n, l, f| {
+                if n == "chop_edges.csv" && l == 5 {
+                    f[1] = "1780000000.5".into()
+                }
+            }),
+            "edges must be in time order",
+        ),
+    ];
+    for (k, (what, edit, needle)) in cases.into_iter().enumerate() {
+        let bad = edited(&run, &dir.path().join(format!("bad{k}")), edit);
+        let out = dir.path().join(format!("out{k}"));
+        let output = reduce(&bad, &synth, &out, &[]);
+        assert_eq!(output.status.code(), Some(2), "{what}: {}", stderr(&output));
+        let message = stderr(&output);
+        assert!(message.contains(needle), "{what}: expected {needle:?} in {message}");
+        assert!(message.contains(".csv") && message.contains("line"), "{what}: names file and line: {message}");
+        assert!(!out.exists(), "{what}: nothing written");
+    }
+}
+
+#[test]
+fn impossible_settings_are_refused_before_anything_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, synth) = measurement(dir.path());
+    for (args, needle) in [
+        (vec!["--clock-offset", "nan"], "--clock-offset must be"),
+        (vec!["--clock-offset", "inf"], "--clock-offset must be"),
+        (vec!["--specs", "0-4294967295"], "more than 10000 indices"),
+        (vec!["--pixel", "1e308,1e308"], "--pixel must be"),
+    ] {
+        let out = dir.path().join("out");
+        let output = reduce(&run, &synth, &out, &args);
+        assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));
+        assert!(stderr(&output).contains(needle), "{args:?}: {}", stderr(&output));
+        assert!(!out.exists());
+    }
+    // The untouched run reduces: the checks refuse only what no run can have.
+    assert!(reduce(&run, &synth, &dir.path().join("good"), &[]).status.success());
+}
