@@ -182,3 +182,23 @@ fn impossible_settings_are_refused_before_anything_is_read() {
     // The untouched run reduces: the checks refuse only what no run can have.
     assert!(reduce(&run, &synth, &dir.path().join("good"), &[]).status.success());
 }
+
+#[test]
+fn a_report_on_maps_with_no_finite_value_finishes_and_says_no_detection() {
+    use hotspot::geometry::Point;
+    use hotspot::reduce::coadd::Pixel;
+    use hotspot::reduce::products::{MapRow, Maps};
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::default();
+    for (row, col) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+        let position = Point::new(0.28 + 0.01 * f64::from(col), 0.22 + 0.01 * f64::from(row));
+        let pixel = Pixel { row, col, position, value: f64::NAN, sigma: f64::NAN, n_channels: 0 };
+        maps.rows.push(MapRow { feed: 3, pol: 0, pixel });
+    }
+    maps.write(&dir.path().join("maps.parquet")).unwrap();
+    let output = hotspot(&["report", "--reduced", path_str(dir.path())]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let fits = std::fs::read_to_string(dir.path().join("fits.csv")).unwrap();
+    assert!(fits.lines().nth(1).unwrap().contains("no_detection") || fits.contains("failed"), "{fits}");
+    assert!(dir.path().join("maps/feed03_pol0.png").exists());
+}

@@ -108,10 +108,17 @@ fn draw_map<DB: DrawingBackend>(
 pub fn value_range(map: &MapImage) -> (f64, f64) {
     let finite = map.values.iter().copied().filter(|v| v.is_finite());
     let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    if !lo.is_finite() {
+        // Nothing finite (every dwell flagged): an empty map on a unit scale, never a NaN
+        // or infinite range (plotting libraries loop forever on those).
+        return (0.0, 1.0);
+    }
     if lo < hi {
         (lo, hi)
     } else {
-        (lo - 1.0, lo + 1.0)
+        // A constant map: a band around it wide enough to stay distinct in f64.
+        let half = (lo.abs() * 1e-6).max(1.0);
+        (lo - half, lo + half)
     }
 }
 
