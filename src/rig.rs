@@ -175,7 +175,12 @@ impl Rig {
 
     pub fn from_toml_str(source: &Path, text: &str) -> Result<Rig> {
         let rig: Rig = crate::csvio::parse_toml(source, text)?;
-        rig.validate().map_err(|m| Error::input(Location::file(source), m))?;
+        rig.validate().map_err(|(key, message)| {
+            // Point at the key's line when the file sets it; a default out of range cannot be.
+            let line = text.lines().position(|l| l.trim_start().starts_with(key)).map(|k| k as u64 + 1);
+            let location = Location::file(source);
+            Error::input(line.map_or(location.clone(), |l| location.at_line(l)).at_column(key), message)
+        })?;
         Ok(rig)
     }
 
@@ -184,30 +189,41 @@ impl Rig {
         path.map_or_else(|| Ok(Rig::default()), Rig::from_toml_file)
     }
 
-    fn validate(&self) -> std::result::Result<(), String> {
-        let positive = [
-            ("drum.pitch_m", self.drum.pitch_m),
-            ("drum.minor_diameter_m", self.drum.minor_diameter_m),
-            ("drum.spool_span_m", self.drum.spool_span_m),
-            ("motion.max_speed_ticks_per_s", self.motion.max_speed_ticks_per_s),
-            ("motion.segment_length_m", self.motion.segment_length_m),
-            ("statics.tension_max_n", self.statics.tension_max_n),
-            ("timing.chop_hz", self.timing.chop_hz),
-            ("sim.cable_axial_stiffness_n", self.sim.cable_axial_stiffness_n),
+    /// Every number against the range a rig of this kind can have, as (key, what is wrong):
+    /// finite and physical, so no later stage divides by zero, overflows a duration or
+    /// allocates for an absurd grid.
+    fn validate(&self) -> std::result::Result<(), (&'static str, String)> {
+        let (d, m, st, w, t) = (&self.drum, &self.motion, &self.statics, &self.workspace, &self.timing);
+        let ranges: [(&'static str, f64, f64, f64); 21] = [
+            ("pitch_m", d.pitch_m, 1e-4, 0.05),
+            ("minor_diameter_m", d.minor_diameter_m, 1e-3, 1.0),
+            ("spool_span_m", d.spool_span_m, 1e-3, 10.0),
+            ("max_speed_ticks_per_s", m.max_speed_ticks_per_s, 1.0, 1e7),
+            ("segment_length_m", m.segment_length_m, 1e-4, 1.0),
+            ("encoder_ticks_per_rev", f64::from(m.encoder_ticks_per_rev), 100.0, 1e6),
+            ("microsteps_per_rev", f64::from(m.microsteps_per_rev), 1.0, 1e7),
+            ("acceleration_factor", f64::from(m.acceleration_factor), 1.0, 65535.0),
+            ("payload_kg", st.payload_kg, 0.0, 100.0),
+            ("tension_max_n", st.tension_max_n, 1e-3, 1e4),
+            ("tension_min_n", st.tension_min_n, 0.0, st.tension_max_n * (1.0 - 1e-9)),
+            ("margin_m", w.margin_m, 0.0, 1.0),
+            ("min_cable_m", w.min_cable_m, 0.0, 1.0),
+            ("baud", f64::from(t.baud), 300.0, 4e6),
+            ("command_latency_s", t.command_latency_s, 0.0, 10.0),
+            ("poll_interval_s", t.poll_interval_s, 1e-4, 10.0),
+            ("settle_s", t.settle_s, 0.0, 60.0),
+            ("chop_hz", t.chop_hz, 0.01, 1000.0),
+            ("n_flashes", f64::from(t.n_flashes), 1.0, 1e4),
+            ("duty", t.duty, 1e-3, 0.999),
+            ("cable_axial_stiffness_n", self.sim.cable_axial_stiffness_n, 1e-3, 1e9),
         ];
-        for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(format!("{name} must be a positive number, found {value}"));
+        for (name, value, low, high) in ranges {
+            if !(value.is_finite() && (low..=high).contains(&value)) {
+                return Err((name, format!("{name} = {value} lies outside {low} .. {high}")));
             }
         }
-        if self.motion.encoder_ticks_per_rev == 0 || self.motion.microsteps_per_rev == 0 {
-            return Err("motion.encoder_ticks_per_rev and motion.microsteps_per_rev must be positive".into());
-        }
-        if !(0.0..self.statics.tension_max_n).contains(&self.statics.tension_min_n) {
-            return Err("statics.tension_min_n must be in [0, tension_max_n)".into());
-        }
-        if !(self.timing.duty > 0.0 && self.timing.duty < 1.0) {
-            return Err(format!("timing.duty must be in (0, 1), found {}", self.timing.duty));
+        if let Some(g) = st.gravity.iter().find(|g| !(g.is_finite() && (-1.0..=1.0).contains(*g))) {
+            return Err(("gravity", format!("gravity component {g} lies outside -1 .. 1 (fractions of g)")));
         }
         Ok(())
     }

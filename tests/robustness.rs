@@ -202,3 +202,34 @@ fn a_report_on_maps_with_no_finite_value_finishes_and_says_no_detection() {
     assert!(fits.lines().nth(1).unwrap().contains("no_detection") || fits.contains("failed"), "{fits}");
     assert!(dir.path().join("maps/feed03_pol0.png").exists());
 }
+
+#[test]
+fn rig_values_outside_their_physical_range_are_refused_naming_the_key_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = common::plan_file(dir.path(), "p.csv", &["point", "--geometry", "K1", "--at", "0.29,0.23"]);
+    for (table, line, key) in [
+        ("timing", "settle_s = inf", "settle_s"),
+        ("timing", "poll_interval_s = 1e308", "poll_interval_s"),
+        ("timing", "chop_hz = 1e-300", "chop_hz"),
+        ("timing", "duty = 1.0", "duty"),
+        ("timing", "baud = 0", "baud"),
+        ("motion", "segment_length_m = 1e-300", "segment_length_m"),
+        ("motion", "encoder_ticks_per_rev = 1", "encoder_ticks_per_rev"),
+        ("motion", "acceleration_factor = 0", "acceleration_factor"),
+        ("motion", "max_speed_ticks_per_s = 1e308", "max_speed_ticks_per_s"),
+        ("workspace", "margin_m = nan", "margin_m"),
+        ("workspace", "margin_m = -0.01", "margin_m"),
+    ] {
+        let rig = dir.path().join("rig.toml");
+        std::fs::write(&rig, format!("# a rig\n[{table}]\n{line}\n")).unwrap();
+        let output =
+            hotspot(&["plan", "check", "--geometry", "K1", "--rig", path_str(&rig), "--plan", path_str(&plan)]);
+        assert_eq!(output.status.code(), Some(2), "{line}: {}", stderr(&output));
+        let message = stderr(&output);
+        assert!(
+            message.contains("rig.toml") && message.contains("line 3") && message.contains(key),
+            "{line}: {message}"
+        );
+        assert!(message.contains("lies outside"), "{line}: {message}");
+    }
+}
