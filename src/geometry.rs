@@ -15,6 +15,8 @@ use crate::error::{Error, Location, Result};
 
 pub type Point = Vector2<f64>;
 
+/// Largest coordinate accepted anywhere in the mapper frame (m).
+pub const LARGEST_M: f64 = 100.0;
 /// The four corners, in the order used for every per-axis array in the crate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Corner {
@@ -181,6 +183,14 @@ impl Geometry {
     /// Checks that the frame is a convex, counter-clockwise sw→se→ne→nw quadrilateral
     /// and that the raft is smaller than the frame.
     fn validate(&self) -> std::result::Result<(), String> {
+        // A mapper frame is a metre or so across: beyond 100 m a value is a unit mistake,
+        // and it would size workspace grids beyond any memory.
+        if let Some(p) = self.frame.iter().find(|p| !(p.x.abs() <= LARGEST_M && p.y.abs() <= LARGEST_M)) {
+            return Err(format!("frame eyelet ({}, {}) m lies outside ±{LARGEST_M} m", p.x, p.y));
+        }
+        if !(self.raft_width <= LARGEST_M && self.raft_height <= LARGEST_M) {
+            return Err(format!("raft size w={} h={} must be below {LARGEST_M} m", self.raft_width, self.raft_height));
+        }
         if self.raft_width <= 0.0 || self.raft_height <= 0.0 {
             return Err(format!("raft size w={} h={} must be positive", self.raft_width, self.raft_height));
         }

@@ -233,3 +233,44 @@ fn rig_values_outside_their_physical_range_are_refused_naming_the_key_and_line()
         assert!(message.contains("lies outside"), "{line}: {message}");
     }
 }
+
+#[test]
+fn huge_coordinates_and_counts_are_refused_before_anything_is_allocated() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let plan = d.join("far.csv");
+    std::fs::write(&plan, "flasher_cmds,pos_cmd_0s,pos_cmd_1s\n1,0.3,0.2\n1,1e300,0.2\n").unwrap();
+    let output = hotspot(&["plan", "check", "--geometry", "K1", "--plan", path_str(&plan)]);
+    common::assert_exit(&output, 2, "far.csv");
+    assert!(stderr(&output).contains("line 3") && stderr(&output).contains("lies outside"), "{}", stderr(&output));
+    let geometry = d.join("g.csv");
+    std::fs::write(&geometry, "sw_0,sw_1,nw_0,nw_1,se_0,se_1,ne_0,ne_1,w,h\n0,0,0,1e300,1,0,1,1,0.07,0.06\n").unwrap();
+    common::assert_exit(
+        &hotspot(&["workspace", "--geometry", path_str(&geometry), "--out", path_str(d)]),
+        2,
+        "lies outside",
+    );
+    let out = d.join("p.csv");
+    for (args, needle) in [
+        (vec!["plan", "snake", "--geometry", "K1", "--span", "1e308,1e308", "--nx", "3", "--ny", "3"], "span"),
+        (vec!["plan", "snake", "--geometry", "K1", "--span", "0.2,0.2", "--pixel", "1e-9,1e-9"], "at most"),
+        (
+            vec!["plan", "raster", "--geometry", "K1", "--nx", "100000", "--ny", "100000", "--span", "0.1,0.1"],
+            "at most",
+        ),
+        (vec!["plan", "circle", "--geometry", "K1", "--radius", "1e308", "--n", "4"], "radius"),
+        (vec!["workspace", "--geometry", "K1", "--step", "inf"], "--step must lie in"),
+        (
+            vec!["run", "--geometry", "K1", "--plan", path_str(&plan), "--sim", "--speedup", "1e-300"],
+            "--speedup must lie in",
+        ),
+        (vec!["run", "--geometry", "K1", "--plan", path_str(&plan), "--sim", "--sim-start", "1e308"], "--sim-start"),
+    ] {
+        let mut all = args.clone();
+        all.extend(["--out", path_str(&out)]);
+        let output = hotspot(&all);
+        assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));
+        assert!(stderr(&output).contains(needle), "{args:?}: {}", stderr(&output));
+        assert!(!out.exists(), "{args:?}: nothing written");
+    }
+}

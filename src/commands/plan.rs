@@ -81,8 +81,8 @@ pub fn kinematics_table(setup: &Setup, plan: &Path, out: &Path, spool_correction
 
 /// Maps the workspace on a grid: `workspace.csv` and `workspace.png` in `out_dir`.
 pub fn workspace_map(setup: &Setup, out_dir: &Path, step_m: f64) -> Result<String> {
-    if step_m.is_nan() || step_m < 0.0005 {
-        return Err(Error::Rejected(format!("--step must be at least 0.5 mm, found {step_m} m")));
+    if !(0.0005..=1.0).contains(&step_m) {
+        return Err(Error::Rejected(format!("--step must lie in 0.5 mm .. 1 m, found {step_m} m")));
     }
     let map = WorkspaceMap::compute(&setup.geometry, &setup.rig, step_m);
     let csv = out_dir.join("workspace.csv");

@@ -30,8 +30,11 @@ pub struct HardwareChoice {
 impl HardwareChoice {
     /// The hardware spec, or a usage error when neither `--sim` nor both ports are given.
     pub fn spec(&self, setup: &Setup) -> Result<HardwareSpec> {
-        if let Some(k) = self.speedup.filter(|k| !(k.is_finite() && *k > 0.0)) {
-            return Err(Error::Rejected(format!("--speedup must be a positive number, found {k}")));
+        if let Some(k) = self.speedup.filter(|k| !(1e-3..=1e6).contains(k)) {
+            return Err(Error::Rejected(format!("--speedup must lie in 0.001 .. 1e6, found {k}")));
+        }
+        if let Some(t) = self.sim_start.filter(|t| !(1e8..=1e11).contains(t)) {
+            return Err(Error::Rejected(format!("--sim-start must be a UNIX time (1e8 .. 1e11 s), found {t}")));
         }
         match (self.sim, &self.stepper_port, &self.emitter_port) {
             (true, None, None) => Ok(HardwareSpec::Simulator {

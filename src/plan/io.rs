@@ -43,6 +43,14 @@ pub fn parse_plan(table: &CsvTable) -> Result<Plan> {
     for row in table.rows() {
         let sources = parse_sources(&row, sources_col)?;
         let position = Point::new(row.f64(x_col)?, row.f64(y_col)?);
+        for (value, column) in [(position.x, x_col), (position.y, y_col)] {
+            if value.abs() > crate::geometry::LARGEST_M {
+                return Err(Error::input(
+                    row.location(column),
+                    format!("position {value} m lies outside ±{} m of the frame origin", crate::geometry::LARGEST_M),
+                ));
+            }
+        }
         let id = match id_col {
             Some(c) => row.parse::<u32>(c, "a non-negative integer point id")?,
             None => row.index() as u32,
