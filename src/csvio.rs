@@ -156,11 +156,11 @@ fn csv_error(source: &Path, error: csv::Error) -> Error {
 
 /// Writes a file through a temporary sibling that is renamed into place on success.
 pub fn write_atomically(path: &Path, write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<()> {
+    let path = &output_target(path)?;
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         fs::create_dir_all(parent).map_err(|e| Error::writing(parent, e))?;
     }
-    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let temporary = path.with_file_name(format!(".{file_name}.partial"));
+    let temporary = partial_path(path);
     let result = (|| {
         let mut out = BufWriter::new(fs::File::create(&temporary)?);
         write(&mut out)?;
@@ -168,13 +168,40 @@ pub fn write_atomically(path: &Path, write: impl FnOnce(&mut dyn Write) -> std::
         out.get_ref().sync_all()?;
         Ok(())
     })();
-    match result {
-        Ok(()) => fs::rename(&temporary, path).map_err(|e| Error::writing(path, e)),
-        Err(e) => {
-            let _ = fs::remove_file(&temporary);
-            Err(Error::writing(path, e))
-        }
+    let result = result.and_then(|()| fs::rename(&temporary, path));
+    result.map_err(|e| {
+        let _ = fs::remove_file(&temporary);
+        Error::writing(path, e)
+    })
+}
+
+/// Where an output really goes: through a symbolic link to its target (so the link
+/// survives), refusing anything that is not a regular file — renaming over a device node
+/// or a folder would replace it.
+pub fn output_target(path: &Path) -> Result<std::path::PathBuf> {
+    let target = match fs::symlink_metadata(path) {
+        Ok(meta) if meta.file_type().is_symlink() => fs::canonicalize(path).unwrap_or_else(|_| {
+            // A dangling link: write where it points.
+            fs::read_link(path).map_or_else(|_| path.to_path_buf(), |t| path.parent().unwrap_or(Path::new("")).join(t))
+        }),
+        _ => path.to_path_buf(),
+    };
+    match fs::metadata(&target) {
+        Ok(meta) if !meta.is_file() => Err(Error::writing(
+            &target,
+            std::io::Error::other("not a regular file: refusing to replace it with an output"),
+        )),
+        _ => Ok(target),
     }
+}
+
+/// A temporary name beside `path`, unique to this process and call, so two writers of one
+/// output never share (and corrupt) a temporary file.
+pub fn partial_path(path: &Path) -> std::path::PathBuf {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{file_name}.{}.{n}.partial", std::process::id()))
 }
 
 /// Writes a CSV table (header + rows of already-formatted fields) atomically.

@@ -274,3 +274,34 @@ fn huge_coordinates_and_counts_are_refused_before_anything_is_allocated() {
         assert!(!out.exists(), "{args:?}: nothing written");
     }
 }
+
+#[test]
+fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (real, link) = (d.join("real.csv"), d.join("link.csv"));
+    std::fs::write(&real, "old\n").unwrap();
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let output = hotspot(&["plan", "point", "--geometry", "K1", "--at", "0.29,0.23", "--out", path_str(&link)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link survives");
+    assert!(std::fs::read_to_string(&real).unwrap().starts_with("flasher_cmds,"), "its target holds the plan");
+    // A folder in the output's place is refused, not replaced.
+    let folder = d.join("folder.csv");
+    std::fs::create_dir(&folder).unwrap();
+    let output = hotspot(&["plan", "point", "--geometry", "K1", "--at", "0.29,0.23", "--out", path_str(&folder)]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("not a regular file"), "{}", stderr(&output));
+    assert!(folder.is_dir());
+    // A whole reduction leaves no temporary behind.
+    let (run, synth) = measurement(d);
+    let out = d.join("reduced");
+    assert!(reduce(&run, &synth, &out, &[]).status.success());
+    let leftovers: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".partial"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    assert!(out.join("beammap.rrd").metadata().unwrap().len() > 1000);
+}

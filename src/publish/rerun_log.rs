@@ -52,11 +52,55 @@ pub struct PublishInputs<'a> {
 /// Publishes; returns a one-line description of where it went.
 pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<String> {
     let builder = rerun::RecordingStreamBuilder::new("hotspot");
-    let rec = match target {
-        RerunTarget::Save(path) => builder.save(path).map_err(rerun_error)?,
-        RerunTarget::Spawn => builder.spawn().map_err(rerun_error)?,
-        RerunTarget::Connect(address) => builder.connect_grpc_opts(address.clone()).map_err(rerun_error)?,
+    // A file is recorded to a temporary and renamed once complete: an interrupted write
+    // never leaves a truncated recording under the final name.
+    let staged = match target {
+        RerunTarget::Save(path) => {
+            let path = crate::csvio::output_target(path)?;
+            if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent).map_err(|e| Error::writing(parent, e))?;
+            }
+            let temporary = crate::csvio::partial_path(&path);
+            Some((path, temporary))
+        }
+        _ => None,
     };
+    let result = match &staged {
+        Some((_, temporary)) => builder.save(temporary).map_err(rerun_error).and_then(|rec| {
+            let logged = record(&rec, inputs);
+            // Dropping the stream closes the file before it is renamed.
+            let flushed = rec.flush_blocking().map_err(rerun_error);
+            drop(rec);
+            logged.and(flushed)
+        }),
+        None => {
+            let rec = match target {
+                RerunTarget::Connect(address) => builder.connect_grpc_opts(address.clone()).map_err(rerun_error)?,
+                _ => builder.spawn().map_err(rerun_error)?,
+            };
+            record(&rec, inputs).and_then(|()| rec.flush_blocking().map_err(rerun_error))
+        }
+    };
+    if let Some((path, temporary)) = &staged {
+        match result.and_then(|()| std::fs::rename(temporary, path).map_err(|e| Error::writing(path, e))) {
+            Ok(()) => {}
+            Err(e) => {
+                let _ = std::fs::remove_file(temporary);
+                return Err(e);
+            }
+        }
+    } else {
+        result?;
+    }
+    Ok(match target {
+        RerunTarget::Save(path) => format!("wrote {}", path.display()),
+        RerunTarget::Spawn => "streamed to a spawned Rerun viewer".into(),
+        RerunTarget::Connect(address) => format!("streamed to {address}"),
+    })
+}
+
+/// Logs everything into an open recording stream.
+fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()> {
     let mm = |x: f64| (x * 1e3) as f32;
 
     if let Some(run) = inputs.run {
@@ -174,12 +218,7 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
     if let Ok(report) = std::fs::read_to_string(ReductionPaths::new(inputs.reduced).report_md()) {
         rec.log_static("report", &rerun::TextDocument::from_markdown(report)).map_err(rerun_error)?;
     }
-    rec.flush_blocking().map_err(rerun_error)?;
-    Ok(match target {
-        RerunTarget::Save(path) => format!("wrote {}", path.display()),
-        RerunTarget::Spawn => "streamed to a spawned Rerun viewer".into(),
-        RerunTarget::Connect(address) => format!("streamed to {address}"),
-    })
+    Ok(())
 }
 
 fn map_value_at(map: &MapImage, row: i32, col: i32) -> Option<f64> {
