@@ -305,3 +305,24 @@ fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
     assert!(leftovers.is_empty(), "{leftovers:?}");
     assert!(out.join("beammap.rrd").metadata().unwrap().len() > 1000);
 }
+
+#[test]
+fn convert_refuses_to_write_what_reduce_would_refuse() {
+    use hotspot::instrument::mce::{FlatWriter, Layout};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("stuck.dat");
+    // The real runfile's layout (4 cards, 33 rows, data mode 1) beside the file.
+    std::fs::copy(common::fixture("mce/time_iteration_1.run"), dir.path().join("stuck.dat.run")).unwrap();
+    let layout = Layout { cards: vec![1, 2, 3, 4], rows: 33, cols: 8, data_modes: vec![1; 4] };
+    let mut writer = FlatWriter::new(std::fs::File::create(&data).unwrap(), layout.clone(), 33, 92, 45);
+    // Frame counters that do not move: every frame at the same time.
+    for _ in 0..5 {
+        writer.write_frame(7, 0, &writer.encode(&vec![1.0; layout.channel_count()])).unwrap();
+    }
+    drop(writer);
+    let out = dir.path().join("out.parquet");
+    let output = hotspot(&["convert", path_str(&data), "--t0", "1780000000", "--to", path_str(&out)]);
+    common::assert_exit(&output, 2, "sample times must increase");
+    assert!(stderr(&output).contains("stuck.dat"), "{}", stderr(&output));
+    assert!(!out.exists(), "nothing written");
+}

@@ -52,6 +52,21 @@ pub fn convert(source: &TimestreamSource, channels: Option<&Path>, out: &Path) -
         let map = channels.map(|p| ChannelMap::read(p).map(|m| m.of_mce(source.mce))).transpose()?;
         (decoded.timestreams, format!("{bad} bad frames left out"), map)
     };
+    // What `reduce` would refuse is not written: a file of fewer than two good frames, or
+    // times that do not increase, or that are not UNIX times.
+    if streams.samples() < 2 {
+        return Err(crate::error::Error::input(
+            crate::error::Location::file(&source.file),
+            format!("{} good frames: nothing to convert ({left_out})", streams.samples()),
+        ));
+    }
+    crate::instrument::check_increasing(&streams.times, &source.file)?;
+    if let Some(t) = streams.times.iter().find(|t| !(1e8..=1e11).contains(*t)) {
+        return Err(crate::error::Error::input(
+            crate::error::Location::file(&source.file).at_column("t"),
+            format!("frame time {t} is not a UNIX time: give the start time"),
+        ));
+    }
     if let (Some(map_path), Some(subset)) = (channels, channel_map) {
         subset.check_against(&streams.channels, map_path, &source.file)?;
         streams = streams.keep(&subset.names());
