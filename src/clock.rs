@@ -11,6 +11,10 @@
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+/// Times a measurement can carry (UNIX s, 2001 to 5138): outside, a value is a unit or
+/// parse mistake, a sync number, or a fill value — never a time to schedule or reduce by.
+pub const UNIX_TIMES: std::ops::RangeInclusive<f64> = 1e9..=1e11;
+
 /// A source of time that can also wait.
 pub trait Clock: Send + Sync {
     /// Seconds since the UNIX epoch.

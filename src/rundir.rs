@@ -357,8 +357,6 @@ pub struct RunLog {
     pub edges: Vec<(u32, f64, bool)>,
 }
 
-/// Plausible UNIX times for a run (1973 to 5138): outside, a time is a unit or parse mistake.
-const UNIX_RANGE: std::ops::RangeInclusive<f64> = 1e8..=1e11;
 /// Largest grid index and dwell length accepted.
 const MAX_GRID_INDEX: i32 = 100_000;
 const MAX_DWELL_S: f64 = 3600.0;
@@ -406,8 +404,8 @@ pub fn read_run_log(dir: &Path) -> Result<RunLog> {
                 in_range(r.f64(y)?, -100.0..=100.0, r.location(y), "position (m)")?,
             ),
             sources: in_range(r.parse(sources, "an emitter bitmask")?, 0..=7, r.location(sources), "emitter bitmask")?,
-            t_start: in_range(r.f64(t_start)?, UNIX_RANGE, r.location(t_start), "time")?,
-            t_end: in_range(r.f64(t_end)?, UNIX_RANGE, r.location(t_end), "time")?,
+            t_start: in_range(r.f64(t_start)?, crate::clock::UNIX_TIMES, r.location(t_start), "time")?,
+            t_end: in_range(r.f64(t_end)?, crate::clock::UNIX_TIMES, r.location(t_end), "time")?,
             chop: ChopMeta {
                 hz: in_range(r.f64(hz)?, 0.01..=1000.0, r.location(hz), "chop frequency (Hz)")?,
                 n_flashes: in_range(r.parse(n, "a flash count")?, 1..=100_000, r.location(n), "flash count")?,
@@ -447,7 +445,8 @@ pub fn read_run_log(dir: &Path) -> Result<RunLog> {
             "0" => false,
             other => return Err(Error::input(r.location(state), format!("expected state 0 or 1, found {other:?}"))),
         };
-        let (point, time) = (r.parse(id, "a point id")?, in_range(r.f64(t)?, UNIX_RANGE, r.location(t), "time")?);
+        let (point, time) =
+            (r.parse(id, "a point id")?, in_range(r.f64(t)?, crate::clock::UNIX_TIMES, r.location(t), "time")?);
         if let Some(previous) = last.insert(point, time).filter(|&p| time < p) {
             return Err(Error::input(
                 r.location(t),

@@ -145,7 +145,7 @@ fn read_log(path: &Path) -> Result<Log> {
                 format!("row {}: time {} after {}: times must not go back", k + 1, values[k + 1], values[k]),
             ));
         }
-        if let Some(bad) = values.iter().find(|v| !(v.is_finite() && **v > 1e9 && **v < 1e11)) {
+        if let Some(bad) = values.iter().find(|v| !crate::clock::UNIX_TIMES.contains(*v)) {
             return Err(Error::input(Location::file(path).at_column(name), format!("{bad} is not a UNIX time")));
         }
     }
@@ -198,6 +198,11 @@ pub fn import_hotspot_log(
     Ok(Imported { dwells: plan.len(), logs: read.iter().map(|l| l.path.clone()).collect(), run_dir: out.to_path_buf() })
 }
 
+/// The last move command logged at or before `t` (the moves are in time order).
+fn last_move(moves: &[(f64, Point, Option<[f64; 4]>)], t: f64) -> Option<&(f64, Point, Option<[f64; 4]>)> {
+    moves[..moves.partition_point(|m| m.0 <= t)].last()
+}
+
 /// Every dwell of the profile has its Hawkeye row, in order, with the robot at its point.
 fn check_against_profile(
     plan: &Plan,
@@ -225,8 +230,7 @@ fn check_against_profile(
         ));
     }
     for (k, (point, &(t, _, path))) in plan.points.iter().zip(hawkeye).enumerate() {
-        let last = moves.iter().take_while(|m| m.0 <= t).last();
-        let Some(&(_, at, _)) = last else {
+        let Some(&(_, at, _)) = last_move(moves, t) else {
             return Err(Error::input(
                 Location::file(path).at_column("algorithm"),
                 format!("dwell {k} (point {}): no position command before it", point.id),
@@ -285,7 +289,7 @@ fn write_run(
         let edges = flash_train(t, sources);
         // Encoders as the commanded drum angles in ticks, in the run's order sw, nw, ne, se
         // (the log's is sw, nw, se, ne); zero where the log has no angles.
-        let angles = moves.iter().take_while(|m| m.0 <= t).last().and_then(|m| m.2);
+        let angles = last_move(moves, t).and_then(|m| m.2);
         let ticks = |a: f64| (a / std::f64::consts::TAU * TICKS_PER_TURN).round() as i64;
         let encoders = angles.map_or([0; 4], |a| [ticks(a[0]), ticks(a[1]), ticks(a[3]), ticks(a[2])]);
         let sources = if sources == 0 { point.sources } else { sources };

@@ -83,8 +83,8 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
     } else {
         format!("\ntimestream gaps (masked, {}): {}", outcome.timestream_gaps.len(), outcome.timestream_gaps.join("; "))
     };
-    let text = format!(
-        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+    format!(
+        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps{gaps}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
         outcome.channels_used,
@@ -99,8 +99,7 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
         outcome.tie_scatter.map_or_else(|| "n/a".to_string(), |s| format!("{:.2} %", s * 100.0)),
         outcome.maps,
         out.display()
-    );
-    text.replacen('\n', &format!("{gaps}\n"), 1)
+    )
 }
 
 /// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.

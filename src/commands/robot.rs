@@ -33,8 +33,10 @@ impl HardwareChoice {
         if let Some(k) = self.speedup.filter(|k| !(1e-3..=1e6).contains(k)) {
             return Err(Error::Rejected(format!("--speedup must lie in 0.001 .. 1e6, found {k}")));
         }
-        if let Some(t) = self.sim_start.filter(|t| !(1e8..=1e11).contains(t)) {
-            return Err(Error::Rejected(format!("--sim-start must be a UNIX time (1e8 .. 1e11 s), found {t}")));
+        let times = crate::clock::UNIX_TIMES;
+        if let Some(t) = self.sim_start.filter(|t| !times.contains(t)) {
+            let (low, high) = (times.start(), times.end());
+            return Err(Error::Rejected(format!("--sim-start must be a UNIX time ({low} .. {high} s), found {t}")));
         }
         match (self.sim, &self.stepper_port, &self.emitter_port) {
             (true, None, None) => Ok(HardwareSpec::Simulator {

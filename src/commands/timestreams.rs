@@ -5,10 +5,11 @@ use std::path::{Path, PathBuf};
 
 use crate::error::Result;
 use crate::instrument::channels::ChannelMap;
-use crate::instrument::inspect::{describe, read_archive, runfile_beside};
+use crate::instrument::inspect::{describe, runfile_beside};
 use crate::instrument::netcdf::{is_archive, Archive};
 use crate::instrument::parquet::write_parquet;
 use crate::instrument::runfile::Runfile;
+use crate::instrument::stream::StreamSet;
 use crate::instrument::{read_mce, FrameTiming};
 
 /// How `inspect` and `convert` should read a timestream file.
@@ -43,7 +44,7 @@ pub fn convert(source: &TimestreamSource, channels: Option<&Path>, out: &Path) -
         let archive = Archive::open(std::slice::from_ref(&source.file), t0)?;
         let gaps = archive.gaps.len();
         let map = channels.map(ChannelMap::read).transpose()?;
-        (read_archive(&archive)?, format!("{gaps} gaps, their frames absent"), map)
+        (StreamSet::from_archive(archive).read_all()?, format!("{gaps} gaps, their frames absent"), map)
     } else {
         let runfile = source.runfile()?;
         let timing = source.timing.clone().unwrap_or(FrameTiming::Ctime);
@@ -61,7 +62,7 @@ pub fn convert(source: &TimestreamSource, channels: Option<&Path>, out: &Path) -
         ));
     }
     crate::instrument::check_increasing(&streams.times, &source.file)?;
-    if let Some(t) = streams.times.iter().find(|t| !(1e8..=1e11).contains(*t)) {
+    if let Some(t) = streams.times.iter().find(|t| !crate::clock::UNIX_TIMES.contains(*t)) {
         return Err(crate::error::Error::input(
             crate::error::Location::file(&source.file).at_column("t"),
             format!("frame time {t} is not a UNIX time: give the start time"),

@@ -4,11 +4,12 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::instrument::mce::{is_raw_mode, FlatFile};
 use crate::instrument::netcdf::{is_archive, Archive, SYNC_RATE_HZ};
 use crate::instrument::parquet::read_parquet;
 use crate::instrument::runfile::Runfile;
+use crate::instrument::stream::StreamSet;
 use crate::instrument::{read_mce, summarise, ChannelSummary, FrameTiming, Timestreams};
 use crate::rundir::utc_string;
 
@@ -22,30 +23,6 @@ pub fn runfile_beside(path: &Path) -> PathBuf {
     let mut p = path.as_os_str().to_owned();
     p.push(".run");
     PathBuf::from(p)
-}
-
-/// Every frame of every channel of an archive file set.
-pub fn read_archive(archive: &Archive) -> Result<Timestreams> {
-    let n = archive.times.len();
-    let columns: Vec<usize> = (0..archive.channels.len()).collect();
-    checked_samples(n, columns.len())?;
-    let mut buffer = vec![0f32; n * columns.len()];
-    archive.read_into(0..n, &columns, &mut buffer)?;
-    let data = ndarray::Array2::from_shape_vec((columns.len(), n), buffer).expect("shape").reversed_axes();
-    Ok(Timestreams {
-        times: archive.times.clone(),
-        channels: archive.channels.clone(),
-        data: data.as_standard_layout().to_owned(),
-    })
-}
-
-/// Refuses a whole-file read larger than this process should hold (use `reduce`, which streams).
-fn checked_samples(frames: usize, channels: usize) -> Result<usize> {
-    const MAX_SAMPLES: usize = 2_000_000_000;
-    frames
-        .checked_mul(channels)
-        .filter(|&n| n <= MAX_SAMPLES)
-        .ok_or_else(|| Error::Rejected(format!("{frames} frames × {channels} channels is too large to read whole")))
 }
 
 /// The archive's files, time sources, rate, gaps and MCEs.
@@ -96,7 +73,7 @@ pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameT
         };
         let archive = Archive::open(&[file_path.to_path_buf()], t0)?;
         text.push_str(&describe_archive(file_path, &archive));
-        (read_archive(&archive)?, None)
+        (StreamSet::from_archive(archive).read_all()?, None)
     } else {
         let runfile = Runfile::read(&runfile.map_or_else(|| runfile_beside(file_path), Path::to_path_buf))?;
         let file = FlatFile::open(file_path, &runfile)?;

@@ -262,10 +262,13 @@ fn scan(path: &Path) -> Result<Scanned> {
         frames.push(mine);
     }
     // The time offset: `time` when it holds real stamps, else hk_time.
-    let valid = |t: f64| t.is_finite() && t > 1e9 && t < 1e11;
+    let valid = |t: f64| crate::clock::UNIX_TIMES.contains(&t);
     let mut time_source = None;
     let mut offset = None;
-    if check_shape(&nc, path, "time", &[FRAMES_PER_RECORD, 2]).is_ok() {
+    // Either time variable may be missing; one that is there must have its shape.
+    let has = |name: &str| nc.variable(name).is_ok();
+    if has("time") {
+        check_shape(&nc, path, "time", &[FRAMES_PER_RECORD, 2])?;
         let time = read_f64(&nc, path, "time")?;
         let mut offsets: Vec<f64> =
             time.chunks_exact(2).filter(|p| valid(p[0])).map(|p| p[0] - p[1] / SYNC_RATE_HZ).collect();
@@ -274,7 +277,8 @@ fn scan(path: &Path) -> Result<Scanned> {
             time_source = Some(TimeSource::Time);
         }
     }
-    if offset.is_none() && check_shape(&nc, path, "hk_time", &[2, FRAMES_PER_RECORD]).is_ok() {
+    if offset.is_none() && has("hk_time") {
+        check_shape(&nc, path, "hk_time", &[2, FRAMES_PER_RECORD])?;
         let hk = read_f64(&nc, path, "hk_time")?;
         let mut offsets: Vec<f64> = hk
             .chunks_exact(2 * FRAMES_PER_RECORD)

@@ -84,15 +84,7 @@ impl StreamSet {
         let (archives, paths): (Vec<PathBuf>, Vec<PathBuf>) = paths.iter().cloned().partition(|p| is_archive(p));
         let mut set: Option<StreamSet> = None;
         if !archives.is_empty() {
-            let archive = Archive::open(&archives, archive_t0)?;
-            let (times, channels, files) = (archive.times.clone(), archive.channels.clone(), archive.hashes());
-            let member = Member {
-                backing: Backing::Archive(Box::new(archive)),
-                first_column: 0,
-                channels: channels.clone(),
-                files,
-            };
-            set = Some(StreamSet { times, channels, members: vec![member] });
+            set = Some(StreamSet::from_archive(Archive::open(&archives, archive_t0)?));
         }
         // Files are opened (scanned and hashed) in parallel; they are joined in order.
         let opened: Vec<Result<Opened>> = paths
@@ -141,6 +133,14 @@ impl StreamSet {
             }
         }
         set.ok_or_else(|| Error::Rejected("no timestream files given".into()))
+    }
+
+    /// An opened archive file set as a stream set of its own.
+    pub fn from_archive(archive: Archive) -> StreamSet {
+        let (times, channels, files) = (archive.times.clone(), archive.channels.clone(), archive.hashes());
+        let member =
+            Member { backing: Backing::Archive(Box::new(archive)), first_column: 0, channels: channels.clone(), files };
+        StreamSet { times, channels, members: vec![member] }
     }
 
     /// Breaks in the frames that the files themselves record (archive records of all zeros,
@@ -202,9 +202,16 @@ impl StreamSet {
     }
 
     /// Every frame of every channel.
+    /// Refused beyond 2 G samples: a whole-set read that large belongs to the streamed
+    /// reduction, not to one allocation.
     pub fn read_all(&self) -> Result<Timestreams> {
-        let columns: Vec<usize> = (0..self.channels.len()).collect();
-        let data = self.read(0..self.frames(), &columns)?.reversed_axes();
+        const MAX_SAMPLES: usize = 2_000_000_000;
+        let (frames, channels) = (self.frames(), self.channels.len());
+        if frames.checked_mul(channels).is_none_or(|n| n > MAX_SAMPLES) {
+            return Err(Error::Rejected(format!("{frames} frames × {channels} channels is too large to read whole")));
+        }
+        let columns: Vec<usize> = (0..channels).collect();
+        let data = self.read(0..frames, &columns)?.reversed_axes().as_standard_layout().into_owned();
         Ok(Timestreams { times: self.times.clone(), channels: self.channels.clone(), data })
     }
 }

@@ -17,7 +17,7 @@ use crate::progress::Progress;
 use crate::publish::maps::{plot_map, plot_panel, write_map_fits};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
-use crate::reduce::products::{Maps, Provenance, ReductionPaths};
+use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
 use crate::reduce::{reduce, ReduceConfig, ReduceInputs, Reduction};
 
 /// Peak SNR below which a map counts as no detection.
@@ -83,7 +83,7 @@ fn keep_prediction(paths: &ReductionPaths, given: Option<PathBuf>) -> Result<()>
 fn write_report_files(
     paths: &ReductionPaths,
     run: Option<&Path>,
-    maps: &Maps,
+    images: &[MapImage],
     fits: &FitSet,
     provenance: Option<&Provenance>,
 ) -> Result<ReportOutcome> {
@@ -91,16 +91,15 @@ fn write_report_files(
     let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
     let map_dir = paths.map_dir();
     std::fs::create_dir_all(&map_dir).map_err(|e| Error::writing(&map_dir, e))?;
-    let images = maps.images();
     let run_id = Path::new(&context.run_dir)
         .file_name()
         .map_or_else(|| context.run_dir.clone(), |n| n.to_string_lossy().into_owned());
-    for image in &images {
+    for image in images {
         let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
         write_map_fits(&paths.map_fits(image.feed, image.pol), image, &mirror, &run_id, result)?;
         plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror)?;
     }
-    plot_panel(&paths.panel(), &images, &fits.results, &mirror)?;
+    plot_panel(&paths.panel(), images, &fits.results, &mirror)?;
     write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
     Ok(ReportOutcome { maps: images.len(), map_dir, report_md: paths.report_md(), report_html: paths.report_html() })
 }
@@ -146,15 +145,14 @@ fn recorded_timestreams(
 fn record(
     paths: &ReductionPaths,
     run: Option<&Path>,
-    maps: &Maps,
+    images: &[MapImage],
     results: &[FeedResult],
     timestreams: (&[PathBuf], Option<f64>),
     channel_map: Option<&Path>,
     target: &RerunTarget,
 ) -> Result<String> {
     let series = recorded_timestreams(timestreams.0, timestreams.1, channel_map, results)?;
-    let images = maps.images();
-    publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: &images, results, timestreams: &series }, target)
+    publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: images, results, timestreams: &series }, target)
 }
 
 /// `reduce` as the CLI and batch files run it: the reduction, then one fit of every map,
@@ -171,11 +169,13 @@ pub fn reduce_report_publish(
     let reduction = reduce(inputs, config, progress)?;
     let fits = fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits())?;
     keep_prediction(&paths, given)?;
-    let report = write_report_files(&paths, Some(&inputs.run), &reduction.maps, &fits, Some(&reduction.provenance))?;
+    // Gridded once for the figures, the FITS files and the recording.
+    let images = reduction.maps.images();
+    let report = write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance))?;
     let recording = record(
         &paths,
         Some(&inputs.run),
-        &reduction.maps,
+        &images,
         &fits.results,
         (&inputs.timestreams, inputs.archive_t0),
         Some(&inputs.channels),
@@ -198,7 +198,7 @@ pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> R
     let fits = fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits())?;
     keep_prediction(&paths, given)?;
     let provenance = existing_provenance(&paths);
-    let outcome = write_report_files(&paths, run, &maps, &fits, provenance.as_ref())?;
+    let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref())?;
     Ok((fits, outcome))
 }
 
@@ -216,8 +216,7 @@ fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>>
     if paths.fits().exists() {
         return read_fits(&paths.fits());
     }
-    let kept = paths.predicted();
-    let beams = if kept.exists() { read_predicted(&kept)? } else { Vec::new() };
+    let (beams, _) = prediction(paths, None)?;
     Ok(fit_all(&maps.samples(), &beams, DETECTION_SNR))
 }
 
@@ -231,5 +230,5 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Resu
     let timestreams = provenance.as_ref().map(Provenance::timestreams).unwrap_or_default();
     let channel_map = provenance.as_ref().and_then(Provenance::channel_map);
     let t0 = provenance.as_ref().and_then(|p| p.parameters.archive_t0);
-    record(&paths, run.as_deref(), &maps, &results, (&timestreams, t0), channel_map.as_deref(), target)
+    record(&paths, run.as_deref(), &maps.images(), &results, (&timestreams, t0), channel_map.as_deref(), target)
 }
