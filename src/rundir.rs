@@ -99,11 +99,43 @@ impl RunMeta {
         vec![sw.x, sw.y, nw.x, nw.y, se.x, se.y, ne.x, ne.y, g.raft_width, g.raft_height]
     }
 
+    /// What differs from `other` among the settings a resumed run must share
+    /// ([`RESUME_MUST_MATCH`]), as `key: run.toml value vs this session's`, down to the
+    /// innermost key that differs (`rig.timing.chop_hz: 5.0 vs 2.0`).
+    pub fn differences(&self, other: &RunMeta) -> Result<Vec<String>> {
+        let value = |meta: &RunMeta| {
+            toml::Value::try_from(meta).map_err(|e| Error::Runtime(format!("serialising run.toml: {e}")))
+        };
+        let (logged, now) = (value(self)?, value(other)?);
+        let mut found = Vec::new();
+        for key in RESUME_MUST_MATCH {
+            let pick = |v: &toml::Value| key.split('.').try_fold(v.clone(), |v, k| v.get(k).cloned());
+            collect_differences(key, pick(&logged).as_ref(), pick(&now).as_ref(), &mut found);
+        }
+        Ok(found)
+    }
+
     /// The frame eyelets (sw, nw, ne, se) as (x, y), from `geometry_eyelets`.
     pub fn frame_eyelets(&self) -> Option<[[f64; 2]; 4]> {
         let v = &self.geometry_eyelets;
         // sw_0,sw_1,nw_0,nw_1,se_0,se_1,ne_0,ne_1
         (v.len() >= 8).then(|| [[v[0], v[1]], [v[2], v[3]], [v[6], v[7]], [v[4], v[5]]])
+    }
+}
+
+fn collect_differences(key: &str, a: Option<&toml::Value>, b: Option<&toml::Value>, found: &mut Vec<String>) {
+    match (a, b) {
+        (Some(toml::Value::Table(a)), Some(toml::Value::Table(b))) => {
+            let keys: BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            for k in keys {
+                collect_differences(&format!("{key}.{k}"), a.get(k), b.get(k), found);
+            }
+        }
+        (a, b) if a != b => {
+            let show = |v: Option<&toml::Value>| v.map_or("(none)".to_string(), |v| v.to_string());
+            found.push(format!("{key}: {} vs {}", show(a), show(b)));
+        }
+        _ => {}
     }
 }
 
@@ -202,7 +234,15 @@ pub struct RunDir {
     edges: File,
     truth: Option<File>,
     events: File,
+    /// The latest time logged (dwell end or chop edge): nothing earlier may follow it.
+    last_time: Option<f64>,
 }
+
+/// What `run.toml` records that a resumed run must share with the run it continues: the
+/// plan, the frame, the rig and chop settings, spool correction, and the kind of hardware.
+/// (Simulator seeds, fault injection and pacing may change between sessions.)
+const RESUME_MUST_MATCH: [&str; 6] =
+    ["plan_sha256", "geometry_eyelets", "chop", "spool_correction", "rig", "hardware.mode"];
 
 fn io_error(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     move |e| Error::writing(path, e)
@@ -253,21 +293,24 @@ impl RunDir {
             edges: append(&RunFiles::new(path).edges())?,
             truth: if simulated { Some(append(&RunFiles::new(path).truth())?) } else { None },
             events: append(&RunFiles::new(path).events())?,
+            last_time: None,
         })
     }
 
-    /// Reopens a run for `--resume`: checks the plan hash, repairs torn tails, and returns
-    /// the ids of the dwells already completed.
-    pub fn resume(path: &Path, plan_sha256: &str, simulated: bool) -> Result<(RunDir, BTreeSet<u32>)> {
+    /// Reopens a run for `--resume`: checks that `expected` (what this session would write
+    /// to `run.toml`) describes the same plan, frame, rig and settings, repairs torn tails,
+    /// and returns the ids of the dwells already completed.
+    pub fn resume(path: &Path, expected: &RunMeta, simulated: bool) -> Result<(RunDir, BTreeSet<u32>)> {
         let meta_path = RunFiles::new(path).meta();
-        let meta = RunMeta::read(path)?;
-        if meta.plan_sha256 != plan_sha256 {
+        let logged = RunMeta::read(path)?;
+        let differences = logged.differences(expected)?;
+        if !differences.is_empty() {
             return Err(Error::input(
                 Location::file(&meta_path),
                 format!(
-                    "plan SHA-256 differs from the run's ({} vs {}): refusing to resume with another plan",
-                    &plan_sha256[..12],
-                    &meta.plan_sha256[..12.min(meta.plan_sha256.len())]
+                    "refusing to resume a run made with other settings ({}): resume with the run's own plan, \
+                     geometry and rig, or start a new run directory",
+                    differences.join("; ")
                 ),
             ));
         }
@@ -282,7 +325,19 @@ impl RunDir {
                 write_atomically(&truth_path, |out| writeln!(out, "{}", TRUTH_COLUMNS.join(",")))?;
             }
         }
-        Ok((RunDir::open(path, simulated)?, completed))
+        let mut dir = RunDir::open(path, simulated)?;
+        if !completed.is_empty() {
+            let log = read_run_log(path)?;
+            let ends = log.dwells.iter().map(|d| d.t_end).chain(log.edges.iter().map(|e| e.1));
+            dir.last_time = ends.reduce(f64::max);
+        }
+        Ok((dir, completed))
+    }
+
+    /// The latest time already logged (None for a run with no dwell yet): a resumed
+    /// simulator starts its clock after it.
+    pub fn last_time(&self) -> Option<f64> {
+        self.last_time
     }
 
     pub fn path(&self) -> &Path {
@@ -297,7 +352,30 @@ impl RunDir {
     }
 
     /// Commits one dwell: edges, truth, then the dwell row, each fsync'd.
+    /// Refuses a dwell that starts before what is already logged ends, or whose edges go
+    /// back in time: a log read later must be one ordered sequence.
     pub fn commit_dwell(&mut self, dwell: &DwellRecord, edges: &[(f64, u8)], truth: Option<Point>) -> Result<()> {
+        let dwells_path = RunFiles::new(&self.path).dwells();
+        let logged = self.last_time.unwrap_or(f64::NEG_INFINITY);
+        let backwards = |t: f64, previous: f64| {
+            Error::input(
+                Location::file(&dwells_path),
+                format!(
+                    "dwell {} would be logged at {t}, before {previous} already logged: a run log only moves forward",
+                    dwell.point_id
+                ),
+            )
+        };
+        if dwell.t_start < logged {
+            return Err(backwards(dwell.t_start, logged));
+        }
+        let mut previous = logged;
+        for &(t, _) in edges {
+            if t < previous {
+                return Err(backwards(t, previous));
+            }
+            previous = t;
+        }
         let mut lines = String::new();
         for (t, state) in edges {
             lines.push_str(&format!("{},{},{}\n", dwell.point_id, fmt_f64(*t), u8::from(*state != 0)));
@@ -308,8 +386,9 @@ impl RunDir {
             let path = RunFiles::new(&self.path).truth();
             write_line(file, &path, &format!("{},{},{}\n", dwell.point_id, fmt_f64(p.x), fmt_f64(p.y)))?;
         }
-        let path = RunFiles::new(&self.path).dwells();
-        write_line(&mut self.dwells, &path, &dwell.csv_line())
+        write_line(&mut self.dwells, &dwells_path, &dwell.csv_line())?;
+        self.last_time = Some(previous.max(dwell.t_end));
+        Ok(())
     }
 }
 
@@ -357,8 +436,7 @@ pub struct RunLog {
     pub edges: Vec<(u32, f64, bool)>,
 }
 
-/// Largest grid index and dwell length accepted.
-const MAX_GRID_INDEX: i32 = 100_000;
+/// Longest dwell accepted.
 const MAX_DWELL_S: f64 = 3600.0;
 
 /// A number read from a run file, checked against the range it must lie in.
@@ -393,7 +471,7 @@ pub fn read_run_log(dir: &Path) -> Result<RunLog> {
     let mut dwells = Vec::with_capacity(table.len());
     let mut cells: std::collections::BTreeMap<(i32, i32), u32> = std::collections::BTreeMap::new();
     for r in table.rows() {
-        let grid = -1..=MAX_GRID_INDEX;
+        let grid = -1..=crate::plan::MAX_GRID_INDEX;
         let dwell = DwellRecord {
             point_id: r.parse(id, "a point id")?,
             role: r.raw(role).to_string(),
@@ -419,6 +497,15 @@ pub fn read_run_log(dir: &Path) -> Result<RunLog> {
             return Err(Error::input(
                 r.location(t_end),
                 format!("the dwell ends {length} s after it starts: expected 0 to {MAX_DWELL_S} s"),
+            ));
+        }
+        if let Some(before) = dwells.last().filter(|b: &&DwellRecord| dwell.t_start < b.t_end) {
+            return Err(Error::input(
+                r.location(t_start),
+                format!(
+                    "dwell {} starts at {} before dwell {} ends at {}: dwells are logged in time order and never overlap",
+                    dwell.point_id, dwell.t_start, before.point_id, before.t_end
+                ),
             ));
         }
         if dwell.role != "tie" && dwell.row >= 0 && dwell.col >= 0 {

@@ -65,6 +65,12 @@ fn resume_to_completion(plan: &Path, out: &Path) {
     assert_eq!(csv_rows(&out.join("chop_edges.csv")).len(), 2100);
     assert_eq!(csv_rows(&out.join("sim_truth.csv")).len(), 100);
     assert_no_duplicate_dwells(out);
+    // The resumed session continues the virtual clock: one ordered log, no dwell or edge
+    // earlier than one logged before it.
+    let starts = column(&csv_rows(&out.join("dwells.csv")), 7);
+    assert!(starts.windows(2).all(|w| w[1] > w[0]), "dwell starts go back in time");
+    let edges = column(&csv_rows(&out.join("chop_edges.csv")), 1);
+    assert!(edges.windows(2).all(|w| w[1] >= w[0]), "chop edges go back in time");
 }
 
 fn assert_no_duplicate_dwells(run: &Path) {
@@ -172,7 +178,21 @@ fn resume_refuses_another_plan_and_a_used_directory_needs_resume() {
     let mut text = std::fs::read_to_string(&plan).unwrap();
     text = text.replacen("0.15,", "0.151,", 1);
     std::fs::write(&other, text).unwrap();
-    common::assert_exit(&run_sim(&other, &out, &["--resume"]), 2, "plan SHA-256 differs");
+    common::assert_exit(&run_sim(&other, &out, &["--resume"]), 2, "plan_sha256");
+    // Another rig (chop frequency) or frame is refused too, naming what differs.
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(&rig, "[timing]\nchop_hz = 2.0\n").unwrap();
+    let output = run_sim(&plan, &out, &["--resume", "--rig", path_str(&rig)]);
+    common::assert_exit(&output, 2, "rig.timing.chop_hz: 5.0 vs 2.0");
+    let geometry = dir.path().join("geometry.csv");
+    let k1 = std::fs::read_to_string(common::fixture("hotspot/geometry_K1.csv")).unwrap();
+    std::fs::write(&geometry, k1.replace("0.05819,", "0.05829,")).unwrap();
+    let mut args = vec!["run", "--geometry", path_str(&geometry), "--plan", path_str(&plan), "--sim"];
+    args.extend(["--speedup", "1000", "--resume", "--out", path_str(&out)]);
+    common::assert_exit(&hotspot(&args), 2, "geometry_eyelets");
+    assert_eq!(csv_rows(&out.join("dwells.csv")).len(), 3);
+    // An explicit simulator start before what is logged would put dwells back in time.
+    common::assert_exit(&run_sim(&plan, &out, &["--resume", "--sim-start", "1000000000"]), 2, "last logged time");
     assert_eq!(csv_rows(&out.join("dwells.csv")).len(), 3);
 }
 

@@ -61,13 +61,7 @@ pub fn convert(source: &TimestreamSource, channels: Option<&Path>, out: &Path) -
             format!("{} good frames: nothing to convert ({left_out})", streams.samples()),
         ));
     }
-    crate::instrument::check_increasing(&streams.times, &source.file)?;
-    if let Some(t) = streams.times.iter().find(|t| !crate::clock::UNIX_TIMES.contains(*t)) {
-        return Err(crate::error::Error::input(
-            crate::error::Location::file(&source.file).at_column("t"),
-            format!("frame time {t} is not a UNIX time: give the start time"),
-        ));
-    }
+    crate::instrument::check_sample_times(&streams.times, &source.file)?;
     if let (Some(map_path), Some(subset)) = (channels, channel_map) {
         subset.check_against(&streams.channels, map_path, &source.file)?;
         streams = streams.keep(&subset.names());

@@ -96,24 +96,24 @@ fn prepare(setup: &Setup, hardware: HardwareMeta, simulated: bool, request: &Run
     check_plan(&plan, &kinematics, &setup.rig).into_result()?;
     let timing = &setup.rig.timing;
     let chop = ChopMeta { hz: timing.chop_hz, n_flashes: timing.n_flashes, duty: timing.duty };
+    let start = crate::clock::unix_now();
+    let meta = RunMeta {
+        software_version: env!("CARGO_PKG_VERSION").to_string(),
+        start_time_unix: start,
+        start_time_utc: utc_string(start),
+        plan_path: request.plan_path.display().to_string(),
+        plan_sha256,
+        plan_points: plan.len(),
+        geometry: setup.geometry.label(),
+        geometry_eyelets: RunMeta::eyelets_of(&setup.geometry),
+        hardware,
+        chop,
+        spool_correction: request.spool_correction,
+        rig: setup.rig.clone(),
+    };
     let (mut run_dir, completed) = if request.resume && request.out.join("dwells.csv").exists() {
-        RunDir::resume(&request.out, &plan_sha256, simulated)?
+        RunDir::resume(&request.out, &meta, simulated)?
     } else {
-        let start = crate::clock::unix_now();
-        let meta = RunMeta {
-            software_version: env!("CARGO_PKG_VERSION").to_string(),
-            start_time_unix: start,
-            start_time_utc: utc_string(start),
-            plan_path: request.plan_path.display().to_string(),
-            plan_sha256,
-            plan_points: plan.len(),
-            geometry: setup.geometry.label(),
-            geometry_eyelets: RunMeta::eyelets_of(&setup.geometry),
-            hardware,
-            chop,
-            spool_correction: request.spool_correction,
-            rig: setup.rig.clone(),
-        };
         (RunDir::create(&request.out, &meta, simulated)?, BTreeSet::new())
     };
     let remaining: Vec<usize> = (0..plan.len()).filter(|&i| !completed.contains(&plan.points[i].id)).collect();
@@ -149,6 +149,7 @@ pub fn run_plan(
         prepared.run_dir.sink().event(crate::clock::unix_now(), "nothing left to do");
         return Ok(prepared.outcome);
     }
+    let spec = &resumed_clock(spec, prepared.run_dir.last_time())?;
     let mut executive = match Executive::connect(spec, &setup.geometry, &setup.rig, request.spool_correction) {
         Ok(executive) => executive,
         Err(e) => {
@@ -157,6 +158,21 @@ pub fn run_plan(
         }
     };
     execute(&mut executive, setup, prepared, progress, &stop)
+}
+
+/// A resumed simulation continues its virtual clock one second after the last logged time
+/// (the virtual clock runs ahead of the wall clock, so "now" would go back in time); an
+/// explicit `--sim-start` must lie after it.
+fn resumed_clock(spec: &HardwareSpec, last_time: Option<f64>) -> Result<HardwareSpec> {
+    let (HardwareSpec::Simulator { config, speedup, start }, Some(last)) = (spec, last_time) else {
+        return Ok(spec.clone());
+    };
+    if let Some(start) = start.filter(|&s| s <= last) {
+        return Err(Error::Rejected(format!(
+            "--sim-start {start} is not after the run's last logged time {last}: leave it out to continue from there"
+        )));
+    }
+    Ok(HardwareSpec::Simulator { config: config.clone(), speedup: *speedup, start: Some(start.unwrap_or(last + 1.0)) })
 }
 
 /// Runs a plan on an already connected robot (the console's `r`).

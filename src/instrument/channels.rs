@@ -16,6 +16,24 @@ pub const CHANNEL_COLUMNS: [&str; 8] = ["channel", "mce", "mux_row", "mux_col", 
 /// The dark-SQUID mux row of TIME's MCEs.
 pub const DARK_ROW: u32 = 32;
 
+/// Index limits (exclusive): an MCE has 41 rows (32 on TIME's) of 32 columns; feeds,
+/// polarisations and spectral channels are counted by the map itself, and these caps only
+/// keep an impossible index from sizing an allocation.
+const MCES: u32 = 16;
+const MUX_ROWS: u32 = 41;
+const MUX_COLUMNS: u32 = 32;
+const POLARISATIONS: u32 = 16;
+const INDICES: u32 = 10_000;
+
+/// An index in `0..limit`, refused naming the row and column otherwise.
+fn bounded(row: &crate::csvio::CsvRow, column: usize, what: &str, limit: u32) -> Result<u32> {
+    let value = row.parse::<u32>(column, "a non-negative integer")?;
+    if value >= limit {
+        return Err(Error::input(row.location(column), format!("{what} {value} is out of range (0..{limit})")));
+    }
+    Ok(value)
+}
+
 /// One detector channel.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ChannelInfo {
@@ -49,7 +67,9 @@ impl ChannelMap {
         let mut seen = HashSet::new();
         let mut channels = Vec::with_capacity(table.len());
         for row in table.rows() {
-            let number = |i: usize| row.parse::<u32>(columns[i], "a non-negative integer");
+            let limits = [0, MCES, MUX_ROWS, MUX_COLUMNS, INDICES, POLARISATIONS, INDICES];
+            let names = ["", "MCE index", "mux row", "mux column", "feed", "polarisation", "spectral index"];
+            let number = |i: usize| bounded(&row, columns[i], names[i], limits[i]);
             let good = match row.raw(columns[7]) {
                 "1" | "true" | "True" => true,
                 "0" | "false" | "False" => false,
@@ -99,15 +119,23 @@ impl ChannelMap {
             (table.column("mux_col")?, table.column("mux_row")?, table.column("feed")?, table.column("spec")?);
         table.require_rows("one row per optical detector")?;
         let mut entries = Vec::new();
+        let mut positions = HashSet::new();
         for r in table.rows() {
-            let (c, m) = (r.parse::<u32>(col, "a mux column")?, r.parse::<u32>(row, "a mux row")?);
+            let (c, m) = (bounded(&r, col, "mux column", MUX_COLUMNS)?, bounded(&r, row, "mux row", MUX_ROWS)?);
             if m >= DARK_ROW {
                 return Err(Error::input(
                     r.location(row),
                     format!("mux row {m} is the dark-SQUID row, not an optical detector"),
                 ));
             }
-            entries.push((c, m, r.parse::<u32>(feed, "a feed index")?, r.parse::<u32>(spec, "a spectral index")?));
+            // One detector per mux position: a repeat would give two channels one name.
+            if !positions.insert((c, m)) {
+                return Err(Error::input(
+                    r.location(col),
+                    format!("mux position row {m}, column {c} is listed twice: each position is one detector"),
+                ));
+            }
+            entries.push((c, m, bounded(&r, feed, "feed", INDICES)?, bounded(&r, spec, "spectral index", INDICES)?));
         }
         let channels = (0..2u32)
             .flat_map(|mce| {

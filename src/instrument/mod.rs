@@ -42,17 +42,30 @@ impl Timestreams {
         Timestreams { times: self.times, channels: kept, data: self.data.select(ndarray::Axis(1), &indices) }
     }
 
-    /// Checks the time axis is strictly increasing; names the first offending sample.
-    pub fn check_monotonic(&self, source: &Path) -> Result<()> {
-        check_increasing(&self.times, source)
+    /// Checks the time axis: UNIX times, strictly increasing; names the first offending sample.
+    pub fn check_times(&self, source: &Path) -> Result<()> {
+        check_sample_times(&self.times, source)
     }
 }
 
-/// Checks sample times strictly increase; names the first offending sample of `source`.
-pub fn check_increasing(times: &[f64], source: &Path) -> Result<()> {
-    if let Some(i) = times.windows(2).position(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater)) {
+/// Checks sample times are UNIX times ([`crate::clock::UNIX_TIMES`]) that strictly
+/// increase; names the first offending sample of `source`. Every reader applies it, so
+/// no later stage meets a NaN, an infinite or a fill-value time (they would become
+/// impossible durations and window searches that never end).
+pub fn check_sample_times(times: &[f64], source: &Path) -> Result<()> {
+    let at = Location::file(source).at_column("t");
+    if let Some(i) = times.iter().position(|t| !crate::clock::UNIX_TIMES.contains(t)) {
         return Err(Error::input(
-            Location::file(source).at_column("t"),
+            at,
+            format!(
+                "sample {i} at {} is not a UNIX time (expected seconds in 1e9..1e11): give the start time or a sync table",
+                times[i]
+            ),
+        ));
+    }
+    if let Some(i) = times.windows(2).position(|w| w[1] <= w[0]) {
+        return Err(Error::input(
+            at,
             format!("sample times must increase: sample {} at {} follows {}", i + 1, times[i + 1], times[i]),
         ));
     }
@@ -74,12 +87,37 @@ impl FrameTiming {
     /// Reads a `sync,t` table.
     pub fn read_sync_table(path: &Path) -> Result<FrameTiming> {
         let table = CsvTable::read(path)?;
-        let (s, t) = (table.column("sync")?, table.column("t")?);
+        let (sync_column, t_column) = (table.column("sync")?, table.column("t")?);
         table.require_rows("sync-box numbers with their times")?;
-        let mut rows: Vec<(f64, f64)> = table.rows().map(|r| Ok((r.f64(s)?, r.f64(t)?))).collect::<Result<_>>()?;
+        let mut rows: Vec<(f64, f64)> = table
+            .rows()
+            .map(|r| {
+                let (sync, t) = (r.f64(sync_column)?, r.f64(t_column)?);
+                if !sync.is_finite() || !(0.0..=f64::from(u32::MAX)).contains(&sync) {
+                    return Err(Error::input(
+                        r.location(sync_column),
+                        format!("{sync} is not a sync-box number (0..2^32)"),
+                    ));
+                }
+                if !crate::clock::UNIX_TIMES.contains(&t) {
+                    return Err(Error::input(
+                        r.location(t_column),
+                        format!("{t} is not a UNIX time (seconds in 1e9..1e11)"),
+                    ));
+                }
+                Ok((sync, t))
+            })
+            .collect::<Result<_>>()?;
         rows.sort_by(|a, b| a.0.total_cmp(&b.0));
         if rows.len() < 2 {
             return Err(Error::input(Location::file(path), "a sync table needs at least two rows"));
+        }
+        // Equal sync numbers would divide by zero when interpolating.
+        if let Some(w) = rows.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(Error::input(
+                Location::file(path).at_column("sync"),
+                format!("sync-box number {} appears twice: each number has one time", w[0].0),
+            ));
         }
         Ok(FrameTiming::SyncTable(rows))
     }
@@ -175,6 +213,13 @@ pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
         })?),
         FrameTiming::SyncTable(_) => None,
     };
+    if let Some(t0) = t0.filter(|t| !crate::clock::UNIX_TIMES.contains(t)) {
+        let source = if matches!(timing, FrameTiming::Ctime) { &runfile.source } else { path };
+        return Err(Error::input(
+            Location::file(source),
+            format!("start time {t0} is not a UNIX time (expected seconds in 1e9..1e11)"),
+        ));
+    }
     let times: Vec<f64> = good
         .iter()
         .map(|&(index, counter)| match (&timing, t0) {

@@ -120,6 +120,6 @@ pub fn read_parquet(path: &Path) -> Result<Timestreams> {
     }
     let channels: Vec<String> = names.into_iter().filter(|n| n != "t").collect();
     let streams = read_parquet_chunk(path, &channels, 0, rows)?;
-    streams.check_monotonic(path)?;
+    streams.check_times(path)?;
     Ok(streams)
 }

@@ -13,7 +13,7 @@ use crate::error::{Error, Location, Result};
 use crate::instrument::netcdf::{is_archive, Archive};
 use crate::instrument::parquet::{parquet_shape, read_parquet_chunk, read_parquet_columns};
 use crate::instrument::runfile::Runfile;
-use crate::instrument::{check_increasing, open_mce, FrameTiming, OpenedMce, Timestreams};
+use crate::instrument::{check_sample_times, open_mce, FrameTiming, OpenedMce, Timestreams};
 use crate::rundir::sha256_file;
 
 enum Backing {
@@ -112,7 +112,7 @@ impl StreamSet {
             .collect();
         for (path, opened) in paths.iter().zip(opened) {
             let (backing, times, channels, sha256) = opened?;
-            check_increasing(&times, path)?;
+            check_sample_times(&times, path)?;
             let files = vec![(path.clone(), sha256)];
             match &mut set {
                 None => {

@@ -66,6 +66,14 @@ pub fn parse_plan(table: &CsvTable) -> Result<Plan> {
             column.map(|c| row.parse::<i32>(c, "an integer grid index (-1 for none)")).transpose()
         };
         let (r, c) = (index(row_col)?.unwrap_or(-1), index(col_col)?.unwrap_or(-1));
+        for (value, column) in [(r, row_col), (c, col_col)] {
+            if !(-1..=super::MAX_GRID_INDEX).contains(&value) {
+                return Err(Error::input(
+                    row.location(column.unwrap_or(0)),
+                    format!("grid index {value} lies outside -1 .. {}", super::MAX_GRID_INDEX),
+                ));
+            }
+        }
         points.push(PlanPoint { id, sources, position, role, row: r, col: c });
         if let (Some(tx), Some(ty)) = target_cols {
             targets.push(Point::new(row.f64(tx)?, row.f64(ty)?));
@@ -78,8 +86,30 @@ pub fn parse_plan(table: &CsvTable) -> Result<Plan> {
     }
     if row_col.is_none() || col_col.is_none() {
         infer_grid_indices(&mut plan);
+    } else {
+        refuse_shared_cells(table, &plan, row_col.unwrap_or(0))?;
     }
     Ok(plan)
+}
+
+/// Two grid points in one (row, col) cell would give a map two values for one pixel.
+fn refuse_shared_cells(table: &CsvTable, plan: &Plan, row_column: usize) -> Result<()> {
+    let mut cells = std::collections::HashMap::new();
+    for (row, point) in table.rows().zip(&plan.points) {
+        if point.role != Role::Grid || point.row < 0 || point.col < 0 {
+            continue;
+        }
+        if let Some(other) = cells.insert((point.row, point.col), point.id) {
+            return Err(Error::input(
+                row.location(row_column),
+                format!(
+                    "point {} is in grid cell (row {}, col {}) already taken by point {other}: one cell, one grid point",
+                    point.id, point.row, point.col
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// `flasher_cmds`: an emitter-group bitmask 0..=7.
@@ -96,12 +126,23 @@ fn same_position(a: Point, b: Point) -> bool {
 }
 
 /// Positions visited more than once are tie points (the reference's tie-point profiles
-/// return to one reference position between rows).
+/// return to one reference position between rows). Sorted by x so each point is compared
+/// only with its near neighbours: plans run to a million points.
 fn mark_repeated_as_tie(plan: &mut Plan) {
-    let positions: Vec<Point> = plan.points.iter().map(|p| p.position).collect();
-    for (i, point) in plan.points.iter_mut().enumerate() {
-        let repeats = positions.iter().enumerate().any(|(j, &q)| j != i && same_position(q, positions[i]));
-        if repeats {
+    let mut order: Vec<usize> = (0..plan.points.len()).collect();
+    order.sort_by(|&a, &b| plan.points[a].position.x.total_cmp(&plan.points[b].position.x));
+    let mut repeated = vec![false; plan.points.len()];
+    for (k, &i) in order.iter().enumerate() {
+        let p = plan.points[i].position;
+        for &j in order[k + 1..].iter().take_while(|&&j| plan.points[j].position.x - p.x < SAME_POSITION_M) {
+            if same_position(p, plan.points[j].position) {
+                repeated[i] = true;
+                repeated[j] = true;
+            }
+        }
+    }
+    for (point, repeated) in plan.points.iter_mut().zip(repeated) {
+        if repeated {
             point.role = Role::Tie;
         }
     }
@@ -120,7 +161,10 @@ fn infer_grid_indices(plan: &mut Plan) {
     let xs = distinct(grid.iter().map(|&i| plan.points[i].position.x).collect());
     let ys = distinct(grid.iter().map(|&i| plan.points[i].position.y).collect());
     let complete = xs.len() >= 2 && ys.len() >= 2 && xs.len() * ys.len() == grid.len();
-    let find = |values: &[f64], v: f64| values.iter().position(|&u| (u - v).abs() < SAME_POSITION_M);
+    let find = |values: &[f64], v: f64| {
+        let i = values.partition_point(|&u| u < v - SAME_POSITION_M);
+        (i < values.len() && (values[i] - v).abs() < SAME_POSITION_M).then_some(i)
+    };
     let mut cells = HashSet::new();
     let mut indices = Vec::with_capacity(grid.len());
     for &i in &grid {

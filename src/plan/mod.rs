@@ -16,6 +16,10 @@ use std::str::FromStr;
 
 use crate::geometry::Point;
 
+/// Largest grid row or column index a plan or run log may carry (a 100 000-pixel side is
+/// already a kilometre at 1 cm pixels).
+pub const MAX_GRID_INDEX: i32 = 100_000;
+
 /// The role a point plays in the reduction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Role {
