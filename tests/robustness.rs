@@ -196,6 +196,10 @@ fn a_report_on_maps_with_no_finite_value_finishes_and_says_no_detection() {
         maps.rows.push(MapRow { feed: 3, pol: 0, pixel });
     }
     maps.write(&dir.path().join("maps.parquet")).unwrap();
+    // A reduction stage that wrote only maps, recorded complete as `reduce` records it.
+    let set = hotspot::reduce::output_set::OutputSet::lock(dir.path()).unwrap();
+    set.finish(hotspot::reduce::output_set::Stage::Reduce, &[dir.path().join("maps.parquet")]).unwrap();
+    drop(set);
     let output = hotspot(&["report", "--reduced", path_str(dir.path())]);
     assert!(output.status.success(), "{}", stderr(&output));
     let fits = std::fs::read_to_string(dir.path().join("fits.csv")).unwrap();
@@ -325,4 +329,130 @@ fn convert_refuses_to_write_what_reduce_would_refuse() {
     common::assert_exit(&output, 2, "sample times must increase");
     assert!(stderr(&output).contains("stuck.dat"), "{}", stderr(&output));
     assert!(!out.exists(), "nothing written");
+}
+
+/// What `report` or `publish` on a reduction directory must do: finish on a complete set,
+/// or refuse (exit 2) saying the set is incomplete — never work on a mixed one.
+fn assert_complete_or_refused(out: &Path, when: &str) -> bool {
+    let report = hotspot(&["report", "--reduced", path_str(out)]);
+    let publish = hotspot(&["publish", "--reduced", path_str(out)]);
+    for (what, output) in [("report", &report), ("publish", &publish)] {
+        if !output.status.success() {
+            assert_eq!(output.status.code(), Some(2), "{when}, {what}: {}", stderr(output));
+            assert!(stderr(output).contains("incomplete"), "{when}, {what}: {}", stderr(output));
+        }
+    }
+    assert_eq!(report.status.success(), publish.status.success(), "{when}: {}{}", stderr(&report), stderr(&publish));
+    report.status.success()
+}
+
+#[test]
+fn a_second_writer_is_refused_and_an_interrupted_reduction_says_it_is_incomplete() {
+    use hotspot::reduce::output_set::{is_complete, OutputSet, Stage};
+    let dir = tempfile::tempdir().unwrap();
+    let (run, synth) = measurement(dir.path());
+    let out = dir.path().join("reduced");
+    assert!(reduce(&run, &synth, &out, &[]).status.success());
+    assert!(is_complete(&out, Stage::Publish).unwrap());
+    let good_maps = std::fs::read(out.join("maps.parquet")).unwrap();
+
+    // While another process holds the folder, a reduce, report or publish is refused and
+    // changes nothing.
+    let held = OutputSet::lock(&out).unwrap();
+    common::assert_exit(&reduce(&run, &synth, &out, &["--pols", "1"]), 2, "another hotspot process");
+    common::assert_exit(&hotspot(&["report", "--reduced", path_str(&out)]), 2, "another hotspot process");
+    common::assert_exit(&hotspot(&["publish", "--reduced", path_str(&out)]), 2, "another hotspot process");
+    drop(held);
+    assert_eq!(std::fs::read(out.join("maps.parquet")).unwrap(), good_maps);
+    assert!(is_complete(&out, Stage::Publish).unwrap());
+
+    // Two reductions started together: one is refused or they run one after the other;
+    // either way what is left is one whole reduction.
+    let spawn = |pols: &str| {
+        let (timestreams, channels) = (synth.join("timestreams.parquet"), synth.join("channels.csv"));
+        std::process::Command::new(env!("CARGO_BIN_EXE_hotspot"))
+            .args(["reduce", "--timestreams", path_str(&timestreams), "--channels", path_str(&channels)])
+            .args(["--run", path_str(&run), "--out", path_str(&out), "--pols", pols])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (a, b) = (spawn("0"), spawn("1"));
+    let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+    for output in [&a, &b] {
+        if !output.status.success() {
+            common::assert_exit(output, 2, "another hotspot process");
+        }
+    }
+    assert!(a.status.success() || b.status.success());
+    assert!(is_complete(&out, Stage::Publish).unwrap());
+    let maps = hotspot::reduce::products::Maps::read(&out.join("maps.parquet")).unwrap();
+    let lockin = hotspot::reduce::products::read_lockin(&out.join("lockin.parquet")).unwrap();
+    let pols: std::collections::BTreeSet<u32> = maps.rows.iter().map(|r| r.pol).collect();
+    assert_eq!(pols.len(), 1, "maps of one reduction, not a mixture: {pols:?}");
+    assert!(!lockin.is_empty());
+    assert!(assert_complete_or_refused(&out, "after the concurrent pair"));
+
+    // kill -9 at moments spread over a whole reduction: report and publish then work on a
+    // complete set or say it is incomplete.
+    let started = std::time::Instant::now();
+    assert!(reduce(&run, &synth, &out, &[]).status.success());
+    let whole = started.elapsed();
+    let (mut refused, mut worked, mut report_withdrawn) = (0, 0, 0);
+    for k in 0..12 {
+        // Outputs are written late in a reduce: most kill moments fall in its last half.
+        let fraction = 0.5 + 0.05 * f64::from(k);
+        let mut child = spawn("0-1");
+        std::thread::sleep(whole.mul_f64(fraction));
+        let _ = child.kill();
+        child.wait().unwrap();
+        report_withdrawn += usize::from(!is_complete(&out, Stage::Report).unwrap());
+        if assert_complete_or_refused(&out, &format!("killed at {fraction:.2} of a reduce")) {
+            worked += 1;
+        } else {
+            refused += 1;
+        }
+    }
+    eprintln!(
+        "after kill -9: report/publish worked {worked}×, refused {refused}× as incomplete; \
+         {report_withdrawn}× the report stage was left withdrawn (report rebuilt it)"
+    );
+
+    // Deterministically, the two states a kill can leave: a stage withdrawn and not yet
+    // recorded, and a recorded file changed since.
+    let set = OutputSet::lock(&out).unwrap();
+    set.begin(Stage::Report).unwrap();
+    drop(set);
+    common::assert_exit(&hotspot(&["report", "--reduced", path_str(&out)]), 0, "");
+    assert!(is_complete(&out, Stage::Report).unwrap(), "report completes what the interruption left");
+    let set = OutputSet::lock(&out).unwrap();
+    set.begin(Stage::Reduce).unwrap();
+    drop(set);
+    assert!(!assert_complete_or_refused(&out, "reduce stage withdrawn"));
+    assert!(reduce(&run, &synth, &out, &[]).status.success());
+    let maps_file = out.join("maps.parquet");
+    let bytes = std::fs::read(&maps_file).unwrap();
+    std::fs::write(&maps_file, &bytes[..bytes.len() / 2]).unwrap();
+    let output = hotspot(&["report", "--reduced", path_str(&out)]);
+    common::assert_exit(&output, 2, "maps.parquet has");
+}
+
+#[test]
+fn refused_input_leaves_an_earlier_reduction_complete_and_a_new_folder_absent() {
+    use hotspot::reduce::output_set::{is_complete, Stage};
+    let dir = tempfile::tempdir().unwrap();
+    let (run, synth) = measurement(dir.path());
+    let out = dir.path().join("reduced");
+    assert!(reduce(&run, &synth, &out, &[]).status.success());
+    let bad = edited(&run, &dir.path().join("bad"), |name, line, fields| {
+        if name == "dwells.csv" && line == 3 {
+            fields[11] = "1".into(); // duty 1: no chop
+        }
+    });
+    common::assert_exit(&reduce(&bad, &synth, &out, &[]), 2, "duty");
+    assert!(is_complete(&out, Stage::Publish).unwrap(), "the earlier reduction is still whole");
+    let fresh = dir.path().join("fresh");
+    common::assert_exit(&reduce(&bad, &synth, &fresh, &[]), 2, "duty");
+    assert!(!fresh.exists(), "nothing left of a refused reduction");
 }

@@ -78,7 +78,9 @@ pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
         job.predicted = job.predicted.as_deref().map(resolve);
         let stamp = fingerprint(&job)?;
         let stamp_path = job.out.join(STAMP);
-        let results = if std::fs::read_to_string(&stamp_path).is_ok_and(|s| s == stamp) {
+        // Up to date: the same inputs, and a reduction that finished through its report.
+        let finished = crate::reduce::output_set::is_complete(&job.out, crate::reduce::output_set::Stage::Report)?;
+        let results = if finished && std::fs::read_to_string(&stamp_path).is_ok_and(|s| s == stamp) {
             lines.push(format!("{}: skipped (up to date)", job.name));
             read_fits(&ReductionPaths::new(&job.out).fits())?
         } else {

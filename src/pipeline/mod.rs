@@ -17,8 +17,9 @@ use crate::progress::Progress;
 use crate::publish::maps::{plot_map, plot_panel, write_map_fits};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
+use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
 use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
-use crate::reduce::{reduce, ReduceConfig, ReduceInputs, Reduction};
+use crate::reduce::{reduce_with, ReduceConfig, ReduceInputs, Reduction};
 
 /// Peak SNR below which a map counts as no detection.
 pub const DETECTION_SNR: f64 = 5.0;
@@ -47,6 +48,8 @@ pub struct ReportOutcome {
     pub map_dir: PathBuf,
     pub report_md: PathBuf,
     pub report_html: PathBuf,
+    /// Every file the report stage wrote (fits, prediction kept, maps, panel, report).
+    pub files: Vec<PathBuf>,
 }
 
 /// Everything one `reduce` did.
@@ -91,6 +94,7 @@ fn write_report_files(
     let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
     let map_dir = paths.map_dir();
     std::fs::create_dir_all(&map_dir).map_err(|e| Error::writing(&map_dir, e))?;
+    let mut files: Vec<PathBuf> = [paths.fits(), paths.predicted()].into_iter().filter(|p| p.exists()).collect();
     let run_id = Path::new(&context.run_dir)
         .file_name()
         .map_or_else(|| context.run_dir.clone(), |n| n.to_string_lossy().into_owned());
@@ -98,10 +102,18 @@ fn write_report_files(
         let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
         write_map_fits(&paths.map_fits(image.feed, image.pol), image, &mirror, &run_id, result)?;
         plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror)?;
+        files.extend([paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)]);
     }
     plot_panel(&paths.panel(), images, &fits.results, &mirror)?;
     write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
-    Ok(ReportOutcome { maps: images.len(), map_dir, report_md: paths.report_md(), report_html: paths.report_html() })
+    files.extend([paths.panel(), paths.report_md(), paths.report_html()]);
+    Ok(ReportOutcome {
+        maps: images.len(),
+        map_dir,
+        report_md: paths.report_md(),
+        report_html: paths.report_html(),
+        files,
+    })
 }
 
 /// How many samples of a timestream the recording keeps at most.
@@ -155,8 +167,18 @@ fn record(
     publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: images, results, timestreams: &series }, target)
 }
 
+/// Records the publish stage when the recording went to the reduction's own `.rrd`.
+fn finish_publish(set: &OutputSet, paths: &ReductionPaths, target: &RerunTarget) -> Result<()> {
+    match target {
+        RerunTarget::Save(path) if *path == paths.recording() => set.finish(Stage::Publish, &[paths.recording()]),
+        _ => Ok(()),
+    }
+}
+
 /// `reduce` as the CLI and batch files run it: the reduction, then one fit of every map,
-/// the report and the recording, all from the results in memory.
+/// the report and the recording, all from the results in memory. The directory is locked
+/// for the whole run and each stage is recorded complete only once all its files are
+/// written (see [`crate::reduce::output_set`]).
 pub fn reduce_report_publish(
     inputs: &ReduceInputs,
     config: &ReduceConfig,
@@ -164,14 +186,18 @@ pub fn reduce_report_publish(
     progress: &dyn Progress,
 ) -> Result<PipelineOutcome> {
     let paths = ReductionPaths::new(&inputs.out);
+    let set = OutputSet::lock(&inputs.out)?;
     // The prediction is read before anything is reduced, so a bad file costs nothing.
     let (beams, given) = prediction(&paths, predicted)?;
-    let reduction = reduce(inputs, config, progress)?;
+    let reduction = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
+    set.finish(Stage::Reduce, &paths.reduction_files())?;
     let fits = fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits())?;
     keep_prediction(&paths, given)?;
     // Gridded once for the figures, the FITS files and the recording.
     let images = reduction.maps.images();
     let report = write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance))?;
+    set.finish(Stage::Report, &report.files)?;
+    let target = RerunTarget::Save(paths.recording());
     let recording = record(
         &paths,
         Some(&inputs.run),
@@ -179,8 +205,9 @@ pub fn reduce_report_publish(
         &fits.results,
         (&inputs.timestreams, inputs.archive_t0),
         Some(&inputs.channels),
-        &RerunTarget::Save(paths.recording()),
+        &target,
     )?;
+    finish_publish(&set, &paths, &target)?;
     Ok(PipelineOutcome { reduction, fits, report, recording })
 }
 
@@ -191,14 +218,19 @@ fn existing_provenance(paths: &ReductionPaths) -> Option<Provenance> {
 
 /// `hotspot report` on an existing reduction: fits its maps (against the prediction
 /// given or kept), then writes the maps, the panel and the report.
+/// Refuses a directory whose reduction did not finish.
 pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> Result<(FitSet, ReportOutcome)> {
     let paths = ReductionPaths::new(reduced);
+    let set = OutputSet::lock(reduced)?;
+    require_complete(reduced, Stage::Reduce)?;
     let maps = Maps::read(&paths.maps())?;
     let (beams, given) = prediction(&paths, predicted)?;
+    set.begin(Stage::Report)?;
     let fits = fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits())?;
     keep_prediction(&paths, given)?;
     let provenance = existing_provenance(&paths);
     let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref())?;
+    set.finish(Stage::Report, &outcome.files)?;
     Ok((fits, outcome))
 }
 
@@ -210,10 +242,10 @@ pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> R
     fit_maps(&maps, &beams, snr_min, &ReductionPaths::new(out).fits())
 }
 
-/// The fits of an existing reduction: its `fits.csv` when there is one, else fitted anew
-/// (without writing anything).
+/// The fits of an existing reduction: its `fits.csv` when its report finished, else fitted
+/// anew (without writing anything).
 fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>> {
-    if paths.fits().exists() {
+    if is_complete(&paths.dir, Stage::Report)? {
         return read_fits(&paths.fits());
     }
     let (beams, _) = prediction(paths, None)?;
@@ -221,8 +253,11 @@ fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>>
 }
 
 /// `hotspot publish` on an existing reduction: its maps, fits and inputs as a recording.
+/// Refuses a directory whose reduction did not finish.
 pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Result<String> {
     let paths = ReductionPaths::new(reduced);
+    let set = OutputSet::lock(reduced)?;
+    require_complete(reduced, Stage::Reduce)?;
     let maps = Maps::read(&paths.maps())?;
     let results = existing_fits(&paths, &maps)?;
     let provenance = existing_provenance(&paths);
@@ -230,5 +265,11 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Resu
     let timestreams = provenance.as_ref().map(Provenance::timestreams).unwrap_or_default();
     let channel_map = provenance.as_ref().and_then(Provenance::channel_map);
     let t0 = provenance.as_ref().and_then(|p| p.parameters.archive_t0);
-    record(&paths, run.as_deref(), &maps.images(), &results, (&timestreams, t0), channel_map.as_deref(), target)
+    if matches!(target, RerunTarget::Save(path) if *path == paths.recording()) {
+        set.begin(Stage::Publish)?;
+    }
+    let recording =
+        record(&paths, run.as_deref(), &maps.images(), &results, (&timestreams, t0), channel_map.as_deref(), target)?;
+    finish_publish(&set, &paths, target)?;
+    Ok(recording)
 }

@@ -14,6 +14,7 @@ pub mod clock;
 pub mod coadd;
 pub mod despike;
 pub mod lockin;
+pub mod output_set;
 pub mod passes;
 pub mod products;
 pub mod qa;
@@ -486,6 +487,18 @@ fn provenance(
 
 /// Runs the whole reduction, writes its outputs, and returns the maps for the next stages.
 pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig, progress: &dyn Progress) -> Result<Reduction> {
+    reduce_with(inputs, config, progress, &|| Ok(()))
+}
+
+/// [`reduce`], calling `before_writing` once everything is computed and just before the
+/// first output is written — where a caller withdraws the directory's old completion
+/// record, so input that is refused leaves an earlier reduction as it was.
+pub fn reduce_with(
+    inputs: &ReduceInputs,
+    config: &ReduceConfig,
+    progress: &dyn Progress,
+    before_writing: &dyn Fn() -> Result<()>,
+) -> Result<Reduction> {
     config.validate()?;
     let selection = select(inputs, config)?;
     let segments = plan_blocks(&selection, config);
@@ -516,6 +529,7 @@ pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig, progress: &dyn Progr
     let (maps, map_count) = coadd_maps(&calibrated.values, &good, channels, windows, config);
 
     let paths = ReductionPaths::new(&inputs.out);
+    before_writing()?;
     std::fs::create_dir_all(&inputs.out).map_err(|e| Error::writing(&inputs.out, e))?;
     products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins))?;
     maps.write(&paths.maps())?;

@@ -70,6 +70,10 @@ impl ReductionPaths {
     pub fn recording(&self) -> PathBuf {
         self.dir.join("beammap.rrd")
     }
+    /// The files the reduction stage writes (what `report` and `publish` read).
+    pub fn reduction_files(&self) -> Vec<PathBuf> {
+        vec![self.lockin(), self.maps(), self.qa(), self.phases(), self.provenance()]
+    }
 }
 
 fn polars_write(path: &Path, columns: Vec<Column>) -> Result<()> {
