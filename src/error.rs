@@ -94,3 +94,35 @@ impl Error {
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Panics inside a guarded decoder call print nothing while this is above zero.
+static QUIET_PANICS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Runs a third-party file decoder (Parquet, netCDF, HDF5) on `path`, turning a panic
+/// inside it into an input error naming the file. Those decoders assert on some corrupt
+/// inputs (a flipped bit in Parquet metadata or a page) rather than returning an error; a
+/// corrupt file must still end in a located message and exit 2, not a crash. The panic
+/// message is not printed while a guard is active (the error carries it instead).
+pub fn guard_decoder<T>(path: &Path, what: &str, decode: impl FnOnce() -> Result<T>) -> Result<T> {
+    use std::sync::atomic::Ordering;
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if QUIET_PANICS.load(Ordering::SeqCst) == 0 {
+                previous(info);
+            }
+        }));
+    });
+    QUIET_PANICS.fetch_add(1, Ordering::SeqCst);
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode));
+    QUIET_PANICS.fetch_sub(1, Ordering::SeqCst);
+    outcome.unwrap_or_else(|payload| {
+        let message = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "no message".into());
+        Err(Error::input(Location::file(path), format!("not a readable {what} file (its decoder failed: {message})")))
+    })
+}

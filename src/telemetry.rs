@@ -177,7 +177,8 @@ pub fn import_hotspot_log(
     if logs.is_empty() {
         return Err(Error::Rejected("no telemetry log given".into()));
     }
-    let mut read: Vec<Log> = logs.iter().map(|p| read_log(p)).collect::<Result<_>>()?;
+    let mut read: Vec<Log> =
+        logs.iter().map(|p| crate::error::guard_decoder(p, "HDF5", || read_log(p))).collect::<Result<_>>()?;
     // One sequence in several files: joined in time order.
     read.sort_by(|a, b| {
         let first = |l: &Log| l.moves.first().map_or(f64::INFINITY, |m| m.0);

@@ -89,6 +89,19 @@ fn uncertainties_are_honest_over_200_noisy_maps() {
 }
 
 #[test]
+fn an_exactly_round_noise_free_beam_is_fitted_with_its_angle_undefined() {
+    // A noise-free model of an axisymmetric beam: the axis angle has no effect at all, so
+    // JᵀJ is singular. The beam is still measured; only its angle is undefined.
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(4);
+    let truth = beam(0.3, 0.23, 0.08, 0.08, 0.0);
+    let fit = fit_map(&map(&truth, 2.0, 0.1, 0.0, &mut rng), 5.0);
+    assert_eq!(fit.status, FitStatus::Converged);
+    assert!(fit.round && fit.beam.theta.is_nan());
+    assert!((fit.beam.fwhm_major / 0.08 - 1.0).abs() < 1e-6 && (fit.beam.fwhm_minor / 0.08 - 1.0).abs() < 1e-6);
+    assert!((fit.beam.center - truth.center).norm() < 1e-9);
+}
+
+#[test]
 fn orientation_convention_round_beams_and_theta_near_zero_and_pi() {
     let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
     let round = fit_map(&map(&beam(0.3, 0.23, 0.08, 0.08, 0.0), 1.0, 0.0, 0.01, &mut rng), 5.0);
@@ -186,6 +199,7 @@ fn fits_files_png_maps_and_the_report() {
     let reduced = dir.path().join("reduced");
     std::fs::create_dir_all(&reduced).unwrap();
     write_maps_parquet(&reduced.join("maps.parquet"), &samples, 2, 0);
+    common::record_reduced(&reduced, &[reduced.join("maps.parquet")]);
     let predicted = dir.path().join("predicted.csv");
     std::fs::write(
         &predicted,

@@ -196,10 +196,7 @@ fn a_report_on_maps_with_no_finite_value_finishes_and_says_no_detection() {
         maps.rows.push(MapRow { feed: 3, pol: 0, pixel });
     }
     maps.write(&dir.path().join("maps.parquet")).unwrap();
-    // A reduction stage that wrote only maps, recorded complete as `reduce` records it.
-    let set = hotspot::reduce::output_set::OutputSet::lock(dir.path()).unwrap();
-    set.finish(hotspot::reduce::output_set::Stage::Reduce, &[dir.path().join("maps.parquet")]).unwrap();
-    drop(set);
+    common::record_reduced(dir.path(), &[dir.path().join("maps.parquet")]);
     let output = hotspot(&["report", "--reduced", path_str(dir.path())]);
     assert!(output.status.success(), "{}", stderr(&output));
     let fits = std::fs::read_to_string(dir.path().join("fits.csv")).unwrap();

@@ -50,6 +50,14 @@ impl ErrorSamples {
         let mut samples = ErrorSamples { positions: Vec::new(), errors: Vec::new() };
         for row in table.rows() {
             let v: Vec<f64> = columns.iter().map(|&c| row.f64(c)).collect::<Result<_>>()?;
+            // Positions within the frame's reach, errors below a metre: anything else is a
+            // unit or column mistake, and would dominate the fitted field.
+            for (k, (&value, &column)) in v.iter().zip(&columns).enumerate() {
+                let limit = if k < 2 { crate::geometry::LARGEST_M } else { 1.0 };
+                if value.abs() > limit {
+                    return Err(Error::input(row.location(column), format!("{value} m lies outside ±{limit} m")));
+                }
+            }
             samples.positions.push(Point::new(v[0], v[1]));
             samples.errors.push(Point::new(v[2], v[3]));
         }

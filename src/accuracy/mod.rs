@@ -44,11 +44,21 @@ pub fn read_measured(path: &Path, origin: [f64; 3]) -> Result<Vec<Measured>> {
     table
         .rows()
         .map(|row| {
+            let coordinate = |column: usize| {
+                let value = row.f64(column)?;
+                if value.abs() > crate::geometry::LARGEST_M {
+                    return Err(Error::input(
+                        row.location(column),
+                        format!("{value} m lies outside ±{} m of the frame origin", crate::geometry::LARGEST_M),
+                    ));
+                }
+                Ok(value)
+            };
             Ok(Measured {
                 point_id: row.parse(id, "a point id")?,
-                x: row.f64(x)? - origin[0],
-                y: row.f64(y)? - origin[1],
-                z: z.map(|c| row.f64(c)).transpose()?.unwrap_or(0.0) - origin[2],
+                x: coordinate(x)? - origin[0],
+                y: coordinate(y)? - origin[1],
+                z: z.map(coordinate).transpose()?.unwrap_or(0.0) - origin[2],
             })
         })
         .collect()

@@ -218,7 +218,19 @@ pub fn fit_map(samples: &[Sample], snr_min: f64) -> BeamFit {
     let dof = (samples.len() as f64 - 7.0).max(1.0);
     let chi2_red = residuals.norm_squared() / dof;
     let jac = problem.jacobian().unwrap_or_else(|| OMatrix::<f64, Dyn, U7>::zeros(samples.len()));
-    let Some(covariance) = (jac.transpose() * &jac).try_inverse() else { return failed(FitStatus::Failed) };
+    let mut normal = jac.transpose() * &jac;
+    // A beam that is exactly round (a noise-free model of an axisymmetric system) leaves
+    // its axis angle without any effect on the residuals: that column of J is zero and JᵀJ
+    // singular. The angle is then undefined, not the fit failed — pin it and carry on.
+    let angle_free = normal[(4, 4)] <= 1e-12 * normal.diagonal().max();
+    if angle_free {
+        for k in 0..7 {
+            normal[(4, k)] = 0.0;
+            normal[(k, 4)] = 0.0;
+        }
+        normal[(4, 4)] = 1.0;
+    }
+    let Some(covariance) = normal.try_inverse() else { return failed(FitStatus::Failed) };
     let covariance = covariance * chi2_red.max(1e-300);
     let err = |k: usize| covariance[(k, k)].max(0.0).sqrt();
     let (mut sa, mut sb, mut theta) = (p[2].exp(), p[3].exp(), p[4]);
@@ -230,7 +242,7 @@ pub fn fit_map(samples: &[Sample], snr_min: f64) -> BeamFit {
     }
     theta = theta.rem_euclid(std::f64::consts::PI);
     let k = fwhm_per_sigma();
-    let round = (sa - sb) < 2.0 * sa_err.hypot(sb_err);
+    let round = angle_free || (sa - sb) < 2.0 * sa_err.hypot(sb_err);
     let beam = GaussianBeam {
         center: Point::new(p[0], p[1]),
         fwhm_major: k * sa,

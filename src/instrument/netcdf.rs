@@ -327,7 +327,8 @@ impl Archive {
     /// Opens a file set; `t0` (UNIX s of the first frame) stands in for files without time.
     pub fn open(paths: &[PathBuf], t0: Option<f64>) -> Result<Archive> {
         let paths = expand(paths)?;
-        let scanned: Vec<Result<Scanned>> = paths.par_iter().map(|p| scan(p)).collect();
+        let scanned: Vec<Result<Scanned>> =
+            paths.par_iter().map(|p| crate::error::guard_decoder(p, "netCDF", || scan(p))).collect();
         let mut scanned: Vec<Scanned> = scanned.into_iter().collect::<Result<_>>()?;
         let first_sync = |s: &Scanned| s.frames.iter().flatten().next().map_or(f64::INFINITY, |f| f[0].0);
         // Ordered by sync number, not by name.
@@ -458,8 +459,14 @@ impl Archive {
             runs.push(start..start + len);
             start += len;
         }
-        let decoded: Vec<Vec<f32>> =
-            runs.par_iter().map(|run| self.decode_run(&frames[run.clone()], columns)).collect::<Result<_>>()?;
+        let decoded: Vec<Vec<f32>> = runs
+            .par_iter()
+            .map(|run| {
+                let frames = &frames[run.clone()];
+                let path = &self.files[frames[0].file as usize].path;
+                crate::error::guard_decoder(path, "netCDF", || self.decode_run(frames, columns))
+            })
+            .collect::<Result<_>>()?;
         for (run, values) in runs.iter().zip(decoded) {
             for j in 0..columns.len() {
                 out[j * n + run.start..j * n + run.end].copy_from_slice(&values[j * run.len()..(j + 1) * run.len()]);

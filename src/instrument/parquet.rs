@@ -66,6 +66,10 @@ impl ChunkedParquetWriter {
 
 /// Rows and column names of a Parquet timestream file.
 pub fn parquet_shape(path: &Path) -> Result<(usize, Vec<String>)> {
+    crate::error::guard_decoder(path, "Parquet", || shape(path))
+}
+
+fn shape(path: &Path) -> Result<(usize, Vec<String>)> {
     let file = File::open(path).map_err(|e| Error::reading(path, e))?;
     let mut reader = ParquetReader::new(file);
     let rows = reader.num_rows().map_err(|e| polars_error(path, e))?;
@@ -81,6 +85,10 @@ pub fn read_parquet_columns(
     offset: usize,
     len: usize,
 ) -> Result<(Vec<f64>, Array2<f32>)> {
+    crate::error::guard_decoder(path, "Parquet", || columns_of(path, channels, offset, len))
+}
+
+fn columns_of(path: &Path, channels: &[String], offset: usize, len: usize) -> Result<(Vec<f64>, Array2<f32>)> {
     let file = File::open(path).map_err(|e| Error::reading(path, e))?;
     let mut wanted = vec!["t".to_string()];
     wanted.extend(channels.iter().cloned());

@@ -28,17 +28,18 @@ use crate::reduce::products::ReductionPaths;
 use crate::reduce::{ReduceConfig, ReduceInputs};
 use crate::rundir::{sha256_file, RunFiles};
 
+/// One reduction of a job file, its paths resolved against the job file's folder.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Job {
-    name: String,
-    timestreams: Vec<PathBuf>,
-    channels: PathBuf,
-    run: PathBuf,
-    out: PathBuf,
-    predicted: Option<PathBuf>,
-    specs: Option<Vec<u32>>,
-    pols: Option<Vec<u32>>,
+pub struct Job {
+    pub name: String,
+    pub timestreams: Vec<PathBuf>,
+    pub channels: PathBuf,
+    pub run: PathBuf,
+    pub out: PathBuf,
+    pub predicted: Option<PathBuf>,
+    pub specs: Option<Vec<u32>>,
+    pub pols: Option<Vec<u32>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -62,20 +63,48 @@ fn fingerprint(job: &Job) -> Result<String> {
     Ok(text)
 }
 
-/// Runs every job of a job file; returns a summary.
-pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
+/// Reads a job file: its jobs with every path resolved against the file's folder.
+pub fn read_jobs(path: &Path) -> Result<Vec<Job>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
     let file: JobFile = parse_toml(path, &text)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
-    let mut lines = Vec::new();
-    let mut rows = Vec::new();
+    let mut names = std::collections::HashSet::new();
+    let mut jobs = Vec::with_capacity(file.job.len());
     for mut job in file.job {
+        if !names.insert(job.name.clone()) {
+            return Err(Error::input(
+                crate::error::Location::file(path).at_column("job.name"),
+                format!("two jobs are named {:?}: each job needs its own name", job.name),
+            ));
+        }
         job.timestreams = job.timestreams.iter().map(|p| resolve(p)).collect();
         job.channels = resolve(&job.channels);
         job.run = resolve(&job.run);
         job.out = resolve(&job.out);
         job.predicted = job.predicted.as_deref().map(resolve);
+        if let Some(other) = jobs.iter().find(|j: &&Job| j.out == job.out) {
+            return Err(Error::input(
+                crate::error::Location::file(path).at_column("job.out"),
+                format!(
+                    "jobs {:?} and {:?} both write {}: each job needs its own out",
+                    other.name,
+                    job.name,
+                    job.out.display()
+                ),
+            ));
+        }
+        jobs.push(job);
+    }
+    Ok(jobs)
+}
+
+/// Runs every job of a job file; returns a summary.
+pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut lines = Vec::new();
+    let mut rows = Vec::new();
+    for job in read_jobs(path)? {
         let stamp = fingerprint(&job)?;
         let stamp_path = job.out.join(STAMP);
         // Up to date: the same inputs, and a reduction that finished through its report.

@@ -90,9 +90,9 @@ struct ParquetTable<'a> {
 impl<'a> ParquetTable<'a> {
     fn read(path: &'a Path) -> Result<ParquetTable<'a>> {
         let file = std::fs::File::open(path).map_err(|e| Error::reading(path, e))?;
-        let frame = ParquetReader::new(file)
-            .finish()
-            .map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))?;
+        let frame = crate::error::guard_decoder(path, "Parquet", || {
+            ParquetReader::new(file).finish().map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))
+        })?;
         Ok(ParquetTable { path, frame })
     }
 
@@ -217,11 +217,56 @@ pub struct MapImage {
 
 impl MapImage {
     pub fn extent_mm(&self) -> ((f64, f64), (f64, f64)) {
-        let half = (self.dx.abs() / 2.0, self.dy.abs() / 2.0);
+        // One row or column has no pitch of its own: draw its pixel 1 cm wide.
+        let pitch = |d: f64| if d != 0.0 && d.is_finite() { d.abs() } else { 0.01 };
+        let half = (pitch(self.dx) / 2.0, pitch(self.dy) / 2.0);
         let x1 = self.x0 + (self.cols as f64 - 1.0) * self.dx;
         let y1 = self.y0 + (self.rows as f64 - 1.0) * self.dy;
         (((self.x0 - half.0) * 1e3, (x1 + half.0) * 1e3), ((self.y0 - half.1) * 1e3, (y1 + half.1) * 1e3))
     }
+}
+
+/// Largest grid a map may span (rows × columns of cells): 4 million cells is a 2000 × 2000
+/// map, beyond any scan; a corrupt index must not size the image buffer.
+const MAX_MAP_CELLS: usize = 4_000_000;
+
+/// Refuses rows no reduction writes: indices beyond any grid, two pixels in one cell,
+/// positions that are not finite or lie beyond ±100 m, infinite values or negative σ.
+fn check_map_rows(path: &Path, feed: &[u32], pol: &[u32], row: &[i32], col: &[i32], f: [&Vec<f64>; 4]) -> Result<()> {
+    let [x, y, value, sigma] = f;
+    let grid = -1..=crate::plan::MAX_GRID_INDEX;
+    let mut cells = std::collections::HashSet::new();
+    let mut extent: BTreeMap<(u32, u32), (usize, usize)> = BTreeMap::new();
+    for k in 0..feed.len() {
+        let at = |column: &str| Location::file(path).at_column(column);
+        let problem = if !grid.contains(&row[k]) || !grid.contains(&col[k]) {
+            Some(("row", format!("grid cell ({}, {}) lies outside -1 .. {}", row[k], col[k], grid.end())))
+        } else if !(x[k].is_finite() && y[k].is_finite()) || x[k].abs().max(y[k].abs()) > crate::geometry::LARGEST_M {
+            Some(("x_m", format!("position ({}, {}) m is not within ±100 m", x[k], y[k])))
+        } else if value[k].is_infinite() {
+            Some(("value", format!("{} is not a map value (finite, or NaN for no data)", value[k])))
+        } else if sigma[k] < 0.0 || sigma[k].is_infinite() {
+            Some(("sigma", format!("{} is not an uncertainty (finite and ≥ 0, or NaN)", sigma[k])))
+        } else if row[k] >= 0 && col[k] >= 0 && !cells.insert((feed[k], pol[k], row[k], col[k])) {
+            Some(("row", format!("feed {} pol {} has two pixels in cell ({}, {})", feed[k], pol[k], row[k], col[k])))
+        } else {
+            None
+        };
+        if let Some((column, message)) = problem {
+            return Err(Error::input(at(column), format!("row {}: {message}", k + 1)));
+        }
+        if row[k] >= 0 && col[k] >= 0 {
+            let e = extent.entry((feed[k], pol[k])).or_default();
+            *e = (e.0.max(row[k] as usize + 1), e.1.max(col[k] as usize + 1));
+        }
+    }
+    if let Some(((f, p), (rows, cols))) = extent.into_iter().find(|(_, (r, c))| r * c > MAX_MAP_CELLS) {
+        return Err(Error::input(
+            Location::file(path).at_column("row"),
+            format!("the map of feed {f} pol {p} spans {rows} × {cols} cells: at most {MAX_MAP_CELLS}"),
+        ));
+    }
+    Ok(())
 }
 
 /// Least-squares line v = a + b·i through (index, value) pairs: a grid's origin and pitch
@@ -265,6 +310,7 @@ impl Maps {
         let (x, y, value, sigma) = (table.f64s("x_m")?, table.f64s("y_m")?, table.f64s("value")?, table.f64s("sigma")?);
         // Older files may lack the channel count; it is informative only.
         let n = table.integers::<u32>("n_channels").unwrap_or_else(|_| vec![0; feed.len()]);
+        check_map_rows(path, &feed, &pol, &row, &col, [&x, &y, &value, &sigma])?;
         let rows = (0..feed.len())
             .map(|k| MapRow {
                 feed: feed[k],
@@ -306,11 +352,15 @@ impl Maps {
 
     /// One image per (feed, pol); pixels with a negative row or column are left out.
     pub fn images(&self) -> Vec<MapImage> {
+        // Maps without one gridded pixel have no image.
         self.groups()
             .into_iter()
-            .map(|((feed, pol), members)| {
+            .filter_map(|((feed, pol), members)| {
                 let members: Vec<&MapRow> =
                     members.into_iter().filter(|r| r.pixel.row >= 0 && r.pixel.col >= 0).collect();
+                (!members.is_empty()).then_some(((feed, pol), members))
+            })
+            .map(|((feed, pol), members)| {
                 let rows = members.iter().map(|r| r.pixel.row as usize).max().unwrap_or(0) + 1;
                 let cols = members.iter().map(|r| r.pixel.col as usize).max().unwrap_or(0) + 1;
                 let along_x: Vec<(f64, f64)> =

@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests: fixture paths and running the binary.
 #![allow(dead_code)] // each test crate uses its own subset
 
+pub mod mutate;
 pub mod reduction;
 
 use std::path::{Path, PathBuf};
@@ -79,4 +80,11 @@ pub fn synthesize(run: &Path, beams: &Path, out: &Path, args: &[&str]) {
     all.extend_from_slice(args);
     let output = hotspot(&all);
     assert!(output.status.success(), "{}", stderr(&output));
+}
+
+/// Records a hand-made reduction directory's reduce stage as complete (as `reduce` does
+/// once its files are written), so `report` and `publish` accept it.
+pub fn record_reduced(dir: &Path, files: &[PathBuf]) {
+    use hotspot::reduce::output_set::{OutputSet, Stage};
+    OutputSet::lock(dir).unwrap().finish(Stage::Reduce, files).unwrap();
 }

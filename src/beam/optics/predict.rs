@@ -124,9 +124,40 @@ impl SurfaceSpec {
         if t.pitch_m.iter().any(|&d| !(d.is_finite() && d > 0.0)) {
             return Err(Error::input(at("target.pitch_m"), format!("{:?}: expected positive lengths", t.pitch_m)));
         }
-        if let Sag::Conic { radius, .. } = t.sag {
-            if !(radius.is_finite() && radius != 0.0) {
-                return Err(Error::input(at("target.sag.radius"), format!("{radius}: expected a nonzero radius (m)")));
+        if let Sag::Conic { radius, conic } = t.sag {
+            if !(radius.is_finite() && radius != 0.0 && radius.abs() <= 1e4) {
+                return Err(Error::input(
+                    at("target.sag.radius"),
+                    format!("{radius}: expected a nonzero radius within ±1e4 m"),
+                ));
+            }
+            if !(conic.is_finite() && conic.abs() <= 1e3) {
+                return Err(Error::input(
+                    at("target.sag.conic"),
+                    format!("{conic}: expected a conic constant within ±1000"),
+                ));
+            }
+        }
+        // Every length and angle finite and of a size an optical bench can have: a NaN
+        // or 1e308 here would propagate into a grid no figure or fit can use.
+        let lengths: [(&str, &[f64]); 6] = [
+            ("source.origin_m", &spec.source.origin_m),
+            ("target.origin_m", &t.origin_m),
+            ("target.pitch_m", &t.pitch_m),
+            ("target.center_m", &t.center_m),
+            ("output.mirror_origin_m", &spec.output.mirror_origin_m),
+            ("output.mirror_rotation_deg", std::slice::from_ref(&spec.output.mirror_rotation_deg)),
+        ];
+        for (field, values) in lengths {
+            if let Some(v) = values.iter().find(|v| !(v.is_finite() && v.abs() <= crate::geometry::LARGEST_M * 10.0)) {
+                return Err(Error::input(at(field), format!("{v}: expected a finite value within ±1000")));
+            }
+        }
+        for (field, angles) in
+            [("source.rotation_deg", &spec.source.rotation_deg), ("target.rotation_deg", &t.rotation_deg)]
+        {
+            if let Some(v) = angles.iter().find(|v| !(v.is_finite() && v.abs() <= 360.0)) {
+                return Err(Error::input(at(field), format!("{v}: expected an angle within ±360°")));
             }
         }
         Ok(spec)

@@ -191,8 +191,13 @@ impl BeamFile {
             ));
         }
         for (value, name) in [(dx, "dx"), (dy, "dy")] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(Error::input(at(name), format!("grid spacing {value}: expected a positive length")));
+            // A sample spacing beyond a metre is no optical field; 1e300 would overflow
+            // every coordinate computed from it.
+            if !(value.is_finite() && value > 0.0 && value * unit.metres() <= 1.0) {
+                return Err(Error::input(
+                    at(name),
+                    format!("grid spacing {value}: expected a positive length of at most 1 m"),
+                ));
             }
         }
         let metres = wavelength * unit.metres();
@@ -204,6 +209,18 @@ impl BeamFile {
         }
         let ex = r.field(nx, ny);
         let ey = polarised.then(|| r.field(nx, ny));
+        // Amplitudes must be finite, and small enough that |E|² summed over the grid stays
+        // finite: a NaN would otherwise turn the whole propagated field into NaN (or zero).
+        for (field, name) in std::iter::once((&ex, "Ex")).chain(ey.as_ref().map(|e| (e, "Ey"))) {
+            if let Some((k, v)) =
+                field.iter().enumerate().find(|(_, v)| !(v.norm_sqr().is_finite() && v.norm() <= 1e100))
+            {
+                return Err(Error::input(
+                    at(name),
+                    format!("sample {} (row {}, column {}) is {v}: expected a finite amplitude", k, k / nx, k % nx),
+                ));
+            }
+        }
         Ok(BeamFile { unit, dx, dy, pilot, wavelength, index, receiver_efficiency, system_efficiency, ex, ey })
     }
 
