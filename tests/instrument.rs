@@ -121,7 +121,7 @@ fn corrupted_checksums_truncated_tails_and_counter_gaps_are_reported_not_decoded
         return;
     };
     let runfile = Runfile::read(&runfile_for(&data, 1)).unwrap();
-    let decoded = read_mce(&data, &runfile, &FrameTiming::Start(1000.0), 0).unwrap();
+    let decoded = read_mce(&data, &runfile, &FrameTiming::Start(1.78e9), 0).unwrap();
     assert_eq!(decoded.bad.checksum, vec![5]);
     assert_eq!(decoded.bad.counter_gaps, vec![(8, 1008, 1011)]);
     assert_eq!(decoded.bad.truncated_tail_bytes, 4 * 53);
@@ -129,7 +129,7 @@ fn corrupted_checksums_truncated_tails_and_counter_gaps_are_reported_not_decoded
     // Dropped frames are gaps in time, not shifts.
     let t = &decoded.timestreams.times;
     let rate = 50e6 / (33.0 * 92.0 * 45.0);
-    assert!((t[7] - t[6] - 4.0 / rate).abs() < 1e-9, "three frames missing between samples 6 and 7");
+    assert!((t[7] - t[6] - 4.0 / rate).abs() < 1e-6, "three frames missing between samples 6 and 7");
     let output = hotspot(&["inspect", path_str(&data)]);
     assert!(output.status.success(), "{}", stderr(&output));
     let text = stdout(&output);
@@ -228,8 +228,8 @@ fn convert_writes_the_parquet_contract_and_checks_the_channel_map() {
     let decoded = read_mce(&data, &runfile, &FrameTiming::Start(1700000000.0), 0).unwrap().timestreams;
     let j = decoded.channels.iter().position(|c| c == &streams.channels[5]).unwrap();
     assert_eq!(streams.data[[7, 5]], decoded.data[[7, j]]);
-    // A map naming channels the file lacks (MCE 0 has no column 33).
-    std::fs::write(&map, "channel,mce,mux_row,mux_col,feed,pol,spec,good\nm0r01c33,0,1,33,0,0,0,1\n").unwrap();
+    // A map naming channels the file lacks (its frames have 33 rows; an MCE can have 41).
+    std::fs::write(&map, "channel,mce,mux_row,mux_col,feed,pol,spec,good\nm0r40c05,0,40,5,0,0,0,1\n").unwrap();
     let output = hotspot(&["convert", path_str(&data), "--channels", path_str(&map), "--to", path_str(&out)]);
     common::assert_exit(&output, 2, "mapped channels are not in");
     let inspect = hotspot(&["inspect", path_str(&out)]);

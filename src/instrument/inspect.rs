@@ -108,6 +108,12 @@ pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameT
                 bad.truncated_tail_bytes
             ));
         }
+        if let Some(expected) = runfile.frameacq::<usize>("DATA_FRAMECOUNT").filter(|&n| n > file.frame_count()) {
+            text.push_str(&format!(
+                "  cut short: the runfile's DATA_FRAMECOUNT is {expected} but the file holds {} whole frames\n",
+                file.frame_count()
+            ));
+        }
         if layout.data_modes.iter().any(|&m| is_raw_mode(m)) {
             return Ok(text + "  raw 50 MHz data: no detector timestreams to summarise");
         }

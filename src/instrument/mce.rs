@@ -292,7 +292,14 @@ impl FlatFile {
                 ));
             }
         }
-        let layout = Layout { cards, rows, cols: first_header.num_cols_reported(), data_modes };
+        let cols = first_header.num_cols_reported();
+        if cols > COLS_PER_RC {
+            return Err(Error::input(
+                Location::file(path),
+                format!("first frame header reports {cols} columns per card: a readout card has {COLS_PER_RC}"),
+            ));
+        }
+        let layout = Layout { cards, rows, cols, data_modes };
         Ok(FlatFile { path: path.to_path_buf(), map, layout, first_header })
     }
 

@@ -213,7 +213,9 @@ pub fn open_mce(path: &Path, runfile: &Runfile, timing: &FrameTiming, mce_index:
         })?),
         FrameTiming::SyncTable(_) => None,
     };
-    if let Some(t0) = t0.filter(|t| !crate::clock::UNIX_TIMES.contains(t)) {
+    // Zero stands for "no clock" when only the frames are inspected; anything else must be
+    // a UNIX time (readers that reduce check every sample time against the UNIX range).
+    if let Some(t0) = t0.filter(|&t| t != 0.0 && !crate::clock::UNIX_TIMES.contains(&t)) {
         let source = if matches!(timing, FrameTiming::Ctime) { &runfile.source } else { path };
         return Err(Error::input(
             Location::file(source),

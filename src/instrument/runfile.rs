@@ -131,13 +131,16 @@ impl Runfile {
         let rows = self.require_rb("cc", "num_rows")?;
         let row_len = self.require_rb("cc", "row_len")?;
         let data_rate = self.require_rb("cc", "data_rate")?;
-        if rows <= 0 || row_len <= 0 || data_rate <= 0 {
+        // Each within what an MCE register holds (and the product computed in f64), so a
+        // corrupt runfile cannot overflow it into a zero or infinite rate.
+        let register = 1..=1_000_000;
+        if !(register.contains(&rows) && register.contains(&row_len) && register.contains(&data_rate)) {
             return Err(Error::input(
                 Location::file(&self.source),
-                format!("num_rows {rows}, row_len {row_len} and data_rate {data_rate} must be positive"),
+                format!("num_rows {rows}, row_len {row_len} and data_rate {data_rate} must lie in 1 .. 1000000"),
             ));
         }
-        Ok(crate::instrument::mce::MCE_CLOCK_HZ / (rows * row_len * data_rate) as f64)
+        Ok(crate::instrument::mce::MCE_CLOCK_HZ / (rows as f64 * row_len as f64 * data_rate as f64))
     }
 
     /// Data mode of readout card `rc` (1..4).

@@ -66,13 +66,19 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
         _ => None,
     };
     let result = match &staged {
-        Some((_, temporary)) => builder.save(temporary).map_err(rerun_error).and_then(|rec| {
-            let logged = record(&rec, inputs);
-            // Dropping the stream closes the file before it is renamed.
-            let flushed = rec.flush_blocking().map_err(rerun_error);
-            drop(rec);
-            logged.and(flushed)
-        }),
+        Some((path, temporary)) => builder
+            .save(temporary)
+            .map_err(rerun_error)
+            .and_then(|rec| {
+                let logged = record(&rec, inputs);
+                // Dropping the stream closes the file before it is renamed.
+                let flushed = rec.flush_blocking().map_err(rerun_error);
+                drop(rec);
+                logged.and(flushed)
+            })
+            // The recorder's own messages ("File-writer thread shut down prematurely" on a
+            // full disk) do not say which file.
+            .map_err(|e| Error::Runtime(format!("writing {}: {e}", path.display()))),
         None => {
             let rec = match target {
                 RerunTarget::Connect(address) => builder.connect_grpc_opts(address.clone()).map_err(rerun_error)?,

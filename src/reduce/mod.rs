@@ -92,9 +92,10 @@ impl ReduceConfig {
     pub fn invalid_setting(&self) -> Option<(&'static str, &'static str)> {
         let checks = [
             (
-                self.spike_threshold.is_finite() && self.spike_threshold > 0.0,
+                // Below 1σ most of every timestream is "a spike" and nothing is left to map.
+                (1.0..=1e6).contains(&self.spike_threshold),
                 "spike_threshold",
-                "must be a positive number of σ",
+                "must lie in 1 .. 1e6 σ",
             ),
             ((0.0..=1.0).contains(&self.max_masked_fraction), "max_masked_fraction", "must lie in [0, 1]"),
             (
