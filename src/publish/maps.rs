@@ -122,14 +122,22 @@ pub fn value_range(map: &MapImage) -> (f64, f64) {
     }
 }
 
+/// Whether any pixel of the map holds a finite value.
+fn has_data(map: &MapImage) -> bool {
+    map.values.iter().any(|v| v.is_finite())
+}
+
 /// One map as a PNG: colour map, colour bar, axes in mm, contours and markers.
 pub fn plot_map(path: &Path, map: &MapImage, result: Option<&FeedResult>, mirror: &str) -> Result<()> {
     let ((x0, x1), (y0, y1)) = map.extent_mm();
     let range = value_range(map);
     render_png(path, (900, 640), |root| {
         let (main, bar) = root.split_horizontally(780);
-        let title =
-            format!("{mirror} feed {} pol {}: white = measured, red = predicted half maximum", map.feed, map.pol);
+        let title = if has_data(map) {
+            format!("{mirror} feed {} pol {}: white = measured, red = predicted half maximum", map.feed, map.pol)
+        } else {
+            format!("{mirror} feed {} pol {}: no data (no pixel has a finite value)", map.feed, map.pol)
+        };
         let mut chart = mm_chart(&main, &title, x0..x1, y0..y1)?;
         draw_map(&mut chart, map, result, range)?;
         let mut scale = ChartBuilder::on(&bar)
@@ -185,7 +193,10 @@ pub fn plot_panel(path: &Path, maps: &[MapImage], results: &[FeedResult], mirror
             let Some(area) = areas.get(index) else { continue };
             let ((x0, x1), (y0, y1)) = map.extent_mm();
             let mut chart = ChartBuilder::on(area)
-                .caption(format!("feed {} pol {}", map.feed, map.pol), (FONT, 12))
+                .caption(
+                    format!("feed {} pol {}{}", map.feed, map.pol, if has_data(map) { "" } else { ": no data" }),
+                    (FONT, 12),
+                )
                 .margin(4)
                 .build_cartesian_2d(x0..x1, y0..y1)
                 .map_err(drawing_error)?;
