@@ -219,6 +219,11 @@ fn fits_files_png_maps_and_the_report() {
                 assert_eq!(header.get_xtension().get_naxis(), &[25, 25]);
                 let card = |k: &str| format!("{:?}", header.get(k));
                 assert!(card("CUNIT1").contains('m') && card("CDELT1").contains("0.016"), "{}", card("CDELT1"));
+                // A unit astropy parses (CCDData.read refuses 'relative'), the instrument, and
+                // the fit with its errors.
+                assert!(card("BUNIT").contains("\"adu\""), "{}", card("BUNIT"));
+                assert!(card("INSTRUME").contains("TIME") && card("FITSTAT").contains("converged"));
+                assert!(card("FIT_X0E").contains("Float") && card("FIT_FWJE").contains("Float"), "{}", card("FIT_X0E"));
                 let pixels = match hdus.get_data(&hdu).pixels() {
                     Pixels::F64(it) => it.collect::<Vec<f64>>(),
                     _ => panic!("expected 64-bit floats"),

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
 use crate::progress::Progress;
-use crate::publish::maps::{plot_map, plot_panel, write_map_fits};
+use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
@@ -95,12 +95,17 @@ fn write_report_files(
     let map_dir = paths.map_dir();
     std::fs::create_dir_all(&map_dir).map_err(|e| Error::writing(&map_dir, e))?;
     let mut files: Vec<PathBuf> = [paths.fits(), paths.predicted()].into_iter().filter(|p| p.exists()).collect();
-    let run_id = Path::new(&context.run_dir)
-        .file_name()
-        .map_or_else(|| context.run_dir.clone(), |n| n.to_string_lossy().into_owned());
+    let origin = MapOrigin {
+        mirror: mirror.clone(),
+        run_dir: Path::new(&context.run_dir)
+            .file_name()
+            .map_or_else(|| context.run_dir.clone(), |n| n.to_string_lossy().into_owned()),
+        start: context.start,
+        end: context.end,
+    };
     for image in images {
         let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
-        write_map_fits(&paths.map_fits(image.feed, image.pol), image, &mirror, &run_id, result)?;
+        write_map_fits(&paths.map_fits(image.feed, image.pol), image, &origin, result)?;
         plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror)?;
         files.extend([paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)]);
     }

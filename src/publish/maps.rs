@@ -17,27 +17,66 @@ use crate::plot::{drawing_error, mm_chart, render_png, FONT};
 use crate::publish::fits::{linear_wcs, write_fits, Card, Image, Value};
 use crate::reduce::products::MapImage;
 
-/// Writes `feed{FF}_pol{P}.fits`: the map and its σ, with axes in metres.
-pub fn write_map_fits(path: &Path, map: &MapImage, mirror: &str, run_id: &str, fit: Option<&FeedResult>) -> Result<()> {
+/// Where a map came from, for its FITS header.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MapOrigin {
+    /// The mirror (geometry) name: OBJECT.
+    pub mirror: String,
+    /// The run directory's name: RUNDIR.
+    pub run_dir: String,
+    /// The run's start (UNIX s, mapper clock): DATE-OBS, and with the directory RUNID.
+    pub start: Option<f64>,
+    pub end: Option<f64>,
+}
+
+/// A map and its σ as a FITS file (primary HDU and `SIGMA` extension) with a linear WCS
+/// in metres and the keywords astropy and DS9 read: `BUNIT = 'adu'` (the on–off step in
+/// raw detector units, channel gains normalised to mean 1), `DATE-OBS`/`DATE-END` (UTC),
+/// `OBJECT` (the mirror), `TELESCOP`, `INSTRUME`, and the fit with its 1σ errors.
+pub fn write_map_fits(path: &Path, map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) -> Result<()> {
     let mut cards = linear_wcs(map.x0, map.y0, map.dx, map.dy);
+    let fits_time = |t: f64| crate::rundir::utc_string(t).trim_end_matches('Z').to_string();
+    let run_id = match origin.start {
+        Some(t) => format!("{} {}", origin.run_dir, fits_time(t)),
+        None => origin.run_dir.clone(),
+    };
     cards.extend([
-        Card::new("BUNIT", Value::Text("relative".into()), "co-added in-phase response, mean gain 1"),
+        Card::new("BUNIT", Value::Text("adu".into()), "on-off step, detector units, gains mean 1"),
+        Card::new("OBJECT", Value::Text(origin.mirror.clone()), "mirror mapped"),
+        Card::new("TELESCOP", Value::Text("TIME relay optics".into()), "lab beam map with the hotspot mapper"),
+        Card::new("INSTRUME", Value::Text("TIME".into()), "Tomographic Ionized-carbon Mapping Experiment"),
         Card::new("FEED", Value::Int(i64::from(map.feed)), "TIME spatial feed"),
-        Card::new("POL", Value::Int(i64::from(map.pol)), "polarisation (= MCE)"),
-        Card::new("MIRROR", Value::Text(mirror.to_string()), ""),
-        Card::new("RUNID", Value::Text(run_id.to_string()), "run directory name"),
+        Card::new("POL", Value::Int(i64::from(map.pol)), "polarisation (= MCE; 2 = both co-added)"),
+        Card::new("RUNDIR", Value::Text(origin.run_dir.clone()), "run directory name"),
+        Card::new("RUNID", Value::Text(run_id), "run directory and start (UTC)"),
         Card::new("ORIGIN", Value::Text(format!("hotspot {}", env!("CARGO_PKG_VERSION"))), ""),
     ]);
+    for (keyword, t) in [("DATE-OBS", origin.start), ("DATE-END", origin.end)] {
+        if let Some(t) = t {
+            cards.push(Card::new(keyword, Value::Text(fits_time(t)), "UTC, mapper clock"));
+        }
+    }
     if let Some(r) = fit {
-        let b = &r.fit.beam;
-        cards.extend([
-            Card::new("FITSTAT", Value::Text(r.fit.status.to_string()), "Gaussian fit status"),
-            Card::new("FIT_X0", Value::Float(b.center.x), "fitted centroid x (m)"),
-            Card::new("FIT_Y0", Value::Float(b.center.y), "fitted centroid y (m)"),
-            Card::new("FIT_FWMJ", Value::Float(b.fwhm_major), "fitted FWHM, major axis (m)"),
-            Card::new("FIT_FWMN", Value::Float(b.fwhm_minor), "fitted FWHM, minor axis (m)"),
-            Card::new("FIT_THET", Value::Float(b.theta), "major axis from +x toward +y (rad)"),
-        ]);
+        let f = &r.fit;
+        let b = &f.beam;
+        cards.push(Card::new("FITSTAT", Value::Text(f.status.to_string()), "Gaussian fit status"));
+        // Undefined values (a failed fit, a round beam's angle) are left out, not written as NaN.
+        let values = [
+            ("FIT_X0", b.center.x, "fitted centroid x (m)"),
+            ("FIT_X0E", f.x0_err, "1 sigma error of FIT_X0 (m)"),
+            ("FIT_Y0", b.center.y, "fitted centroid y (m)"),
+            ("FIT_Y0E", f.y0_err, "1 sigma error of FIT_Y0 (m)"),
+            ("FIT_FWMJ", b.fwhm_major, "fitted FWHM, major axis (m)"),
+            ("FIT_FWJE", f.fwhm_major_err, "1 sigma error of FIT_FWMJ (m)"),
+            ("FIT_FWMN", b.fwhm_minor, "fitted FWHM, minor axis (m)"),
+            ("FIT_FWNE", f.fwhm_minor_err, "1 sigma error of FIT_FWMN (m)"),
+            ("FIT_THET", b.theta, "major axis from +x toward +y (rad)"),
+            ("FIT_THEE", f.theta_err, "1 sigma error of FIT_THET (rad)"),
+            ("FIT_PEAK", f.peak, "fitted peak (adu)"),
+            ("FIT_PKE", f.peak_err, "1 sigma error of FIT_PEAK (adu)"),
+            ("FIT_CHI2", f.chi2_red, "reduced chi-squared"),
+        ];
+        cards.extend(values.into_iter().filter(|v| v.1.is_finite()).map(|(k, v, c)| Card::new(k, Value::Float(v), c)));
     }
     let value = Image { width: map.cols, height: map.rows, data: map.values.clone(), cards: cards.clone() };
     let sigma = Image { width: map.cols, height: map.rows, data: map.sigmas.clone(), cards };
