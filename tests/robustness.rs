@@ -551,3 +551,29 @@ fn more_sweep_reproductions_exit_2_naming_the_file() {
     common::assert_exit(&output, 2, "output.mirror_origin_m");
     assert!(!predicted.exists(), "nothing written");
 }
+
+#[test]
+fn a_reduction_moved_with_its_inputs_still_reports_and_publishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let tree = dir.path().join("night1");
+    std::fs::create_dir_all(&tree).unwrap();
+    let (run, synth) = measurement(&tree);
+    let out = tree.join("reduced");
+    assert!(reduce(&run, &synth, &out, &[]).status.success());
+    let text = std::fs::read_to_string(out.join("provenance.json")).unwrap();
+    assert!(text.contains("\"path\": \"../run/dwells.csv\""), "stored relative to the reduction: {text}");
+    assert!(text.contains("\"command\"") && text.contains("\"created_utc\""), "{text}");
+    // The whole night moves (a copy to another disk, a renamed folder).
+    let moved = dir.path().join("archive").join("night1");
+    std::fs::create_dir_all(moved.parent().unwrap()).unwrap();
+    std::fs::rename(&tree, &moved).unwrap();
+    let out = moved.join("reduced");
+    let output = hotspot(&["report", "--reduced", path_str(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let new_run = std::fs::canonicalize(moved.join("run")).unwrap();
+    assert!(report.contains(&format!("run directory: {}", new_run.display())), "{report}");
+    assert!(report.contains("dwells: 12"), "the run log was found: {report}");
+    let output = hotspot(&["publish", "--reduced", path_str(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+}

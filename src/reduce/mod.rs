@@ -444,11 +444,11 @@ fn provenance(
     config: &ReduceConfig,
     outcome: &ReduceOutcome,
 ) -> Result<Provenance> {
-    let mut files: Vec<InputFile> =
-        hashes.iter().map(|(p, h)| InputFile { path: p.display().to_string(), sha256: h.clone() }).collect();
+    let record = |p: &std::path::Path, sha256: String| InputFile::located(p, sha256);
+    let mut files: Vec<InputFile> = hashes.iter().map(|(p, h)| record(p, h.clone())).collect();
     let run_files = RunFiles::new(&inputs.run);
     for p in [inputs.channels.clone(), run_files.dwells(), run_files.edges()] {
-        files.push(InputFile { path: p.display().to_string(), sha256: sha256_file(&p)? });
+        files.push(record(&p, sha256_file(&p)?));
     }
     Ok(Provenance {
         inputs: files,
@@ -482,7 +482,12 @@ fn provenance(
             tie_point_gain_scatter: outcome.tie_scatter,
             timestream_gaps: outcome.timestream_gaps.clone(),
         },
-        software: Software { name: "hotspot".into(), version: env!("CARGO_PKG_VERSION").into() },
+        software: Software {
+            name: "hotspot".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            command: std::env::args().collect(),
+            created_utc: crate::rundir::utc_string(crate::clock::unix_now()),
+        },
     })
 }
 

@@ -419,16 +419,52 @@ pub struct Provenance {
     pub software: Software,
 }
 
+/// An input file. On disk `path` is relative to the reduction directory when the two
+/// share a root, so a reduction moved together with its inputs still finds them, and
+/// `absolute` is where it was when reduced; in memory (after [`Provenance::read`]) `path`
+/// is wherever the file is found now.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InputFile {
     pub path: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub absolute: Option<String>,
     pub sha256: String,
+}
+
+impl InputFile {
+    /// An input at its absolute, symlink-free location (as given if that cannot be found).
+    pub fn located(path: &Path, sha256: String) -> InputFile {
+        let absolute = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf()).display().to_string();
+        InputFile { path: absolute.clone(), absolute: Some(absolute), sha256 }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Software {
     pub name: String,
     pub version: String,
+    /// The command that made the reduction (program arguments, as given).
+    #[serde(default)]
+    pub command: Vec<String>,
+    /// When it was made (RFC 3339 UTC).
+    #[serde(default)]
+    pub created_utc: String,
+}
+
+/// `target` relative to the directory `base` (both made absolute and free of `..`), or
+/// None when they share no root.
+fn relative_to(base: &Path, target: &Path) -> Option<PathBuf> {
+    let (base, target) = (std::fs::canonicalize(base).ok()?, std::fs::canonicalize(target).ok()?);
+    let common = base.components().zip(target.components()).take_while(|(a, b)| a == b).count();
+    if common == 0 {
+        return None;
+    }
+    let mut relative = PathBuf::new();
+    for _ in base.components().skip(common) {
+        relative.push("..");
+    }
+    relative.extend(target.components().skip(common));
+    Some(relative)
 }
 
 /// Every setting of the reduction.
@@ -470,16 +506,42 @@ pub struct ResultsRecord {
 }
 
 impl Provenance {
+    /// Writes the record with input paths relative to the file's folder (and absolute).
     pub fn write(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| Error::Runtime(e.to_string()))?;
+        let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let mut stored = self.clone();
+        for input in &mut stored.inputs {
+            let file = PathBuf::from(&input.path);
+            if let Some(relative) = relative_to(base, &file) {
+                input.path = relative.display().to_string();
+            }
+        }
+        let text = serde_json::to_string_pretty(&stored).map_err(|e| Error::Runtime(e.to_string()))?;
         write_atomically(path, |out| out.write_all(text.as_bytes()))
     }
 
+    /// Reads the record; each input's `path` becomes where the file is now: the stored
+    /// relative path from this folder if the file is there (the reduction moved with its
+    /// inputs), else the absolute path it was reduced from.
     pub fn read(path: &Path) -> Result<Provenance> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
-        serde_json::from_str(&text).map_err(|e| {
+        let mut provenance: Provenance = serde_json::from_str(&text).map_err(|e| {
             Error::input(Location::file(path).at_line(e.line() as u64), format!("not a hotspot provenance record: {e}"))
-        })
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for input in &mut provenance.inputs {
+            let stored = Path::new(&input.path);
+            let here = if stored.is_absolute() { stored.to_path_buf() } else { base.join(stored) };
+            let found = match std::fs::canonicalize(&here) {
+                Ok(found) => found,
+                Err(_) => match input.absolute.as_ref().filter(|a| Path::new(a).exists()) {
+                    Some(absolute) => PathBuf::from(absolute),
+                    None => here,
+                },
+            };
+            input.path = found.display().to_string();
+        }
+        Ok(provenance)
     }
 
     /// The run directory the reduction read (the folder of its `dwells.csv`).
