@@ -58,6 +58,27 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     assert_eq!(Provenance::read(&paths.provenance()).unwrap(), result.reduction.provenance);
     // NaN (the angle of a round beam) is a value here, so compare the printed forms.
     assert_eq!(format!("{:?}", read_fits(&paths.fits()).unwrap()), format!("{:?}", result.fits.results));
+    // summary.json carries the same headline and per-beam numbers, null where undefined.
+    let summary = hotspot::publish::summary::Summary::read(&paths.summary()).unwrap();
+    let mirror = result.fits.summary.as_ref().unwrap();
+    let headline = summary.headline.as_ref().unwrap();
+    assert_eq!(headline.mean_offset_m, [mirror.mean_offset.x, mirror.mean_offset.y]);
+    assert_eq!(headline.mean_fwhm_ratio, mirror.mean_fwhm_ratio);
+    assert_eq!(
+        (summary.maps, summary.dwells, summary.mirror.as_str()),
+        (4, read_run_log(&run).unwrap().dwells.len(), "K1")
+    );
+    for (record, fit) in summary.beams.iter().zip(&result.fits.results) {
+        assert_eq!(
+            (record.feed, record.pol, record.status.as_str()),
+            (fit.feed, fit.pol, fit.fit.status.to_string().as_str())
+        );
+        assert_eq!(record.x0_err_m, Some(fit.fit.x0_err));
+        assert_eq!(record.dx_m, fit.comparison().map(|c| c.offset.x));
+        assert_eq!(record.theta_rad.is_none(), fit.fit.beam.theta.is_nan());
+    }
+    let text = std::fs::read_to_string(paths.summary()).unwrap();
+    assert!(!text.contains("NaN") && text.contains("\"command\""), "{text}");
     let lockins = read_lockin(&paths.lockin()).unwrap();
     let dwells = read_run_log(&run).unwrap().dwells.len();
     assert_eq!(lockins.len(), dwells * result.reduction.outcome.channels_used);

@@ -17,6 +17,7 @@ use crate::progress::Progress;
 use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
+use crate::publish::summary::Summary;
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
 use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
 use crate::reduce::{reduce_with, ReduceConfig, ReduceInputs, Reduction};
@@ -111,7 +112,8 @@ fn write_report_files(
     }
     plot_panel(&paths.panel(), images, &fits.results, &mirror)?;
     write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
-    files.extend([paths.panel(), paths.report_md(), paths.report_html()]);
+    Summary::new(&context, &fits.results, fits.summary.as_ref()).write(&paths.summary())?;
+    files.extend([paths.panel(), paths.report_md(), paths.report_html(), paths.summary()]);
     Ok(ReportOutcome {
         maps: images.len(),
         map_dir,

@@ -5,4 +5,5 @@ pub mod fits;
 pub mod maps;
 pub mod report;
 pub mod rerun_log;
+pub mod summary;
 pub mod workspace_plot;

@@ -67,6 +67,9 @@ impl ReductionPaths {
     pub fn report_html(&self) -> PathBuf {
         self.dir.join("report.html")
     }
+    pub fn summary(&self) -> PathBuf {
+        self.dir.join("summary.json")
+    }
     pub fn recording(&self) -> PathBuf {
         self.dir.join("beammap.rrd")
     }
@@ -532,13 +535,11 @@ impl Provenance {
         for input in &mut provenance.inputs {
             let stored = Path::new(&input.path);
             let here = if stored.is_absolute() { stored.to_path_buf() } else { base.join(stored) };
-            let found = match std::fs::canonicalize(&here) {
-                Ok(found) => found,
-                Err(_) => match input.absolute.as_ref().filter(|a| Path::new(a).exists()) {
-                    Some(absolute) => PathBuf::from(absolute),
-                    None => here,
-                },
-            };
+            // Where it is now, in order: beside the moved reduction, where it was reduced
+            // from, or — records older than relative paths — relative to the working folder.
+            let candidates =
+                [Some(here.clone()), input.absolute.as_ref().map(PathBuf::from), Some(stored.to_path_buf())];
+            let found = candidates.into_iter().flatten().find_map(|p| std::fs::canonicalize(p).ok()).unwrap_or(here);
             input.path = found.display().to_string();
         }
         Ok(provenance)

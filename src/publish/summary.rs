@@ -1,0 +1,169 @@
+//! `summary.json`: the result of a reduction for scripts — the mirror's headline (mean
+//! offset, FWHM ratio and their spreads), the diagnosis, and one record per beam with the
+//! fit, its 1σ errors, the prediction and the comparison. Undefined numbers (a failed
+//! fit, a round beam's angle, no prediction) are `null`, never NaN.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::beam::fit::FitStatus;
+use crate::beam::results::{FeedResult, MirrorSummary};
+use crate::csvio::write_atomically;
+use crate::error::{Error, Location, Result};
+use crate::publish::report::{diagnose, ReportContext};
+use crate::rundir::utc_string;
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub software: String,
+    pub version: String,
+    /// The command that wrote this summary (program arguments).
+    pub command: Vec<String>,
+    pub created_utc: String,
+    pub mirror: String,
+    pub run_dir: String,
+    pub run_start_utc: Option<String>,
+    pub run_end_utc: Option<String>,
+    pub dwells: usize,
+    /// Detector clock minus mapper clock (s).
+    pub clock_offset_s: Option<f64>,
+    pub maps: usize,
+    pub converged: usize,
+    /// Over converged beams with a prediction; absent without one.
+    pub headline: Option<Headline>,
+    pub diagnosis: Vec<String>,
+    pub beams: Vec<BeamRecord>,
+}
+
+/// The mirror's headline numbers (measured − predicted).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Headline {
+    pub beams: usize,
+    pub mean_offset_m: [f64; 2],
+    pub offset_spread_m: [f64; 2],
+    pub mean_fwhm_ratio: f64,
+    pub fwhm_ratio_spread: f64,
+}
+
+/// One beam: fit, errors, prediction, comparison (metres and radians).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BeamRecord {
+    pub feed: u32,
+    pub pol: u32,
+    pub status: String,
+    pub x0_m: Option<f64>,
+    pub x0_err_m: Option<f64>,
+    pub y0_m: Option<f64>,
+    pub y0_err_m: Option<f64>,
+    pub fwhm_major_m: Option<f64>,
+    pub fwhm_major_err_m: Option<f64>,
+    pub fwhm_minor_m: Option<f64>,
+    pub fwhm_minor_err_m: Option<f64>,
+    pub theta_rad: Option<f64>,
+    pub theta_err_rad: Option<f64>,
+    pub peak: Option<f64>,
+    pub chi2_red: Option<f64>,
+    pub predicted: Option<PredictedRecord>,
+    pub dx_m: Option<f64>,
+    pub dy_m: Option<f64>,
+    pub dx_sig: Option<f64>,
+    pub dy_sig: Option<f64>,
+    pub fwhm_major_ratio: Option<f64>,
+    pub fwhm_minor_ratio: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredictedRecord {
+    pub x0_m: f64,
+    pub y0_m: f64,
+    pub fwhm_major_m: f64,
+    pub fwhm_minor_m: f64,
+    pub theta_rad: Option<f64>,
+}
+
+/// A number, or None when it is not finite.
+fn number(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl BeamRecord {
+    fn of(r: &FeedResult) -> BeamRecord {
+        let (f, b) = (&r.fit, &r.fit.beam);
+        // Only a converged fit's parameters describe the beam; the others are what the
+        // optimiser stopped at, and a script should not mistake them for a measurement.
+        let fitted = |v: f64| if f.status == FitStatus::Converged { number(v) } else { None };
+        let c = r.comparison().filter(|_| f.status == FitStatus::Converged);
+        BeamRecord {
+            feed: r.feed,
+            pol: r.pol,
+            status: f.status.to_string(),
+            x0_m: fitted(b.center.x),
+            x0_err_m: fitted(f.x0_err),
+            y0_m: fitted(b.center.y),
+            y0_err_m: fitted(f.y0_err),
+            fwhm_major_m: fitted(b.fwhm_major),
+            fwhm_major_err_m: fitted(f.fwhm_major_err),
+            fwhm_minor_m: fitted(b.fwhm_minor),
+            fwhm_minor_err_m: fitted(f.fwhm_minor_err),
+            theta_rad: fitted(b.theta),
+            theta_err_rad: fitted(f.theta_err),
+            peak: fitted(f.peak),
+            chi2_red: fitted(f.chi2_red),
+            predicted: r.predicted.map(|p| PredictedRecord {
+                x0_m: p.center.x,
+                y0_m: p.center.y,
+                fwhm_major_m: p.fwhm_major,
+                fwhm_minor_m: p.fwhm_minor,
+                theta_rad: number(p.theta),
+            }),
+            dx_m: c.and_then(|c| number(c.offset.x)),
+            dy_m: c.and_then(|c| number(c.offset.y)),
+            dx_sig: c.and_then(|c| number(c.offset_sig.x)),
+            dy_sig: c.and_then(|c| number(c.offset_sig.y)),
+            fwhm_major_ratio: c.and_then(|c| number(c.fwhm_major_ratio)),
+            fwhm_minor_ratio: c.and_then(|c| number(c.fwhm_minor_ratio)),
+        }
+    }
+}
+
+impl Summary {
+    pub fn new(context: &ReportContext, results: &[FeedResult], summary: Option<&MirrorSummary>) -> Summary {
+        Summary {
+            software: "hotspot".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            command: std::env::args().collect(),
+            created_utc: utc_string(crate::clock::unix_now()),
+            mirror: context.mirror.clone(),
+            run_dir: context.run_dir.clone(),
+            run_start_utc: context.start.map(utc_string),
+            run_end_utc: context.end.map(utc_string),
+            dwells: context.dwells,
+            clock_offset_s: context.clock_offset.and_then(number),
+            maps: results.len(),
+            converged: results.iter().filter(|r| r.fit.status == FitStatus::Converged).count(),
+            headline: summary.map(|s| Headline {
+                beams: s.beams,
+                mean_offset_m: [s.mean_offset.x, s.mean_offset.y],
+                offset_spread_m: [s.offset_spread.x, s.offset_spread.y],
+                mean_fwhm_ratio: s.mean_fwhm_ratio,
+                fwhm_ratio_spread: s.fwhm_ratio_spread,
+            }),
+            diagnosis: diagnose(summary, results),
+            beams: results.iter().map(BeamRecord::of).collect(),
+        }
+    }
+
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| Error::Runtime(e.to_string()))?;
+        write_atomically(path, |out| out.write_all(text.as_bytes()))
+    }
+
+    pub fn read(path: &Path) -> Result<Summary> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
+        serde_json::from_str(&text).map_err(|e| {
+            Error::input(Location::file(path).at_line(e.line() as u64), format!("not a hotspot summary: {e}"))
+        })
+    }
+}
