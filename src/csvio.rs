@@ -226,10 +226,17 @@ pub fn fmt_f64(value: f64) -> String {
 pub fn parse_toml<T: serde::de::DeserializeOwned>(source: &Path, text: &str) -> Result<T> {
     toml::from_str(text).map_err(|e| {
         let mut location = Location::file(source);
-        if let Some(span) = e.span() {
-            let line = text[..span.start].matches('\n').count() as u64 + 1;
-            location = location.at_line(line);
+        let mut message = e.message().trim_end().to_string();
+        if let Some(span) = e.span().filter(|s| s.start <= text.len()) {
+            let line = text[..span.start].matches('\n').count();
+            location = location.at_line(line as u64 + 1);
+            // The parser's words ("invalid date" for `pols = 0-1`) make sense only next to
+            // the line they are about.
+            if let Some(content) = text.lines().nth(line).map(str::trim).filter(|l| !l.is_empty()) {
+                let shown: String = content.chars().take(120).collect();
+                message = format!("{message} in `{shown}`");
+            }
         }
-        Error::input(location, e.message().to_string())
+        Error::input(location, message)
     })
 }

@@ -577,3 +577,18 @@ fn a_reduction_moved_with_its_inputs_still_reports_and_publishes() {
     let output = hotspot(&["publish", "--reduced", path_str(&out)]);
     assert!(output.status.success(), "{}", stderr(&output));
 }
+
+#[test]
+fn wrong_kinds_of_input_are_named_for_what_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A table given as timestreams: named as such, not as an MCE file without a runfile.
+    let table = d.join("channels.csv");
+    std::fs::write(&table, "channel,mce\nm0r00c00,0\n").unwrap();
+    common::assert_exit(&hotspot(&["inspect", path_str(&table)]), 2, "a .csv file holds no timestreams");
+    // A TOML value the parser calls "invalid date" is shown with its line.
+    let jobs = d.join("jobs.toml");
+    std::fs::write(&jobs, "[[job]]\nname = \"K1\"\ntimestreams = [\"a.parquet\"]\npols = 0-1\n").unwrap();
+    common::assert_exit(&hotspot(&["batch", path_str(&jobs)]), 2, "jobs.toml, line 4: invalid date");
+    common::assert_exit(&hotspot(&["batch", path_str(&jobs)]), 2, "in `pols = 0-1`");
+}

@@ -62,6 +62,7 @@ fn describe_archive(path: &Path, archive: &Archive) -> String {
 /// Describes a timestream file (a runfile other than `FILE.run`, a frame timing and the
 /// MCE index apply to flat files).
 pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameTiming>, mce: usize) -> Result<String> {
+    crate::instrument::refuse_non_timestream(file_path)?;
     let mut text = String::new();
     let (streams, limits): (Timestreams, Option<Vec<(f64, f64)>>) = if is_parquet(file_path) {
         text.push_str(&format!("{}: Parquet timestreams\n", file_path.display()));

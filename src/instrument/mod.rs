@@ -72,6 +72,25 @@ pub fn check_sample_times(times: &[f64], source: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a file whose name says it holds no timestreams (a table, a setting, a figure),
+/// before it is taken for an MCE flat file — which has no extension of its own — and the
+/// user is told about a missing `.run` file instead.
+pub fn refuse_non_timestream(path: &Path) -> Result<()> {
+    const NOT_TIMESTREAMS: [&str; 14] =
+        ["csv", "toml", "json", "txt", "md", "html", "png", "jpg", "fits", "rrd", "run", "hdf5", "h5", "zbf"];
+    let extension = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    match extension.filter(|e| NOT_TIMESTREAMS.contains(&e.as_str())) {
+        Some(e) => Err(Error::input(
+            Location::file(path),
+            format!(
+                "a .{e} file holds no timestreams: give MCE flat files, Parquet timestreams (.parquet) or TIME \
+                 netCDF archives (.nc, or their folder)"
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Where frame times come from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum FrameTiming {

@@ -91,6 +91,7 @@ impl StreamSet {
             .par_iter()
             .enumerate()
             .map(|(k, path)| {
+                crate::instrument::refuse_non_timestream(path)?;
                 if path.extension().is_some_and(|e| e == "parquet") {
                     let (rows, names) = parquet_shape(path)?;
                     if !names.iter().any(|n| n == "t") {
