@@ -237,11 +237,7 @@ fn bad_inputs_are_refused_with_exit_code_2() {
             .collect();
         std::fs::write(shifted.join(name), moved.join("\n") + "\n").unwrap();
     }
-    common::assert_exit(
-        &reduce(&shifted, &data, &dir.path().join("r1"), &[]),
-        2,
-        "no dwell of the run overlaps the timestreams",
-    );
+    common::assert_exit(&reduce(&shifted, &data, &dir.path().join("r1"), &[]), 2, "only 0 of the run's");
     // A channel map naming absent channels.
     let map = dir.path().join("map.csv");
     std::fs::write(&map, "channel,mce,mux_row,mux_col,feed,pol,spec,good\nm0r05c31,0,5,31,0,0,0,1\n").unwrap();

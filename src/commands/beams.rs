@@ -21,6 +21,21 @@ fn fit_summary(fits: &FitSet, fits_csv: &Path) -> String {
     }
     for r in results {
         let f = &r.fit;
+        // What a fit that did not converge stopped at is no measurement: not printed.
+        if f.status != crate::beam::fit::FitStatus::Converged {
+            text.push_str(&format!(
+                "\n{:>4} {:>3} {:<12} {:>8} {:>8}  {:>7}   {:>7}  {:>8}",
+                r.feed,
+                r.pol,
+                f.status.to_string(),
+                "—",
+                "—",
+                "—",
+                "—",
+                "—"
+            ));
+            continue;
+        }
         text.push_str(&format!(
             "\n{:>4} {:>3} {:<12} {:>8.2} {:>8.2}  {:>7.2} x {:>7.2}  {:>8.1}",
             r.feed,

@@ -28,7 +28,7 @@ use crate::geometry::Point;
 use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::stream::StreamSet;
 use crate::progress::Progress;
-use crate::rundir::{read_run_log, sha256_file, RunFiles, RunLog};
+use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles, RunLog};
 use block::median_rate;
 use lockin::LockIn;
 use passes::{clock_candidates, clock_pass, main_pass, Pass, Segments};
@@ -250,12 +250,22 @@ fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
     }
     let (t_first, t_last) = (set.times[0], set.times[set.frames() - 1]);
     let overlap = windows.iter().filter(|w| w.end > t_first - 5.0 && w.start < t_last + 5.0).count();
-    if overlap == 0 {
+    // Most dwells outside the recording means another run's log (a wrong folder, an
+    // earlier session): a reduction of the few that overlap would report a confident
+    // clock offset and maps of mostly empty pixels.
+    if overlap * 2 < windows.len() {
+        let (run_first, run_last) =
+            windows.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), w| (a.min(w.start), b.max(w.end)));
         return Err(Error::input(
             Location::file(&run_files.dwells()),
             format!(
-                "no dwell of the run overlaps the timestreams ({} .. {} s UNIX): wrong run, wrong files, or a clock offset beyond reach",
-                t_first, t_last
+                "only {overlap} of the run's {} dwells ({} to {}) fall within the timestreams ({} to {}): \
+                 wrong run, wrong files, or a clock offset beyond reach (at least half must overlap)",
+                windows.len(),
+                utc_string(run_first),
+                utc_string(run_last),
+                utc_string(t_first),
+                utc_string(t_last)
             ),
         ));
     }
