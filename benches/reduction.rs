@@ -187,6 +187,8 @@ fn measure(phase: &str, run: &Path, data: &Path) {
                     .outcome;
             // The clock stops before the files are opened again just to count the samples.
             let seconds = start.elapsed().as_secs_f64();
+            // Where the time went, for the parent to show (standard output carries numbers).
+            eprintln!("stages: {}", outcome.timings.line());
             assert!(outcome.maps >= 32, "{outcome:?}");
             let set = StreamSet::open(&inputs.timestreams, None).unwrap();
             (seconds, set.frames() * (outcome.channels_used + outcome.channels_flagged.values().sum::<usize>()))
@@ -230,6 +232,7 @@ fn bench_source(source: &str, dir: &Path, side: usize) {
     let exe = std::env::current_exe().unwrap();
     let mut results = Vec::new();
     for phase in ["read", "fixed", "auto"] {
+        let mut last_stages = String::new();
         let runs: Vec<(f64, f64, f64, f64)> = (0..repeats)
             .map(|_| {
                 let output = Command::new(&exe)
@@ -242,6 +245,10 @@ fn bench_source(source: &str, dir: &Path, side: usize) {
                 assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
                 let text = String::from_utf8_lossy(&output.stdout);
                 let v: Vec<f64> = text.split_whitespace().map(|x| x.parse().unwrap()).collect();
+                let stages = String::from_utf8_lossy(&output.stderr);
+                if let Some(line) = stages.lines().find(|l| l.starts_with("stages: ")) {
+                    last_stages = line.to_string();
+                }
                 (v[0], v[1], v[2], v[3])
             })
             .collect();
@@ -254,6 +261,9 @@ fn bench_source(source: &str, dir: &Path, side: usize) {
             runs.iter().map(|r| (r.0 * 100.0).round() / 100.0).collect::<Vec<_>>(),
             samples / seconds / 1e6
         );
+        if !last_stages.is_empty() {
+            println!("{source:>6} {phase:>5}   {last_stages} (last run)");
+        }
         results.push(seconds);
     }
     println!(

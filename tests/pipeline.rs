@@ -77,6 +77,15 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
         assert_eq!(record.dx_m, fit.comparison().map(|c| c.offset.x));
         assert_eq!(record.theta_rad.is_none(), fit.fit.beam.theta.is_nan());
     }
+    // Where the time went: every stage, in order (no clock pass with a fixed offset).
+    let stages: Vec<&str> = result.timings.0.iter().map(|s| s.stage.as_str()).collect();
+    let expected = ["read", "lock-in", "QA", "calibration", "co-add", "write", "fit", "report", "publish"];
+    assert_eq!(stages, expected);
+    assert!(result.timings.0.iter().all(|s| s.seconds >= 0.0) && result.timings.total() > 0.0);
+    let recorded: Vec<&str> = summary.stage_seconds.0.iter().map(|s| s.stage.as_str()).collect();
+    assert_eq!(recorded, expected[..7], "summary.json has the stages before the report");
+    let provenance = Provenance::read(&paths.provenance()).unwrap();
+    assert_eq!(provenance.results.stage_seconds.0.len(), 6, "provenance.json has the reduction's");
     let text = std::fs::read_to_string(paths.summary()).unwrap();
     assert!(!text.contains("NaN") && text.contains("\"command\""), "{text}");
     let lockins = read_lockin(&paths.lockin()).unwrap();

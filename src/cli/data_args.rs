@@ -168,6 +168,10 @@ pub(crate) struct ReduceArgs {
     /// Predicted beams to compare the fits with.
     #[arg(long)]
     pub(crate) predicted: Option<PathBuf>,
+    /// Print the wall time of every stage (read, clock, lock-in, QA, calibration, co-add,
+    /// write, fit, report, publish); they are in provenance.json and summary.json either way.
+    #[arg(long)]
+    pub(crate) timings: bool,
 }
 
 impl ReduceArgs {
@@ -207,7 +211,7 @@ impl ReduceArgs {
             run: self.run.clone(),
             out: self.out.clone(),
         };
-        commands::beams::reduce(&inputs, &config, self.predicted.as_deref(), &TerminalProgress)
+        commands::beams::reduce(&inputs, &config, self.predicted.as_deref(), self.timings, &TerminalProgress)
     }
 }
 

@@ -118,14 +118,20 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
 }
 
 /// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.
+/// With `timings`, a last line gives every stage's wall time.
 pub fn reduce(
     inputs: &ReduceInputs,
     config: &ReduceConfig,
     predicted: Option<&Path>,
+    timings: bool,
     progress: &dyn Progress,
 ) -> Result<String> {
     let result = pipeline::reduce_report_publish(inputs, config, predicted, progress)?;
-    Ok(reduction_summary(&result, &inputs.out))
+    let mut text = reduction_summary(&result, &inputs.out);
+    if timings {
+        text.push_str(&format!("\ntimings: {}", result.timings.line()));
+    }
+    Ok(text)
 }
 
 /// `hotspot fit`: fits every map, compares with predictions, writes `fits.csv`; returns

@@ -13,7 +13,7 @@ use crate::beam::BeamEntry;
 use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
-use crate::progress::Progress;
+use crate::progress::{Progress, Timings};
 use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
@@ -61,6 +61,8 @@ pub struct PipelineOutcome {
     pub report: ReportOutcome,
     /// Where the recording went.
     pub recording: String,
+    /// Wall time of every stage: the reduction's, then fit, report and publish.
+    pub timings: Timings,
 }
 
 /// The prediction to compare with: the one given, else the one kept with the reduction.
@@ -90,6 +92,7 @@ fn write_report_files(
     images: &[MapImage],
     fits: &FitSet,
     provenance: Option<&Provenance>,
+    timings: &Timings,
 ) -> Result<ReportOutcome> {
     let context = ReportContext::gather(run, provenance);
     let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
@@ -112,7 +115,9 @@ fn write_report_files(
     }
     plot_panel(&paths.panel(), images, &fits.results, &mirror)?;
     write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
-    Summary::new(&context, &fits.results, fits.summary.as_ref()).write(&paths.summary())?;
+    let mut summary = Summary::new(&context, &fits.results, fits.summary.as_ref());
+    summary.stage_seconds = timings.clone();
+    summary.write(&paths.summary())?;
     files.extend([paths.panel(), paths.report_md(), paths.report_html(), paths.summary()]);
     Ok(ReportOutcome {
         maps: images.len(),
@@ -198,24 +203,30 @@ pub fn reduce_report_publish(
     let (beams, given) = prediction(&paths, predicted)?;
     let reduction = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
     set.finish(Stage::Reduce, &paths.reduction_files())?;
-    let fits = fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits())?;
+    let mut timings = reduction.outcome.timings.clone();
+    let fits = timings.time("fit", || fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits()))?;
     keep_prediction(&paths, given)?;
     // Gridded once for the figures, the FITS files and the recording.
     let images = reduction.maps.images();
-    let report = write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance))?;
+    let so_far = timings.clone();
+    let report = timings.time("report", || {
+        write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance), &so_far)
+    })?;
     set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
-    let recording = record(
-        &paths,
-        Some(&inputs.run),
-        &images,
-        &fits.results,
-        (&inputs.timestreams, inputs.archive_t0),
-        Some(&inputs.channels),
-        &target,
-    )?;
+    let recording = timings.time("publish", || {
+        record(
+            &paths,
+            Some(&inputs.run),
+            &images,
+            &fits.results,
+            (&inputs.timestreams, inputs.archive_t0),
+            Some(&inputs.channels),
+            &target,
+        )
+    })?;
     finish_publish(&set, &paths, &target)?;
-    Ok(PipelineOutcome { reduction, fits, report, recording })
+    Ok(PipelineOutcome { reduction, fits, report, recording, timings })
 }
 
 /// The provenance of an existing reduction, if it has a readable one.
@@ -233,10 +244,15 @@ pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> R
     let maps = Maps::read(&paths.maps())?;
     let (beams, given) = prediction(&paths, predicted)?;
     set.begin(Stage::Report)?;
+    let started = std::time::Instant::now();
     let fits = fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits())?;
+    let fit_seconds = started.elapsed().as_secs_f64();
     keep_prediction(&paths, given)?;
     let provenance = existing_provenance(&paths);
-    let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref())?;
+    // The stages known here: the reduction's (from its provenance) and this fit.
+    let mut timings = provenance.as_ref().map(|p| p.results.stage_seconds.clone()).unwrap_or_default();
+    timings.0.push(crate::progress::StageTime { stage: "fit".into(), seconds: fit_seconds });
+    let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref(), &timings)?;
     set.finish(Stage::Report, &outcome.files)?;
     Ok((fits, outcome))
 }

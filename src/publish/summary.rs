@@ -35,6 +35,9 @@ pub struct Summary {
     pub headline: Option<Headline>,
     pub diagnosis: Vec<String>,
     pub beams: Vec<BeamRecord>,
+    /// Wall time of each stage before this summary was written (`stage`, `seconds`).
+    #[serde(default)]
+    pub stage_seconds: crate::progress::Timings,
 }
 
 /// The mirror's headline numbers (measured − predicted).
@@ -152,6 +155,7 @@ impl Summary {
             }),
             diagnosis: diagnose(summary, results),
             beams: results.iter().map(BeamRecord::of).collect(),
+            stage_seconds: crate::progress::Timings::default(),
         }
     }
 

@@ -27,7 +27,7 @@ use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
 use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::stream::StreamSet;
-use crate::progress::Progress;
+use crate::progress::{Progress, Timings};
 use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles, RunLog};
 use block::median_rate;
 use lockin::LockIn;
@@ -200,6 +200,8 @@ pub struct ReduceOutcome {
     pub blocks: usize,
     /// Gaps the timestream files record (masked: their frames are absent).
     pub timestream_gaps: Vec<String>,
+    /// Wall time of each stage (read, clock, lock-in, QA, calibration, co-add, write).
+    pub timings: Timings,
 }
 
 /// A finished reduction, handed to the fits, the report and the recording in memory.
@@ -491,6 +493,7 @@ fn provenance(
             maps: outcome.maps,
             tie_point_gain_scatter: outcome.tie_scatter,
             timestream_gaps: outcome.timestream_gaps.clone(),
+            stage_seconds: outcome.timings.clone(),
         },
         software: Software {
             name: "hotspot".into(),
@@ -516,7 +519,9 @@ pub fn reduce_with(
     before_writing: &dyn Fn() -> Result<()>,
 ) -> Result<Reduction> {
     config.validate()?;
-    let selection = select(inputs, config)?;
+    // Wall time per stage; QA is streamed with the lock-in, so its time is in that stage.
+    let mut timings = Timings::default();
+    let selection = timings.time("read", || select(inputs, config))?;
     let segments = plan_blocks(&selection, config);
     let Selection { windows, set, channels, columns } = &selection;
 
@@ -526,14 +531,14 @@ pub fn reduce_with(
         ClockOffset::Auto { range } => {
             let chosen: Vec<&ChannelInfo> = channels.iter().collect();
             let candidates = clock_candidates(&chosen, columns);
-            clock_pass(set, &segments, windows, &candidates, range, config, progress)?
+            timings.time("clock", || clock_pass(set, &segments, windows, &candidates, range, config, progress))?
         }
     };
     let offset = estimate.offset;
 
     let pass = Pass { set, segments: &segments, columns, config };
-    let streamed = main_pass(&pass, windows, offset, progress)?;
-    let (quality, good) = finish_qa(&streamed.accumulators, channels)?;
+    let streamed = timings.time("lock-in", || main_pass(&pass, windows, offset, progress))?;
+    let (quality, good) = timings.time("QA", || finish_qa(&streamed.accumulators, channels))?;
     let lockins = &streamed.lockins;
     let dwells_flagged = (0..windows.len())
         .filter(|&k| {
@@ -541,17 +546,22 @@ pub fn reduce_with(
                 > good.len()
         })
         .count();
-    let calibrated = calibrate_channels(lockins, &quality, &good, channels, windows, config);
-    let (maps, map_count) = coadd_maps(&calibrated.values, &good, channels, windows, config);
+    let calibrated =
+        timings.time("calibration", || calibrate_channels(lockins, &quality, &good, channels, windows, config));
+    let (maps, map_count) = timings.time("co-add", || coadd_maps(&calibrated.values, &good, channels, windows, config));
 
     let paths = ReductionPaths::new(&inputs.out);
     before_writing()?;
+    let started_writing = std::time::Instant::now();
     std::fs::create_dir_all(&inputs.out).map_err(|e| Error::writing(&inputs.out, e))?;
     products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins))?;
     maps.write(&paths.maps())?;
     let names: Vec<&str> = channels.iter().map(|c| c.channel.as_str()).collect();
     products::write_qa(&paths.qa(), &names, &quality)?;
     products::write_phases(&paths.phases(), &names, &calibrated.phases)?;
+    timings
+        .0
+        .push(crate::progress::StageTime { stage: "write".into(), seconds: started_writing.elapsed().as_secs_f64() });
     let mut flagged: BTreeMap<String, usize> = BTreeMap::new();
     for q in &quality {
         if let Some(flag) = q.flag {
@@ -569,6 +579,7 @@ pub fn reduce_with(
         maps: map_count,
         blocks: segments.count(),
         timestream_gaps: set.gaps(),
+        timings,
     };
     let provenance = provenance(inputs, &set.hashes(), config, &outcome)?;
     provenance.write(&paths.provenance())?;

@@ -506,6 +506,9 @@ pub struct ResultsRecord {
     /// Gaps the timestream files record; older records have none.
     #[serde(default)]
     pub timestream_gaps: Vec<String>,
+    /// Wall time of each stage of the reduction, in order (`stage`, `seconds`).
+    #[serde(default)]
+    pub stage_seconds: crate::progress::Timings,
 }
 
 impl Provenance {
