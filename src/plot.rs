@@ -49,18 +49,49 @@ pub fn render_png(
     })
 }
 
-/// A chart with axes in millimetres of the mapper frame: titled, mesh-free, labelled.
+/// Margin and label-area sizes (px) of [`mm_chart`]: the plotting area is what is left.
+const MARGIN: u32 = 10;
+const X_LABELS: u32 = 38;
+const Y_LABELS: u32 = 52;
+
+/// Widens the shorter of two ranges about its centre so that one unit is as many pixels
+/// along x as along y in a `width × height` plotting area: a millimetre is a millimetre
+/// both ways, and a round beam is drawn round.
+pub fn equal_aspect(
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    (width, height): (u32, u32),
+) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (w, h) = (f64::from(width.max(1)), f64::from(height.max(1)));
+    let (xs, ys) = ((x.end - x.start).abs().max(1e-9), (y.end - y.start).abs().max(1e-9));
+    let per_pixel = (xs / w).max(ys / h);
+    let widen = |r: std::ops::Range<f64>, span: f64| {
+        let centre = (r.start + r.end) / 2.0;
+        (centre - span / 2.0)..(centre + span / 2.0)
+    };
+    (widen(x, per_pixel * w), widen(y, per_pixel * h))
+}
+
+/// A chart with axes in millimetres of the mapper frame, north (+y) up, at equal scale on
+/// both axes (the ranges given are widened to fit the area): titled, mesh-free, labelled.
 pub fn mm_chart<'a, DB: DrawingBackend + 'a>(
     area: &'a DrawingArea<DB, Shift>,
     title: &str,
     x: std::ops::Range<f64>,
     y: std::ops::Range<f64>,
 ) -> std::result::Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String> {
+    let titled = area.titled(title, (FONT, 18)).map_err(drawing_error)?;
+    let (width, height) = titled.dim_in_pixel();
+    let plotting = (width.saturating_sub(2 * MARGIN + Y_LABELS), height.saturating_sub(2 * MARGIN + X_LABELS));
+    let (x, y) = equal_aspect(x, y, plotting);
+    // The titled area borrows from `area`, so the chart is built on `area` with the title's
+    // height as its top margin instead.
+    let title_height = area.dim_in_pixel().1 - height;
     let mut chart = ChartBuilder::on(area)
-        .caption(title, (FONT, 18))
-        .margin(10)
-        .x_label_area_size(38)
-        .y_label_area_size(52)
+        .margin(MARGIN)
+        .margin_top(MARGIN + title_height)
+        .x_label_area_size(X_LABELS)
+        .y_label_area_size(Y_LABELS)
         .build_cartesian_2d(x, y)
         .map_err(drawing_error)?;
     chart

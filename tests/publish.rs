@@ -106,3 +106,17 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
     assert!(output.status.success(), "{}", stderr(&output));
     assert!(entities(&out.join("beammap.rrd")).contains_key("/report"));
 }
+
+#[test]
+fn map_axes_are_widened_to_one_scale_so_beams_keep_their_shape() {
+    use hotspot::plot::equal_aspect;
+    // 100 × 10 mm in a 400 × 300 px area: 0.25 mm per pixel both ways, y widened about 5.
+    let (x, y) = equal_aspect(0.0..100.0, 0.0..10.0, (400, 300));
+    assert_eq!(x, 0.0..100.0);
+    assert!((y.start + 32.5).abs() < 1e-9 && (y.end - 42.5).abs() < 1e-9, "{y:?}");
+    // A tall map: x is widened instead, and the scales agree.
+    let (x, y) = equal_aspect(200.0..216.4, 100.0..188.0, (500, 500));
+    assert!(((x.end - x.start) / 500.0 - (y.end - y.start) / 500.0).abs() < 1e-12);
+    assert_eq!(y, 100.0..188.0);
+    assert!((x.start + x.end - 416.4).abs() < 1e-9, "centred: {x:?}");
+}

@@ -140,6 +140,16 @@ fn draw_map<DB: DrawingBackend>(
         })
         .collect();
     chart.draw_series(LineSeries::new(ring, YELLOW.stroke_width(1))).map_err(drawing_error)?;
+    // Labelled, so the yellow circle is not taken for a beam: it is the size of the
+    // source the raft carries (the outer emitter ring), for scale.
+    let label = format!("emitter ring ⌀ {:.0} mm", 2.0 * radius);
+    chart
+        .draw_series(std::iter::once(Text::new(
+            label,
+            (centre.0 - radius, centre.1 + radius + 2.0),
+            (FONT, 11).into_font().color(&YELLOW),
+        )))
+        .map_err(drawing_error)?;
     Ok(())
 }
 
@@ -190,7 +200,7 @@ pub fn plot_map(path: &Path, map: &MapImage, result: Option<&FeedResult>, mirror
             .configure_mesh()
             .disable_x_axis()
             .disable_mesh()
-            .y_desc("relative response")
+            .y_desc("on-off step (adu)")
             .label_style((FONT, 11))
             .draw()
             .map_err(drawing_error)?;
@@ -231,14 +241,12 @@ pub fn plot_panel(path: &Path, maps: &[MapImage], results: &[FeedResult], mirror
             let index = (p * feeds.len().div_ceil(8) + f / 8) * cols + f % 8;
             let Some(area) = areas.get(index) else { continue };
             let ((x0, x1), (y0, y1)) = map.extent_mm();
-            let mut chart = ChartBuilder::on(area)
-                .caption(
-                    format!("feed {} pol {}{}", map.feed, map.pol, if has_data(map) { "" } else { ": no data" }),
-                    (FONT, 12),
-                )
-                .margin(4)
-                .build_cartesian_2d(x0..x1, y0..y1)
-                .map_err(drawing_error)?;
+            let caption = format!("feed {} pol {}{}", map.feed, map.pol, if has_data(map) { "" } else { ": no data" });
+            let tile = area.titled(&caption, (FONT, 12)).map_err(drawing_error)?;
+            // Every tile at equal scale on both axes (its own millimetres per pixel).
+            let (w, h) = tile.dim_in_pixel();
+            let (x, y) = crate::plot::equal_aspect(x0..x1, y0..y1, (w.saturating_sub(8), h.saturating_sub(8)));
+            let mut chart = ChartBuilder::on(&tile).margin(4).build_cartesian_2d(x, y).map_err(drawing_error)?;
             let result = results.iter().find(|r| r.feed == map.feed && r.pol == map.pol);
             draw_map(&mut chart, map, result, value_range(map))?;
         }
