@@ -89,14 +89,16 @@ struct Prepared {
 }
 
 /// Reads and checks the plan and opens (or resumes) the run directory.
-fn prepare(setup: &Setup, hardware: HardwareMeta, simulated: bool, request: &RunRequest) -> Result<Prepared> {
+/// `now` is the run's clock at the start: a simulation's virtual start when it was given,
+/// so `run.toml` and the first events are stamped on the clock the dwells use.
+fn prepare(setup: &Setup, hardware: HardwareMeta, simulated: bool, request: &RunRequest, now: f64) -> Result<Prepared> {
     let plan = read_plan(&request.plan_path)?;
     let plan_sha256 = sha256_file(&request.plan_path)?;
     let kinematics = setup.kinematics().with_spool_correction(request.spool_correction);
     check_plan(&plan, &kinematics, &setup.rig).into_result()?;
     let timing = &setup.rig.timing;
     let chop = ChopMeta { hz: timing.chop_hz, n_flashes: timing.n_flashes, duty: timing.duty };
-    let start = crate::clock::unix_now();
+    let start = now;
     let meta = RunMeta {
         software_version: env!("CARGO_PKG_VERSION").to_string(),
         start_time_unix: start,
@@ -122,7 +124,7 @@ fn prepare(setup: &Setup, hardware: HardwareMeta, simulated: bool, request: &Run
     } else {
         format!("run resumed: {} of {} dwells already complete", completed.len(), plan.len())
     };
-    run_dir.sink().event(crate::clock::unix_now(), &note);
+    run_dir.sink().event(now, &note);
     let outcome = RunOutcome {
         status: RunStatus::Completed,
         dwells_this_session: 0,
@@ -144,9 +146,13 @@ pub fn run_plan(
     progress: &dyn Progress,
 ) -> Result<RunOutcome> {
     let simulated = matches!(spec, HardwareSpec::Simulator { .. });
-    let mut prepared = prepare(setup, hardware_meta(spec), simulated, request)?;
+    let now = match spec {
+        HardwareSpec::Simulator { start: Some(t), .. } => *t,
+        _ => crate::clock::unix_now(),
+    };
+    let mut prepared = prepare(setup, hardware_meta(spec), simulated, request, now)?;
     if prepared.remaining.is_empty() {
-        prepared.run_dir.sink().event(crate::clock::unix_now(), "nothing left to do");
+        prepared.run_dir.sink().event(now, "nothing left to do");
         return Ok(prepared.outcome);
     }
     let spec = &resumed_clock(spec, prepared.run_dir.last_time())?;
@@ -185,7 +191,7 @@ pub fn run_connected(
     progress: &dyn Progress,
 ) -> Result<RunOutcome> {
     let simulated = executive.simulator().is_some();
-    let prepared = prepare(setup, hardware, simulated, request)?;
+    let prepared = prepare(setup, hardware, simulated, request, executive.clock.now())?;
     execute(executive, setup, prepared, progress, stop)
 }
 
