@@ -85,7 +85,7 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
         ("mapper/raft/true", "Points2D"),
         ("timestreams/chop", "Scalars"),
         ("lockin/feed00/pol0", "Scalars"),
-        ("maps/feed00/pol0", "Image"),
+        ("maps/feed00/pol0", "DepthImage"),
         ("maps/feed05/pol0", "Transform3D"),
         ("fits/feed00/pol0/measured", "LineStrips2D"),
         ("fits/feed00/pol0/predicted", "LineStrips2D"),

@@ -14,10 +14,6 @@
 
 use std::path::{Path, PathBuf};
 
-use plotters::style::colors::colormaps::ColorMap as _;
-use plotters::style::colors::colormaps::ViridisRGB;
-use plotters::style::RGBColor;
-
 use crate::beam::results::FeedResult;
 use crate::error::{Error, Result};
 use crate::publish::maps::{half_max_contour, value_range};
@@ -108,19 +104,22 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
 /// Logs everything into an open recording stream.
 fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()> {
     let mm = |x: f64| (x * 1e3) as f32;
+    // Rerun's 2-D views draw +y downward; every position is logged with y negated (the
+    // view's y is −north), so the mirror appears as it hangs: north up, east… as in the PNGs.
+    let view = |x_m: f64, y_m: f64| [mm(x_m), -mm(y_m)];
 
     if let Some(run) = inputs.run {
         if let Some(eyelets) = RunMeta::read(run).ok().and_then(|m| m.frame_eyelets()) {
             let [sw, nw, ne, se] = eyelets;
-            let ring = [sw, se, ne, nw, sw].map(|p| [mm(p[0]), mm(p[1])]);
+            let ring = [sw, se, ne, nw, sw].map(|p| view(p[0], p[1]));
             rec.log_static("mirror/frame", &rerun::LineStrips2D::new([ring])).map_err(rerun_error)?;
-            let corners = rerun::Points2D::new(eyelets.map(|p| [mm(p[0]), mm(p[1])]))
+            let corners = rerun::Points2D::new(eyelets.map(|p| view(p[0], p[1])))
                 .with_labels(["sw", "nw", "ne", "se"])
                 .with_radii([3.0]);
             rec.log_static("mirror/frame/eyelets", &corners).map_err(rerun_error)?;
         }
         let log = read_run_log(run)?;
-        let path: Vec<[f32; 2]> = log.dwells.iter().map(|d| [mm(d.position.x), mm(d.position.y)]).collect();
+        let path: Vec<[f32; 2]> = log.dwells.iter().map(|d| view(d.position.x, d.position.y)).collect();
         let colors: Vec<rerun::Color> = log
             .dwells
             .iter()
@@ -142,11 +141,11 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
             rec.set_timestamp_secs_since_epoch("time", d.t_start);
             rec.log(
                 "mapper/raft/commanded",
-                &rerun::Points2D::new([[mm(d.position.x), mm(d.position.y)]]).with_radii([4.0]),
+                &rerun::Points2D::new([view(d.position.x, d.position.y)]).with_radii([4.0]),
             )
             .map_err(rerun_error)?;
             if let Some((_, p)) = truth.iter().find(|t| t.0 == d.point_id) {
-                rec.log("mapper/raft/true", &rerun::Points2D::new([[mm(p.x), mm(p.y)]]).with_radii([2.5]))
+                rec.log("mapper/raft/true", &rerun::Points2D::new([view(p.x, p.y)]).with_radii([2.5]))
                     .map_err(rerun_error)?;
             }
             for map in inputs.maps {
@@ -176,17 +175,31 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
 
     for map in inputs.maps {
         let base = format!("maps/feed{:02}/pol{}", map.feed, map.pol);
+        // The values themselves (f32, adu), coloured by the viewer (viridis over the map's
+        // range, adjustable there; hovering shows a pixel's value — the viewer labels depth
+        // values in metres, these are adu). Rows go top to bottom, so the northernmost
+        // row comes first; NaN pixels (no data) stay empty.
         let (lo, hi) = value_range(map);
-        let mut rgb = Vec::with_capacity(map.values.len() * 3);
-        for v in &map.values {
-            let RGBColor(r, g, b) =
-                if v.is_finite() { ViridisRGB.get_color_normalized(*v, lo, hi) } else { RGBColor(0, 0, 0) };
-            rgb.extend([r, g, b]);
+        let north_first: Vec<usize> =
+            if map.dy >= 0.0 { (0..map.rows).rev().collect() } else { (0..map.rows).collect() };
+        let mut bytes = Vec::with_capacity(map.values.len() * 4);
+        for &row in &north_first {
+            for v in &map.values[row * map.cols..(row + 1) * map.cols] {
+                bytes.extend((*v as f32).to_le_bytes());
+            }
         }
-        let image = rerun::Image::from_rgb24(rgb, [map.cols as u32, map.rows as u32]);
+        let image = rerun::DepthImage::from_data_type_and_bytes(
+            bytes,
+            [map.cols as u32, map.rows as u32],
+            rerun::datatypes::ChannelDatatype::F32,
+        )
+        .with_colormap(rerun::components::Colormap::Viridis)
+        .with_depth_range([lo, hi]);
+        let (dx, dy) = (map.dx.abs(), map.dy.abs());
+        let north_edge = map.y0.max(map.y0 + (map.rows as f64 - 1.0) * map.dy) + dy / 2.0;
         let transform = rerun::Transform3D::from_translation_scale(
-            [mm(map.x0 - map.dx / 2.0), mm(map.y0 - map.dy / 2.0), 0.0],
-            rerun::Scale3D::from([mm(map.dx), mm(map.dy), 1.0]),
+            [mm(map.x0 - map.dx / 2.0), -mm(north_edge), 0.0],
+            rerun::Scale3D::from([mm(dx), mm(dy), 1.0]),
         );
         rec.log_static(base.as_str(), &transform).map_err(rerun_error)?;
         rec.log_static(base.as_str(), &image).map_err(rerun_error)?;
@@ -194,7 +207,8 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
     for r in inputs.results {
         let base = format!("fits/feed{:02}/pol{}", r.feed, r.pol);
         let strip = |beam: &crate::beam::GaussianBeam| -> Vec<[f32; 2]> {
-            half_max_contour(beam).iter().map(|&(x, y)| [x as f32, y as f32]).collect()
+            // The contour is in mm already; north up like every other entity.
+            half_max_contour(beam).iter().map(|&(x, y)| [x as f32, -(y as f32)]).collect()
         };
         if r.fit.beam.center.x.is_finite() {
             let measured =
