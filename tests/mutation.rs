@@ -261,6 +261,14 @@ fn k1() -> hotspot::setup::Setup {
     hotspot::setup::Setup::load("K1", None).unwrap()
 }
 
+/// A plan (or reference profile) read, then checked against K1's workspace and statics.
+fn read_and_check_plan(file: &Path, _: &Path) -> Outcome {
+    let plan = hotspot::plan::io::read_plan(file).map_err(|e| e.to_string())?;
+    let setup = k1();
+    let _ = hotspot::plan::check::check_plan(&plan, &setup.kinematics(), &setup.rig);
+    Ok(())
+}
+
 #[test]
 fn set_up_files_and_plans_never_panic() {
     use hotspot::plan::check::check_plan;
@@ -303,12 +311,7 @@ fn set_up_files_and_plans_never_panic() {
             cases: 300,
             file: "plan.csv",
             beside: vec![],
-            entry: |file, _| {
-                let plan = hotspot::plan::io::read_plan(file).map_err(|e| e.to_string())?;
-                let setup = k1();
-                let _ = check_plan(&plan, &setup.kinematics(), &setup.rig);
-                Ok(())
-            },
+            entry: read_and_check_plan,
         },
         Target {
             name: "reference profile",
@@ -317,12 +320,7 @@ fn set_up_files_and_plans_never_panic() {
             cases: 200,
             file: "profile.csv",
             beside: vec![],
-            entry: |file, _| {
-                let plan = hotspot::plan::io::read_plan(file).map_err(|e| e.to_string())?;
-                let setup = k1();
-                let _ = check_plan(&plan, &setup.kinematics(), &setup.rig);
-                Ok(())
-            },
+            entry: read_and_check_plan,
         },
         Target {
             name: "batch TOML",
