@@ -343,3 +343,16 @@ fn committed_plans_pass_plan_check() {
     }
     assert!(checked >= 14, "expected plans for 7 geometries with and without tie points, found {checked}");
 }
+
+#[test]
+fn a_grid_far_beyond_the_workspace_is_refused_in_a_screenful_with_the_way_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("big.csv");
+    let args = ["plan", "snake", "--geometry", "K1", "--nx", "25", "--ny", "25", "--span", "0.6,0.4"];
+    let output = hotspot(&[&args[..], &["--out", path_str(&out)]].concat());
+    let text = stderr(&output);
+    assert_eq!(output.status.code(), Some(2), "{text}");
+    assert!(text.contains("377 of 625 plan points are not allowed") && text.contains("and 369 more"), "{text}");
+    assert!(text.contains("--span max") && text.lines().count() < 15, "{text}");
+    assert!(!out.exists());
+}

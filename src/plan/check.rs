@@ -57,14 +57,26 @@ impl CheckReport {
         if self.ok() {
             Ok(self)
         } else {
-            Err(Error::Rejected(self.offence_list()))
+            Err(Error::Rejected(self.offence_list(Some(8))))
         }
     }
 
-    fn offence_list(&self) -> String {
+    /// Every offence, or (as an error) the first `shown` and a count of the rest with the
+    /// way out: hundreds of per-point reasons bury the line that matters.
+    fn offence_list(&self, shown: Option<usize>) -> String {
         let mut text = format!("{} of {} plan points are not allowed:\n", self.offences.len(), self.points);
-        for offence in &self.offences {
+        let limit = shown.unwrap_or(usize::MAX);
+        for offence in self.offences.iter().take(limit) {
             text.push_str(&format!("  {offence}\n"));
+        }
+        if shown.is_some() {
+            if self.offences.len() > limit {
+                let more = self.offences.len() - limit;
+                text.push_str(&format!("  … and {more} more (`hotspot plan check` lists every point)\n"));
+            }
+            text.push_str(
+                "(planning a grid: give a smaller --span, or `--span max` for the largest this frame allows)",
+            );
         }
         text
     }
@@ -113,7 +125,7 @@ impl fmt::Display for CheckReport {
         if self.ok() {
             writeln!(f, "workspace: all points reachable and statically feasible")?;
         } else {
-            write!(f, "{}", self.offence_list())?;
+            write!(f, "{}", self.offence_list(None))?;
         }
         if let Some((lo, hi)) = self.tension_range_n {
             writeln!(f, "cable tensions (least-norm feasible): {lo:.2} .. {hi:.2} N")?;
