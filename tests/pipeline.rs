@@ -95,7 +95,16 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     let meta = RunMeta::read(&run).unwrap();
     assert_eq!(meta.geometry, "K1");
     assert_eq!(meta.frame_eyelets().unwrap()[0], [0.05819, 0.07788], "sw eyelet of the K1 preset");
-    for file in [paths.report_md(), paths.report_html(), paths.recording(), paths.panel(), paths.map_fits(0, 0)] {
+    let html = std::fs::read_to_string(paths.report_html()).unwrap();
+    assert_eq!(html.matches("data:image/png;base64,").count(), 2, "panel and alignment figure inside the page");
+    for file in [
+        paths.report_md(),
+        paths.report_html(),
+        paths.recording(),
+        paths.panel(),
+        paths.map_fits(0, 0),
+        paths.alignment(),
+    ] {
         assert!(file.exists(), "{} missing", file.display());
     }
 

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
 use crate::progress::{Progress, Timings};
-use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
+use crate::publish::maps::{plot_alignment, plot_map, plot_panel, write_map_fits, MapOrigin};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
 use crate::publish::summary::Summary;
@@ -114,6 +114,12 @@ fn write_report_files(
         files.extend([paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)]);
     }
     plot_panel(&paths.panel(), images, &fits.results, &mirror)?;
+    if plot_alignment(&paths.alignment(), &fits.results, &mirror)? {
+        files.push(paths.alignment());
+    } else {
+        // No comparison this time: an earlier reduction's figure would mislead.
+        let _ = std::fs::remove_file(paths.alignment());
+    }
     write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
     let mut summary = Summary::new(&context, &fits.results, fits.summary.as_ref());
     summary.stage_seconds = timings.clone();

@@ -253,3 +253,108 @@ pub fn plot_panel(path: &Path, maps: &[MapImage], results: &[FeedResult], mirror
         Ok(())
     })
 }
+
+/// The figure an alignment review starts from, for converged beams with a prediction:
+/// left, the focal-plane quiver — an arrow per beam from its predicted centre along
+/// measured − predicted, magnified so the largest is a fifth of the field (the scale is
+/// in the title); right, each beam's FWHM ratio (measured ÷ predicted, the geometric mean
+/// of both axes) with its 1σ bar. Returns false (writing nothing) when no beam qualifies.
+pub fn plot_alignment(path: &Path, results: &[FeedResult], mirror: &str) -> Result<bool> {
+    let beams: Vec<(&FeedResult, crate::beam::results::Comparison, crate::beam::GaussianBeam)> = results
+        .iter()
+        .filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged)
+        .filter_map(|r| Some((r, r.comparison()?, r.predicted?)))
+        .collect();
+    if beams.is_empty() {
+        return Ok(false);
+    }
+    let centres: Vec<(f64, f64)> = beams.iter().map(|(_, _, p)| (p.center.x * 1e3, p.center.y * 1e3)).collect();
+    let (mut x0, mut x1, mut y0, mut y1) = centres
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |(a, b, c, d), &(x, y)| {
+            (a.min(x), b.max(x), c.min(y), d.max(y))
+        });
+    let field = (x1 - x0).max(y1 - y0).max(50.0);
+    let pad = field * 0.25;
+    (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    let largest = beams.iter().map(|(_, c, _)| c.offset.norm() * 1e3).fold(0.0, f64::max);
+    // Arrows magnified so the largest spans a fifth of the field; never shrunk.
+    let gain = if largest > 0.0 { (field / 5.0 / largest).max(1.0) } else { 1.0 };
+    render_png(path, (1200, 560), |root| {
+        let (left, right) = root.split_horizontally(620);
+        let title = format!("{mirror}: measured − predicted centres ×{gain:.0} (largest {largest:.1} mm), by feed");
+        let mut chart = mm_chart(&left, &title, x0..x1, y0..y1)?;
+        let pol_colour = |pol: u32| match pol {
+            0 => RGBColor(214, 39, 40),
+            1 => RGBColor(31, 119, 180),
+            _ => RGBColor(44, 160, 44),
+        };
+        let mut labelled = Vec::new();
+        for ((r, c, _), &(x, y)) in beams.iter().zip(&centres) {
+            let colour = pol_colour(r.pol);
+            let tip = (x + c.offset.x * 1e3 * gain, y + c.offset.y * 1e3 * gain);
+            chart.draw_series(LineSeries::new([(x, y), tip], colour.stroke_width(2))).map_err(drawing_error)?;
+            chart.draw_series(std::iter::once(Circle::new(tip, 3, colour.filled()))).map_err(drawing_error)?;
+            chart.draw_series(std::iter::once(Circle::new((x, y), 2, BLACK.filled()))).map_err(drawing_error)?;
+            // One label per feed, above its predicted centre, clear of the arrows below.
+            if !labelled.contains(&r.feed) {
+                labelled.push(r.feed);
+                let label =
+                    Text::new(format!("{}", r.feed), (x - field * 0.01, y + field * 0.05), (FONT, 11).into_font());
+                chart.draw_series(std::iter::once(label)).map_err(drawing_error)?;
+            }
+        }
+        let ratios: Vec<(u32, u32, f64, f64)> = beams
+            .iter()
+            .map(|(r, c, _)| {
+                // The ratio is √(major ratio × minor ratio): half the quadrature sum of the
+                // axes' relative errors (the prediction is taken as exact).
+                let f = &r.fit;
+                let major = f.fwhm_major_err / f.beam.fwhm_major;
+                let minor = f.fwhm_minor_err / f.beam.fwhm_minor;
+                (r.feed, r.pol, c.size_ratio(), c.size_ratio() * major.hypot(minor) / 2.0)
+            })
+            .collect();
+        let (lo, hi) = ratios.iter().fold((1.0f64, 1.0f64), |(a, b), &(_, _, v, e)| {
+            let e = if e.is_finite() { e } else { 0.0 };
+            (a.min(v - e), b.max(v + e))
+        });
+        let margin = ((hi - lo) * 0.15).max(0.02);
+        let last_feed = f64::from(ratios.iter().map(|r| r.0).max().unwrap_or(0));
+        let mut bars = ChartBuilder::on(&right)
+            .caption("FWHM ratio (measured ÷ predicted), ±1σ; red pol 0, blue pol 1", (FONT, 16))
+            .margin(10)
+            .x_label_area_size(38)
+            .y_label_area_size(52)
+            .build_cartesian_2d(-0.5..last_feed + 0.5, (lo - margin)..(hi + margin))
+            .map_err(drawing_error)?;
+        bars.configure_mesh()
+            .disable_x_mesh()
+            .x_labels((last_feed as usize + 1).min(40))
+            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() })
+            .x_desc("feed")
+            .y_desc("FWHM ratio")
+            .label_style((FONT, 11))
+            .draw()
+            .map_err(drawing_error)?;
+        bars.draw_series(LineSeries::new([(-0.5, 1.0), (last_feed + 0.5, 1.0)], BLACK.stroke_width(1)))
+            .map_err(drawing_error)?;
+        for &(feed, pol, v, e) in &ratios {
+            // Polarisations side by side at their feed.
+            let x = f64::from(feed)
+                + match pol {
+                    0 => -0.15,
+                    1 => 0.15,
+                    _ => 0.0,
+                };
+            let colour = pol_colour(pol);
+            if e.is_finite() {
+                bars.draw_series(LineSeries::new([(x, v - e), (x, v + e)], colour.stroke_width(2)))
+                    .map_err(drawing_error)?;
+            }
+            bars.draw_series(std::iter::once(Circle::new((x, v), 4, colour.filled()))).map_err(drawing_error)?;
+        }
+        Ok(())
+    })?;
+    Ok(true)
+}

@@ -196,15 +196,19 @@ pub fn write_report(
     for sentence in diagnose(summary, results) {
         let _ = writeln!(md, "- {sentence}");
     }
-    md.push_str("\n## Maps\n\n![all maps](maps/panel.png)\n");
     let paths = ReductionPaths::new(out);
+    if paths.alignment().exists() {
+        md.push_str("\n## Alignment\n\n![offsets and FWHM ratios per feed](maps/alignment.png)\n");
+    }
+    md.push_str("\n## Maps\n\n![all maps](maps/panel.png)\n");
     write_atomically(&paths.report_md(), |w| w.write_all(md.as_bytes()))?;
 
-    let panel = std::fs::read(paths.panel()).unwrap_or_default();
-    let image = base64::engine::general_purpose::STANDARD.encode(&panel);
-    // Self-contained: the panel travels inside the page.
-    let body =
-        markdown_to_html(&md).replace("src=\"maps/panel.png\"", &format!("src=\"data:image/png;base64,{image}\""));
+    // Self-contained: the figures travel inside the page.
+    let mut body = markdown_to_html(&md);
+    for (name, file) in [("maps/panel.png", paths.panel()), ("maps/alignment.png", paths.alignment())] {
+        let image = base64::engine::general_purpose::STANDARD.encode(std::fs::read(file).unwrap_or_default());
+        body = body.replace(&format!("src=\"{name}\""), &format!("src=\"data:image/png;base64,{image}\""));
+    }
     let html = format!(
         "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>hotspot alignment report</title><style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}img{{max-width:100%}}</style></head><body>\n{body}</body></html>\n"
     );

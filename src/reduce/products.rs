@@ -61,6 +61,10 @@ impl ReductionPaths {
     pub fn panel(&self) -> PathBuf {
         self.map_dir().join("panel.png")
     }
+    /// Offsets and FWHM ratios per feed (written when there is a prediction).
+    pub fn alignment(&self) -> PathBuf {
+        self.map_dir().join("alignment.png")
+    }
     pub fn report_md(&self) -> PathBuf {
         self.dir.join("report.md")
     }
