@@ -239,3 +239,12 @@ fn fault_specs_parse_and_print() {
     assert!("stall=xx@3".parse::<FaultSpec>().unwrap_err().contains("unknown corner"));
     assert!("melt=1".parse::<FaultSpec>().unwrap_err().contains("unknown fault"));
 }
+
+#[test]
+fn the_footprint_drawn_on_maps_is_the_outermost_lit_ring() {
+    use hotspot::hardware::emitter::{lit_ring_radius, INNER_RING_RADIUS, OUTER_RING_RADIUS};
+    assert_eq!(lit_ring_radius(0b001), None, "the centre alone is a point source");
+    assert_eq!(lit_ring_radius(0b011), Some(INNER_RING_RADIUS));
+    assert_eq!(lit_ring_radius(0b101), Some(OUTER_RING_RADIUS));
+    assert_eq!(lit_ring_radius(0b111), Some(OUTER_RING_RADIUS));
+}

@@ -654,7 +654,7 @@ fn beams_and_reduction_products_never_panic() {
                 let results = hotspot::beam::results::fit_all(&maps.samples(), &[], 5.0);
                 for image in maps.images() {
                     let result = results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
-                    let _ = hotspot::publish::maps::plot_map(&dir.join("map.png"), &image, result, "K1");
+                    let _ = hotspot::publish::maps::plot_map(&dir.join("map.png"), &image, result, "K1", Some(0.0185));
                 }
                 Ok(())
             },

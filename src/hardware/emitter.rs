@@ -32,6 +32,18 @@ pub fn lit_emitters(sources: u8) -> Vec<Point> {
     points
 }
 
+/// Radius of the outermost lit ring (m), or None when no ring is lit (the centre alone is
+/// a point source): the size of the source the raft carries.
+pub fn lit_ring_radius(sources: u8) -> Option<f64> {
+    if sources & 4 != 0 {
+        Some(OUTER_RING_RADIUS)
+    } else if sources & 2 != 0 {
+        Some(INNER_RING_RADIUS)
+    } else {
+        None
+    }
+}
+
 /// The bytes that switch the emitters to `mask`.
 pub fn command(mask: u8) -> Vec<u8> {
     format!("{mask}\r\n").into_bytes()

@@ -99,6 +99,7 @@ fn write_report_files(
     let map_dir = paths.map_dir();
     std::fs::create_dir_all(&map_dir).map_err(|e| Error::writing(&map_dir, e))?;
     let mut files: Vec<PathBuf> = [paths.fits(), paths.predicted()].into_iter().filter(|p| p.exists()).collect();
+    let footprint = crate::hardware::emitter::lit_ring_radius(context.sources);
     let origin = MapOrigin {
         mirror: mirror.clone(),
         run_dir: Path::new(&context.run_dir)
@@ -110,10 +111,10 @@ fn write_report_files(
     for image in images {
         let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
         write_map_fits(&paths.map_fits(image.feed, image.pol), image, &origin, result)?;
-        plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror)?;
+        plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror, footprint)?;
         files.extend([paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)]);
     }
-    plot_panel(&paths.panel(), images, &fits.results, &mirror)?;
+    plot_panel(&paths.panel(), images, &fits.results, &mirror, footprint)?;
     if plot_alignment(&paths.alignment(), &fits.results, &mirror)? {
         files.push(paths.alignment());
     } else {

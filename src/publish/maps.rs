@@ -12,7 +12,6 @@ use plotters::style::colors::colormaps::ViridisRGB;
 use crate::beam::results::FeedResult;
 use crate::beam::GaussianBeam;
 use crate::error::Result;
-use crate::hardware::emitter::OUTER_RING_RADIUS;
 use crate::plot::{drawing_error, mm_chart, render_png, FONT};
 use crate::publish::fits::{linear_wcs, write_fits, Card, Image, Value};
 use crate::reduce::products::MapImage;
@@ -104,6 +103,7 @@ fn draw_map<DB: DrawingBackend>(
     map: &MapImage,
     result: Option<&FeedResult>,
     range: (f64, f64),
+    footprint: Option<f64>,
 ) -> std::result::Result<(), String> {
     let (lo, hi) = range;
     let (hx, hy) = (map.dx.abs() * 500.0, map.dy.abs() * 500.0);
@@ -130,8 +130,10 @@ fn draw_map<DB: DrawingBackend>(
             chart.draw_series(LineSeries::new(half_max_contour(&p), RED.stroke_width(2))).map_err(drawing_error)?;
         }
     }
-    // The emitter pattern's size (outer ring diameter), bottom-left inside the mapped area.
-    let radius = OUTER_RING_RADIUS * 1e3;
+    // The lit emitters' footprint (the outermost lit ring), bottom-left inside the mapped
+    // area, for scale — only when the run lit a ring, and labelled so it is not taken for a
+    // beam.
+    let Some(radius) = footprint.map(|r| r * 1e3) else { return Ok(()) };
     let centre = (x0 + radius + 4.0, y0 + radius + 4.0);
     let ring: Vec<(f64, f64)> = (0..=48)
         .map(|k| {
@@ -140,9 +142,7 @@ fn draw_map<DB: DrawingBackend>(
         })
         .collect();
     chart.draw_series(LineSeries::new(ring, YELLOW.stroke_width(1))).map_err(drawing_error)?;
-    // Labelled, so the yellow circle is not taken for a beam: it is the size of the
-    // source the raft carries (the outer emitter ring), for scale.
-    let label = format!("emitter ring ⌀ {:.0} mm", 2.0 * radius);
+    let label = format!("lit emitters ⌀ {:.0} mm", 2.0 * radius);
     chart
         .draw_series(std::iter::once(Text::new(
             label,
@@ -177,7 +177,14 @@ fn has_data(map: &MapImage) -> bool {
 }
 
 /// One map as a PNG: colour map, colour bar, axes in mm, contours and markers.
-pub fn plot_map(path: &Path, map: &MapImage, result: Option<&FeedResult>, mirror: &str) -> Result<()> {
+/// `footprint`: the radius (m) of the outermost emitter ring the run lit, drawn for scale.
+pub fn plot_map(
+    path: &Path,
+    map: &MapImage,
+    result: Option<&FeedResult>,
+    mirror: &str,
+    footprint: Option<f64>,
+) -> Result<()> {
     let ((x0, x1), (y0, y1)) = map.extent_mm();
     let range = value_range(map);
     render_png(path, (900, 640), |root| {
@@ -188,7 +195,7 @@ pub fn plot_map(path: &Path, map: &MapImage, result: Option<&FeedResult>, mirror
             format!("{mirror} feed {} pol {}: no data (no pixel has a finite value)", map.feed, map.pol)
         };
         let mut chart = mm_chart(&main, &title, x0..x1, y0..y1)?;
-        draw_map(&mut chart, map, result, range)?;
+        draw_map(&mut chart, map, result, range, footprint)?;
         let mut scale = ChartBuilder::on(&bar)
             .margin_top(36)
             .margin_bottom(48)
@@ -216,7 +223,13 @@ pub fn plot_map(path: &Path, map: &MapImage, result: Option<&FeedResult>, mirror
 }
 
 /// Every map in one panel (one column per feed, one row per polarisation).
-pub fn plot_panel(path: &Path, maps: &[MapImage], results: &[FeedResult], mirror: &str) -> Result<()> {
+pub fn plot_panel(
+    path: &Path,
+    maps: &[MapImage],
+    results: &[FeedResult],
+    mirror: &str,
+    footprint: Option<f64>,
+) -> Result<()> {
     let feeds: Vec<u32> = {
         let mut f: Vec<u32> = maps.iter().map(|m| m.feed).collect();
         f.dedup();
@@ -248,7 +261,7 @@ pub fn plot_panel(path: &Path, maps: &[MapImage], results: &[FeedResult], mirror
             let (x, y) = crate::plot::equal_aspect(x0..x1, y0..y1, (w.saturating_sub(8), h.saturating_sub(8)));
             let mut chart = ChartBuilder::on(&tile).margin(4).build_cartesian_2d(x, y).map_err(drawing_error)?;
             let result = results.iter().find(|r| r.feed == map.feed && r.pol == map.pol);
-            draw_map(&mut chart, map, result, value_range(map))?;
+            draw_map(&mut chart, map, result, value_range(map), footprint)?;
         }
         Ok(())
     })

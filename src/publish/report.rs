@@ -27,6 +27,8 @@ pub struct ReportContext {
     pub channels_flagged: String,
     pub clock_offset: Option<f64>,
     pub tie_scatter: Option<f64>,
+    /// Every emitter group any dwell lit (bitmask; 0 when the run is unknown).
+    pub sources: u8,
 }
 
 impl ReportContext {
@@ -48,6 +50,7 @@ impl ReportContext {
                 context.dwells = log.dwells.len();
                 context.start = log.dwells.iter().map(|d| d.t_start).reduce(f64::min);
                 context.end = log.dwells.iter().map(|d| d.t_end).reduce(f64::max);
+                context.sources = log.dwells.iter().fold(0, |lit, d| lit | d.sources);
             }
             if let Ok(meta) = RunMeta::read(&run) {
                 context.mirror = meta.geometry;
