@@ -104,6 +104,7 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
         paths.panel(),
         paths.map_fits(0, 0),
         paths.alignment(),
+        paths.residual_png(0, 0),
     ] {
         assert!(file.exists(), "{} missing", file.display());
     }

@@ -14,9 +14,10 @@ use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
 use crate::progress::{Progress, Timings};
-use crate::publish::maps::{plot_alignment, plot_map, plot_panel, write_map_fits, MapOrigin};
+use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
 use crate::publish::report::{write_report, ReportContext};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
+use crate::publish::review::{plot_alignment, plot_residuals};
 use crate::publish::summary::Summary;
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
 use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
@@ -113,6 +114,13 @@ fn write_report_files(
         write_map_fits(&paths.map_fits(image.feed, image.pol), image, &origin, result)?;
         plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror, footprint)?;
         files.extend([paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)]);
+        let residual = paths.residual_png(image.feed, image.pol);
+        match result {
+            Some(r) if plot_residuals(&residual, image, r, &mirror)? => files.push(residual),
+            _ => {
+                let _ = std::fs::remove_file(&residual);
+            }
+        }
     }
     plot_panel(&paths.panel(), images, &fits.results, &mirror, footprint)?;
     if plot_alignment(&paths.alignment(), &fits.results, &mirror)? {

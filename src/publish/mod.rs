@@ -5,5 +5,6 @@ pub mod fits;
 pub mod maps;
 pub mod report;
 pub mod rerun_log;
+pub mod review;
 pub mod summary;
 pub mod workspace_plot;

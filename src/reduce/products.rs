@@ -58,6 +58,10 @@ impl ReductionPaths {
     pub fn map_png(&self, feed: u32, pol: u32) -> PathBuf {
         self.map_dir().join(format!("feed{feed:02}_pol{pol}.png"))
     }
+    /// Residual map and cuts of a converged beam.
+    pub fn residual_png(&self, feed: u32, pol: u32) -> PathBuf {
+        self.map_dir().join(format!("feed{feed:02}_pol{pol}_residual.png"))
+    }
     pub fn panel(&self) -> PathBuf {
         self.map_dir().join("panel.png")
     }

@@ -1,0 +1,225 @@
+//! Figures for an alignment review beyond the maps themselves: the focal-plane quiver of
+//! measured − predicted centres with the FWHM ratio per beam (one figure per mirror), and
+//! per beam the residual (data − fitted model) map with cuts through the fitted centre
+//! along both axes.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use crate::beam::fit::FitStatus;
+use crate::beam::results::FeedResult;
+use crate::error::Result;
+use crate::plot::{drawing_error, mm_chart, render_png, FONT};
+use crate::reduce::products::MapImage;
+
+/// The figure an alignment review starts from, for converged beams with a prediction:
+/// left, the focal-plane quiver — an arrow per beam from its predicted centre along
+/// measured − predicted, magnified so the largest is a fifth of the field (the scale is
+/// in the title); right, each beam's FWHM ratio (measured ÷ predicted, the geometric mean
+/// of both axes) with its 1σ bar. Returns false (writing nothing) when no beam qualifies.
+pub fn plot_alignment(path: &Path, results: &[FeedResult], mirror: &str) -> Result<bool> {
+    let beams: Vec<(&FeedResult, crate::beam::results::Comparison, crate::beam::GaussianBeam)> = results
+        .iter()
+        .filter(|r| r.fit.status == FitStatus::Converged)
+        .filter_map(|r| Some((r, r.comparison()?, r.predicted?)))
+        .collect();
+    if beams.is_empty() {
+        return Ok(false);
+    }
+    let centres: Vec<(f64, f64)> = beams.iter().map(|(_, _, p)| (p.center.x * 1e3, p.center.y * 1e3)).collect();
+    let (mut x0, mut x1, mut y0, mut y1) = centres
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |(a, b, c, d), &(x, y)| {
+            (a.min(x), b.max(x), c.min(y), d.max(y))
+        });
+    let field = (x1 - x0).max(y1 - y0).max(50.0);
+    let pad = field * 0.25;
+    (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    let largest = beams.iter().map(|(_, c, _)| c.offset.norm() * 1e3).fold(0.0, f64::max);
+    // Arrows magnified so the largest spans a fifth of the field; never shrunk.
+    let gain = if largest > 0.0 { (field / 5.0 / largest).max(1.0) } else { 1.0 };
+    render_png(path, (1200, 560), |root| {
+        let (left, right) = root.split_horizontally(620);
+        let title = format!("{mirror}: measured − predicted centres ×{gain:.0} (largest {largest:.1} mm), by feed");
+        let mut chart = mm_chart(&left, &title, x0..x1, y0..y1)?;
+        let pol_colour = |pol: u32| match pol {
+            0 => RGBColor(214, 39, 40),
+            1 => RGBColor(31, 119, 180),
+            _ => RGBColor(44, 160, 44),
+        };
+        let mut labelled = Vec::new();
+        for ((r, c, _), &(x, y)) in beams.iter().zip(&centres) {
+            let colour = pol_colour(r.pol);
+            let tip = (x + c.offset.x * 1e3 * gain, y + c.offset.y * 1e3 * gain);
+            chart.draw_series(LineSeries::new([(x, y), tip], colour.stroke_width(2))).map_err(drawing_error)?;
+            chart.draw_series(std::iter::once(Circle::new(tip, 3, colour.filled()))).map_err(drawing_error)?;
+            chart.draw_series(std::iter::once(Circle::new((x, y), 2, BLACK.filled()))).map_err(drawing_error)?;
+            // One label per feed, above its predicted centre, clear of the arrows below.
+            if !labelled.contains(&r.feed) {
+                labelled.push(r.feed);
+                let label =
+                    Text::new(format!("{}", r.feed), (x - field * 0.01, y + field * 0.05), (FONT, 11).into_font());
+                chart.draw_series(std::iter::once(label)).map_err(drawing_error)?;
+            }
+        }
+        let ratios: Vec<(u32, u32, f64, f64)> = beams
+            .iter()
+            .map(|(r, c, _)| {
+                // The ratio is √(major ratio × minor ratio): half the quadrature sum of the
+                // axes' relative errors (the prediction is taken as exact).
+                let f = &r.fit;
+                let major = f.fwhm_major_err / f.beam.fwhm_major;
+                let minor = f.fwhm_minor_err / f.beam.fwhm_minor;
+                (r.feed, r.pol, c.size_ratio(), c.size_ratio() * major.hypot(minor) / 2.0)
+            })
+            .collect();
+        let (lo, hi) = ratios.iter().fold((1.0f64, 1.0f64), |(a, b), &(_, _, v, e)| {
+            let e = if e.is_finite() { e } else { 0.0 };
+            (a.min(v - e), b.max(v + e))
+        });
+        let margin = ((hi - lo) * 0.15).max(0.02);
+        let last_feed = f64::from(ratios.iter().map(|r| r.0).max().unwrap_or(0));
+        let mut bars = ChartBuilder::on(&right)
+            .caption("FWHM ratio (measured ÷ predicted), ±1σ; red pol 0, blue pol 1", (FONT, 16))
+            .margin(10)
+            .x_label_area_size(38)
+            .y_label_area_size(52)
+            .build_cartesian_2d(-0.5..last_feed + 0.5, (lo - margin)..(hi + margin))
+            .map_err(drawing_error)?;
+        bars.configure_mesh()
+            .disable_x_mesh()
+            .x_labels((last_feed as usize + 1).min(40))
+            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() })
+            .x_desc("feed")
+            .y_desc("FWHM ratio")
+            .label_style((FONT, 11))
+            .draw()
+            .map_err(drawing_error)?;
+        bars.draw_series(LineSeries::new([(-0.5, 1.0), (last_feed + 0.5, 1.0)], BLACK.stroke_width(1)))
+            .map_err(drawing_error)?;
+        for &(feed, pol, v, e) in &ratios {
+            // Polarisations side by side at their feed.
+            let x = f64::from(feed)
+                + match pol {
+                    0 => -0.15,
+                    1 => 0.15,
+                    _ => 0.0,
+                };
+            let colour = pol_colour(pol);
+            if e.is_finite() {
+                bars.draw_series(LineSeries::new([(x, v - e), (x, v + e)], colour.stroke_width(2)))
+                    .map_err(drawing_error)?;
+            }
+            bars.draw_series(std::iter::once(Circle::new((x, v), 4, colour.filled()))).map_err(drawing_error)?;
+        }
+        Ok(())
+    })?;
+    Ok(true)
+}
+
+/// Residual map and cuts of one converged beam: left, data − model (blue below, red
+/// above, white zero, symmetric about zero); middle and right, the data with their 1σ
+/// bars and the model along the row and the column nearest the fitted centre. Returns
+/// false (writing nothing) when the fit did not converge.
+pub fn plot_residuals(path: &Path, map: &MapImage, result: &FeedResult, mirror: &str) -> Result<bool> {
+    let fit = &result.fit;
+    if fit.status != FitStatus::Converged || map.rows == 0 || map.cols == 0 {
+        return Ok(false);
+    }
+    let at = |row: usize, col: usize| {
+        crate::geometry::Point::new(map.x0 + col as f64 * map.dx, map.y0 + row as f64 * map.dy)
+    };
+    let model = |row: usize, col: usize| fit.peak * fit.beam.response(at(row, col)) + fit.offset;
+    let residual: Vec<f64> =
+        (0..map.rows * map.cols).map(|k| map.values[k] - model(k / map.cols, k % map.cols)).collect();
+    let extreme = residual.iter().filter(|v| v.is_finite()).fold(0.0f64, |m, v| m.max(v.abs())).max(1e-12);
+    let nearest = |value: f64, origin: f64, pitch: f64, n: usize| {
+        if pitch == 0.0 {
+            0
+        } else {
+            (((value - origin) / pitch).round().max(0.0) as usize).min(n - 1)
+        }
+    };
+    let (row, col) =
+        (nearest(fit.beam.center.y, map.y0, map.dy, map.rows), nearest(fit.beam.center.x, map.x0, map.dx, map.cols));
+    render_png(path, (1500, 520), |root| {
+        let (left, rest) = root.split_horizontally(560);
+        let (middle, right) = rest.split_horizontally(470);
+        let ((x0, x1), (y0, y1)) = map.extent_mm();
+        let title =
+            format!("{mirror} feed {} pol {}: data − model (colour range ±{extreme:.1} adu)", map.feed, map.pol);
+        let mut chart = mm_chart(&left, &title, x0..x1, y0..y1)?;
+        let (hx, hy) = (map.dx.abs() * 500.0, map.dy.abs() * 500.0);
+        let cells = (0..map.rows * map.cols).filter(|&k| residual[k].is_finite()).map(|k| {
+            let p = at(k / map.cols, k % map.cols);
+            let (x, y) = (p.x * 1e3, p.y * 1e3);
+            Rectangle::new([(x - hx, y - hy), (x + hx, y + hy)], diverging(residual[k] / extreme).filled())
+        });
+        chart.draw_series(cells).map_err(drawing_error)?;
+        let cuts = [
+            ("x (mm) along the row nearest the centre", (0..map.cols).map(|c| (row, c)).collect::<Vec<_>>(), true),
+            ("y (mm) along the column nearest the centre", (0..map.rows).map(|r| (r, col)).collect::<Vec<_>>(), false),
+        ];
+        for (area, (label, cells, along_x)) in [&middle, &right].into_iter().zip(cuts) {
+            let coordinate = |&(r, c): &(usize, usize)| if along_x { at(r, c).x * 1e3 } else { at(r, c).y * 1e3 };
+            let (lo_c, hi_c) =
+                cells.iter().map(coordinate).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+            let values: Vec<(f64, f64, f64)> = cells
+                .iter()
+                .map(|&(r, c)| (coordinate(&(r, c)), map.values[r * map.cols + c], map.sigmas[r * map.cols + c]))
+                .filter(|v| v.1.is_finite())
+                .collect();
+            let (lo_v, hi_v) = values.iter().fold((fit.offset, fit.offset + fit.peak), |(a, b), v| {
+                let e = if v.2.is_finite() { v.2 } else { 0.0 };
+                (a.min(v.1 - e), b.max(v.1 + e))
+            });
+            let pad = ((hi_v - lo_v) * 0.08).max(1e-9);
+            let span = (hi_c - lo_c).max(1e-6);
+            let mut cut = ChartBuilder::on(area)
+                .caption("cut through the fitted centre: data ±1σ, model", (FONT, 14))
+                .margin(10)
+                .x_label_area_size(38)
+                .y_label_area_size(60)
+                .build_cartesian_2d((lo_c - span * 0.05)..(hi_c + span * 0.05), (lo_v - pad)..(hi_v + pad))
+                .map_err(drawing_error)?;
+            cut.configure_mesh()
+                .disable_mesh()
+                .x_desc(label)
+                .y_desc("adu")
+                .label_style((FONT, 11))
+                .draw()
+                .map_err(drawing_error)?;
+            let curve = (0..=200).map(|k| {
+                let t = lo_c + (hi_c - lo_c) * f64::from(k) / 200.0;
+                let p = if along_x {
+                    crate::geometry::Point::new(t / 1e3, map.y0 + row as f64 * map.dy)
+                } else {
+                    crate::geometry::Point::new(map.x0 + col as f64 * map.dx, t / 1e3)
+                };
+                (t, fit.peak * fit.beam.response(p) + fit.offset)
+            });
+            cut.draw_series(LineSeries::new(curve, RED.stroke_width(2))).map_err(drawing_error)?;
+            for &(c, v, e) in &values {
+                if e.is_finite() {
+                    cut.draw_series(LineSeries::new([(c, v - e), (c, v + e)], BLACK.stroke_width(1)))
+                        .map_err(drawing_error)?;
+                }
+                cut.draw_series(std::iter::once(Circle::new((c, v), 3, BLACK.filled()))).map_err(drawing_error)?;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(true)
+}
+
+/// Blue (−1) through white (0) to red (+1).
+fn diverging(t: f64) -> RGBColor {
+    let t = t.clamp(-1.0, 1.0);
+    let fade = |full: f64| (255.0 - (255.0 - full) * t.abs()).round() as u8;
+    if t < 0.0 {
+        RGBColor(fade(33.0), fade(102.0), fade(172.0))
+    } else {
+        RGBColor(fade(178.0), fade(24.0), fade(43.0))
+    }
+}
