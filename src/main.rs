@@ -186,6 +186,10 @@ enum Command {
         /// Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
         #[arg(long, conflicts_with = "spawn")]
         connect: Option<String>,
+        /// Channels whose timestreams to record, e.g. m0r03c05,m1r03c05 (default: one
+        /// channel of each of the first two fitted feeds; at most 64).
+        #[arg(long, value_delimiter = ',')]
+        channels: Vec<String>,
     },
     /// Fits, FITS/PNG maps and the alignment report of a reduction directory.
     Report {
@@ -295,13 +299,13 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
             println!("{}", timestreams::convert(&source.source()?, channels.as_deref(), &to)?)
         }
         Command::Reduce(args) => println!("{}", args.run()?),
-        Command::Publish { reduced, run, spawn, connect } => {
+        Command::Publish { reduced, run, spawn, connect, channels } => {
             let target = match (spawn, connect) {
                 (true, _) => RerunTarget::Spawn,
                 (false, Some(address)) => RerunTarget::Connect(address),
                 (false, None) => RerunTarget::Save(ReductionPaths::new(&reduced).recording()),
             };
-            println!("{}", beams::publish(&reduced, run.as_deref(), &target)?);
+            println!("{}", beams::publish(&reduced, run.as_deref(), &target, &channels)?);
         }
         Command::Report { reduced, run, predicted } => {
             println!("{}", beams::report(&reduced, run.as_deref(), predicted.as_deref())?)

@@ -113,9 +113,13 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     let before = fits_performed();
     let output = common::hotspot(&["publish", "--reduced", path_str(&out)]);
     assert!(output.status.success(), "{}", stderr(&output));
-    let text =
-        hotspot::pipeline::publish(&out, None, &hotspot::publish::rerun_log::RerunTarget::Save(d.join("again.rrd")))
-            .unwrap();
+    let text = hotspot::pipeline::publish(
+        &out,
+        None,
+        &hotspot::publish::rerun_log::RerunTarget::Save(d.join("again.rrd")),
+        &[],
+    )
+    .unwrap();
     assert!(text.contains("again.rrd"), "{text}");
     assert_eq!(fits_performed(), before, "publishing an existing reduction fits nothing");
 }

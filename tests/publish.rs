@@ -105,6 +105,17 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
     let output = hotspot(&["publish", "--reduced", path_str(&out)]);
     assert!(output.status.success(), "{}", stderr(&output));
     assert!(entities(&out.join("beammap.rrd")).contains_key("/report"));
+    // Chosen channels: exactly those timestreams are recorded; an unknown one is refused.
+    let map = hotspot::instrument::channels::ChannelMap::read(&synth.join("channels.csv")).unwrap();
+    let feed5: Vec<&str> = map.channels.iter().filter(|c| c.feed == 5).take(3).map(|c| c.channel.as_str()).collect();
+    let output = hotspot(&["publish", "--reduced", path_str(&out), "--channels", &feed5.join(",")]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let recorded: Vec<String> =
+        entities(&out.join("beammap.rrd")).into_keys().filter(|k| k.contains("timestreams/feed")).collect();
+    assert!(feed5.len() >= 2 && recorded.len() == feed5.len(), "{recorded:?} for {feed5:?}");
+    assert!(feed5.iter().all(|c| recorded.iter().any(|k| k.ends_with(&format!("feed05/{c}")))), "{recorded:?}");
+    let output = hotspot(&["publish", "--reduced", path_str(&out), "--channels", "m9r99c99"]);
+    common::assert_exit(&output, 2, "channel m9r99c99 is not in");
 }
 
 #[test]

@@ -149,8 +149,8 @@ pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> R
 }
 
 /// `hotspot publish`: the reduction (and its run) as a Rerun recording.
-pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Result<String> {
-    pipeline::publish(reduced, run, target)
+pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channels: &[String]) -> Result<String> {
+    pipeline::publish(reduced, run, target, channels)
 }
 
 /// `hotspot batch JOB.toml`.

@@ -146,38 +146,79 @@ fn write_report_files(
 /// How many samples of a timestream the recording keeps at most.
 const RECORDED_SAMPLES: usize = 100_000;
 
-/// A few timestreams for the recording: one channel of each of the first two distinct
-/// feeds with converged fits, decimated.
+/// Most channels a recording carries as timestreams (each up to [`RECORDED_SAMPLES`]).
+const MOST_RECORDED_CHANNELS: usize = 64;
+
+/// Timestreams for the recording, decimated: the `chosen` channels, or by default one
+/// channel of each of the first two distinct feeds with converged fits.
 fn recorded_timestreams(
     timestreams: &[PathBuf],
     archive_t0: Option<f64>,
     channel_map: Option<&Path>,
     results: &[FeedResult],
+    chosen: &[String],
 ) -> Result<Vec<Series>> {
-    let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else { return Ok(Vec::new()) };
+    if chosen.len() > MOST_RECORDED_CHANNELS {
+        return Err(Error::Rejected(format!(
+            "{} channels asked for: a recording carries at most {MOST_RECORDED_CHANNELS} timestreams",
+            chosen.len()
+        )));
+    }
+    let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else {
+        if chosen.is_empty() {
+            return Ok(Vec::new());
+        }
+        return Err(Error::Rejected("the reduction records no timestream files or channel map to choose from".into()));
+    };
     let map = ChannelMap::read(map_path)?;
     let set = StreamSet::open_with_start(timestreams, None, archive_t0)?;
-    let mut feeds: Vec<u32> = Vec::new();
-    for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
-        if !feeds.contains(&r.feed) && feeds.len() < 2 {
-            feeds.push(r.feed);
+    let columns: Vec<(u32, usize)> = if chosen.is_empty() {
+        let mut feeds: Vec<u32> = Vec::new();
+        for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
+            if !feeds.contains(&r.feed) && feeds.len() < 2 {
+                feeds.push(r.feed);
+            }
         }
-    }
-    let mut series = Vec::new();
-    for feed in feeds {
-        let column = map
-            .channels
+        feeds
+            .into_iter()
+            .filter_map(|feed| {
+                let in_feed = map.channels.iter().filter(|c| c.feed == feed);
+                in_feed.clone().find_map(|c| set.channels.iter().position(|n| n == &c.channel)).map(|j| (feed, j))
+            })
+            .collect()
+    } else {
+        chosen
             .iter()
-            .filter(|c| c.feed == feed)
-            .find_map(|c| set.channels.iter().position(|n| n == &c.channel));
-        if let Some(j) = column {
-            let step = (set.frames() / RECORDED_SAMPLES).max(1);
-            let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
+            .map(|name| {
+                let info = map.channels.iter().find(|c| &c.channel == name);
+                match (info, set.channels.iter().position(|n| n == name)) {
+                    (Some(info), Some(j)) => Ok((info.feed, j)),
+                    _ => Err(Error::Rejected(format!(
+                        "channel {name} is not in both the channel map and the timestreams (e.g. {})",
+                        set.channels.iter().take(3).cloned().collect::<Vec<_>>().join(", ")
+                    ))),
+                }
+            })
+            .collect::<Result<_>>()?
+    };
+    let step = (set.frames() / RECORDED_SAMPLES).max(1);
+    let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
+    columns
+        .into_iter()
+        .map(|(feed, j)| {
             let values: Vec<f32> = set.read(0..set.frames(), &[j])?.iter().step_by(step).copied().collect();
-            series.push((feed, set.channels[j].clone(), times, values));
-        }
-    }
-    Ok(series)
+            Ok((feed, set.channels[j].clone(), times.clone(), values))
+        })
+        .collect()
+}
+
+/// Where the recording's timestreams come from, and which channels it keeps.
+struct StreamSource<'a> {
+    files: &'a [PathBuf],
+    archive_t0: Option<f64>,
+    channel_map: Option<&'a Path>,
+    /// Empty: the default choice.
+    chosen: &'a [String],
 }
 
 /// The recording of a reduction (and its run).
@@ -186,11 +227,10 @@ fn record(
     run: Option<&Path>,
     images: &[MapImage],
     results: &[FeedResult],
-    timestreams: (&[PathBuf], Option<f64>),
-    channel_map: Option<&Path>,
+    streams: &StreamSource<'_>,
     target: &RerunTarget,
 ) -> Result<String> {
-    let series = recorded_timestreams(timestreams.0, timestreams.1, channel_map, results)?;
+    let series = recorded_timestreams(streams.files, streams.archive_t0, streams.channel_map, results, streams.chosen)?;
     publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: images, results, timestreams: &series }, target)
 }
 
@@ -230,15 +270,13 @@ pub fn reduce_report_publish(
     set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
     let recording = timings.time("publish", || {
-        record(
-            &paths,
-            Some(&inputs.run),
-            &images,
-            &fits.results,
-            (&inputs.timestreams, inputs.archive_t0),
-            Some(&inputs.channels),
-            &target,
-        )
+        let streams = StreamSource {
+            files: &inputs.timestreams,
+            archive_t0: inputs.archive_t0,
+            channel_map: Some(&inputs.channels),
+            chosen: &[],
+        };
+        record(&paths, Some(&inputs.run), &images, &fits.results, &streams, &target)
     })?;
     finish_publish(&set, &paths, &target)?;
     Ok(PipelineOutcome { reduction, fits, report, recording, timings })
@@ -291,8 +329,9 @@ fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>>
 }
 
 /// `hotspot publish` on an existing reduction: its maps, fits and inputs as a recording.
-/// Refuses a directory whose reduction did not finish.
-pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Result<String> {
+/// Refuses a directory whose reduction did not finish. `channels` chooses the timestreams
+/// recorded (empty: one channel of each of the first two fitted feeds).
+pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channels: &[String]) -> Result<String> {
     let paths = ReductionPaths::new(reduced);
     let set = OutputSet::lock(reduced)?;
     require_complete(reduced, Stage::Reduce)?;
@@ -306,8 +345,10 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget) -> Resu
     if matches!(target, RerunTarget::Save(path) if *path == paths.recording()) {
         set.begin(Stage::Publish)?;
     }
-    let recording =
-        record(&paths, run.as_deref(), &maps.images(), &results, (&timestreams, t0), channel_map.as_deref(), target)?;
+    let images = maps.images();
+    let streams =
+        StreamSource { files: &timestreams, archive_t0: t0, channel_map: channel_map.as_deref(), chosen: channels };
+    let recording = record(&paths, run.as_deref(), &images, &results, &streams, target)?;
     finish_publish(&set, &paths, target)?;
     Ok(recording)
 }
