@@ -109,19 +109,24 @@ fn write_report_files(
         start: context.start,
         end: context.end,
     };
-    for image in images {
+    // Each beam's files are independent: drawn in parallel (most of the report's time).
+    let per_beam = |image: &MapImage| -> Result<Vec<PathBuf>> {
         let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
         write_map_fits(&paths.map_fits(image.feed, image.pol), image, &origin, result)?;
         plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror, footprint)?;
-        files.extend([paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)]);
+        let mut written = vec![paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)];
         let residual = paths.residual_png(image.feed, image.pol);
         match result {
-            Some(r) if plot_residuals(&residual, image, r, &mirror)? => files.push(residual),
+            Some(r) if plot_residuals(&residual, image, r, &mirror)? => written.push(residual),
             _ => {
                 let _ = std::fs::remove_file(&residual);
             }
         }
-    }
+        Ok(written)
+    };
+    use rayon::prelude::*;
+    let written: Vec<Vec<PathBuf>> = images.par_iter().map(per_beam).collect::<Result<_>>()?;
+    files.extend(written.into_iter().flatten());
     plot_panel(&paths.panel(), images, &fits.results, &mirror, footprint)?;
     if plot_alignment(&paths.alignment(), &fits.results, &mirror)? {
         files.push(paths.alignment());
