@@ -187,8 +187,8 @@ fn recorded_timestreams(
         feeds
             .into_iter()
             .filter_map(|feed| {
-                let in_feed = map.channels.iter().filter(|c| c.feed == feed);
-                in_feed.clone().find_map(|c| set.channels.iter().position(|n| n == &c.channel)).map(|j| (feed, j))
+                let mut in_feed = map.channels.iter().filter(|c| c.feed == feed);
+                in_feed.find_map(|c| set.channels.iter().position(|n| n == &c.channel)).map(|j| (feed, j))
             })
             .collect()
     } else {
@@ -239,12 +239,17 @@ fn record(
     publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: images, results, timestreams: &series }, target)
 }
 
+/// Whether the recording goes to the reduction's own `.rrd` (a publish stage of the set).
+fn records_into(paths: &ReductionPaths, target: &RerunTarget) -> bool {
+    matches!(target, RerunTarget::Save(path) if *path == paths.recording())
+}
+
 /// Records the publish stage when the recording went to the reduction's own `.rrd`.
 fn finish_publish(set: &OutputSet, paths: &ReductionPaths, target: &RerunTarget) -> Result<()> {
-    match target {
-        RerunTarget::Save(path) if *path == paths.recording() => set.finish(Stage::Publish, &[paths.recording()]),
-        _ => Ok(()),
+    if records_into(paths, target) {
+        set.finish(Stage::Publish, &[paths.recording()])?;
     }
+    Ok(())
 }
 
 /// `reduce` as the CLI and batch files run it: the reduction, then one fit of every map,
@@ -302,14 +307,11 @@ pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> R
     let maps = Maps::read(&paths.maps())?;
     let (beams, given) = prediction(&paths, predicted)?;
     set.begin(Stage::Report)?;
-    let started = std::time::Instant::now();
-    let fits = fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits())?;
-    let fit_seconds = started.elapsed().as_secs_f64();
-    keep_prediction(&paths, given)?;
     let provenance = existing_provenance(&paths);
     // The stages known here: the reduction's (from its provenance) and this fit.
     let mut timings = provenance.as_ref().map(|p| p.results.stage_seconds.clone()).unwrap_or_default();
-    timings.0.push(crate::progress::StageTime { stage: "fit".into(), seconds: fit_seconds });
+    let fits = timings.time("fit", || fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits()))?;
+    keep_prediction(&paths, given)?;
     let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref(), &timings)?;
     set.finish(Stage::Report, &outcome.files)?;
     Ok((fits, outcome))
@@ -347,7 +349,7 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
     let timestreams = provenance.as_ref().map(Provenance::timestreams).unwrap_or_default();
     let channel_map = provenance.as_ref().and_then(Provenance::channel_map);
     let t0 = provenance.as_ref().and_then(|p| p.parameters.archive_t0);
-    if matches!(target, RerunTarget::Save(path) if *path == paths.recording()) {
+    if records_into(&paths, target) {
         set.begin(Stage::Publish)?;
     }
     let images = maps.images();

@@ -552,16 +552,14 @@ pub fn reduce_with(
 
     let paths = ReductionPaths::new(&inputs.out);
     before_writing()?;
-    let started_writing = std::time::Instant::now();
-    std::fs::create_dir_all(&inputs.out).map_err(|e| Error::writing(&inputs.out, e))?;
-    products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins))?;
-    maps.write(&paths.maps())?;
     let names: Vec<&str> = channels.iter().map(|c| c.channel.as_str()).collect();
-    products::write_qa(&paths.qa(), &names, &quality)?;
-    products::write_phases(&paths.phases(), &names, &calibrated.phases)?;
-    timings
-        .0
-        .push(crate::progress::StageTime { stage: "write".into(), seconds: started_writing.elapsed().as_secs_f64() });
+    timings.time("write", || -> Result<()> {
+        std::fs::create_dir_all(&inputs.out).map_err(|e| Error::writing(&inputs.out, e))?;
+        products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins))?;
+        maps.write(&paths.maps())?;
+        products::write_qa(&paths.qa(), &names, &quality)?;
+        products::write_phases(&paths.phases(), &names, &calibrated.phases)
+    })?;
     let mut flagged: BTreeMap<String, usize> = BTreeMap::new();
     for q in &quality {
         if let Some(flag) = q.flag {
