@@ -140,6 +140,9 @@ enum Command {
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
+        /// Print accuracy.json (statistics, requirement checks) instead of the tables.
+        #[arg(long)]
+        json: bool,
     },
     /// What a timestream file (MCE flat file or Parquet) holds, and channel health.
     Inspect {
@@ -173,6 +176,9 @@ enum Command {
         snr_min: f64,
         #[arg(long)]
         out: PathBuf,
+        /// Print the fits as a summary.json document instead of the table.
+        #[arg(long)]
+        json: bool,
     },
     /// Publish a reduction to Rerun (default: DIR/beammap.rrd).
     Publish {
@@ -287,12 +293,27 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
                 }
             });
         }
-        Command::Accuracy { plan, measured, origin_measured, before_plan, before_measured, requirements, out } => {
+        Command::Accuracy {
+            plan,
+            measured,
+            origin_measured,
+            before_plan,
+            before_measured,
+            requirements,
+            out,
+            json,
+        } => {
             let origin = origin_measured.unwrap_or([0.0; 3]);
             let run = MeasuredRun { plan, measured, origin };
             let before =
                 before_plan.zip(before_measured).map(|(plan, measured)| MeasuredRun { plan, measured, origin });
-            println!("{}", commands::accuracy::accuracy(&run, before.as_ref(), requirements.inputs(), &out)?);
+            let text = commands::accuracy::accuracy(&run, before.as_ref(), requirements.inputs(), &out)?;
+            if json {
+                let path = out.join(commands::accuracy::ACCURACY_JSON);
+                println!("{}", std::fs::read_to_string(&path).map_err(|e| hotspot::Error::reading(&path, e))?);
+            } else {
+                println!("{text}");
+            }
         }
         Command::Inspect { source } => println!("{}", timestreams::inspect(&source.source()?)?),
         Command::Convert { source, channels, to } => {
@@ -310,8 +331,8 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Report { reduced, run, predicted } => {
             println!("{}", beams::report(&reduced, run.as_deref(), predicted.as_deref())?)
         }
-        Command::Fit { maps, predicted, snr_min, out } => {
-            println!("{}", beams::fit(&maps, predicted.as_deref(), snr_min, &out)?)
+        Command::Fit { maps, predicted, snr_min, out, json } => {
+            println!("{}", beams::fit(&maps, predicted.as_deref(), snr_min, &out, json)?)
         }
         Command::Predict { source, surface, out, png } => {
             println!("{}", hotspot::beam::optics::predict::predict(&source, &surface, &out, png, &TerminalProgress)?)

@@ -173,8 +173,19 @@ fn fits_csv_follows_the_contract_and_dx_is_measured_minus_predicted() {
     assert!(output.status.success(), "{}", stderr(&output));
     let text = std::fs::read_to_string(out.join("fits.csv")).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let expected_start =
-        ["feed", "pol", "x0_m", "y0_m", "fwhm_major_m", "fwhm_minor_m", "theta_rad", "peak", "offset", "x0_m_err"];
+    let expected_start = [
+        "feed",
+        "pol",
+        "band",
+        "freq_ghz",
+        "x0_m",
+        "y0_m",
+        "fwhm_major_m",
+        "fwhm_minor_m",
+        "theta_rad",
+        "peak",
+        "offset",
+    ];
     assert_eq!(&header[..expected_start.len()], expected_start);
     for column in ["chi2_red", "status", "dx_m", "dy_m", "fwhm_major_ratio", "fwhm_minor_ratio"] {
         assert!(header.contains(&column), "missing {column}");
@@ -326,6 +337,7 @@ fn angle_differences_wrap_across_zero_and_vanish_for_round_beams() {
     let result = |theta: f64, round: bool, predicted_theta: f64| FeedResult {
         feed: 1,
         pol: 0,
+        band: None,
         fit: fit(theta, round),
         predicted: Some(beam(0.3, 0.2, 0.1, 0.06, predicted_theta)),
     };

@@ -312,12 +312,8 @@ fn predict_writes_the_gridded_contract_that_the_fitter_reads() {
     let mode = GaussianMode { waist: 0.010, wavelength: LAMBDA };
     let source = dir.path().join("feed3.zbf");
     BeamFile::from_field(&mode.sampled(64, 1e-3, 0.0, Placement::identity())).write(&source).unwrap();
-    let surface = dir.path().join("mirror.toml");
-    std::fs::write(
-        &surface,
-        "[source]\norigin_m = [0.0, 0.0, 0.0]\n\n[target]\norigin_m = [0.0, 0.0, 0.3]\nrotation_deg = [0.0, 30.0, 0.0]\npoints = [61, 51]\npitch_m = [0.0015, 0.0012]\n\n[output]\nfeed = 3\npol = 1\nmirror_origin_m = [0.29, 0.23]\n",
-    )
-    .unwrap();
+    // The README's worked example, as users will copy it.
+    let surface = repo_file("data/surfaces/tilted_plane.toml");
     let out = dir.path().join("predicted_grid.csv");
     let output = hotspot(&[
         "predict",

@@ -88,6 +88,24 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     assert_eq!(provenance.results.stage_seconds.0.len(), 6, "provenance.json has the reduction's");
     let text = std::fs::read_to_string(paths.summary()).unwrap();
     assert!(!text.contains("NaN") && text.contains("\"command\""), "{text}");
+    // It validates against its published schema, and the check can fail.
+    let schema: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(common::repo_file("docs/summary.schema.json")).unwrap()).unwrap();
+    let document: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(common::schema::violations(&document, &schema), Vec::<String>::new());
+    let mut broken = document.clone();
+    broken["beams"][0]["status"] = "fine".into();
+    broken["dwells"] = (-1).into();
+    broken["inputs"][0]["sha256"] = "abc".into();
+    broken.as_object_mut().unwrap().remove("warnings");
+    assert_eq!(
+        common::schema::violations(&broken, &schema).len(),
+        4,
+        "{:?}",
+        common::schema::violations(&broken, &schema)
+    );
+    // Inputs are recorded relative to the summary's folder, so the folder can move with them.
+    assert!(summary.inputs.iter().any(|i| i.path == "../run/dwells.csv"), "{:?}", summary.inputs);
     let lockins = read_lockin(&paths.lockin()).unwrap();
     let dwells = read_run_log(&run).unwrap().dwells.len();
     assert_eq!(lockins.len(), dwells * result.reduction.outcome.channels_used);

@@ -25,6 +25,33 @@ fn entities(rrd: &Path) -> BTreeMap<String, BTreeSet<String>> {
     found
 }
 
+/// Every chunk of a recording logged under `entity` (with or without the leading slash).
+fn chunks(rrd: &Path, entity: &str) -> Vec<rerun::log::Chunk> {
+    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
+    let wanted = entity.trim_start_matches('/');
+    re_log_encoding::DecoderApp::decode_lazy(reader)
+        .filter_map(|message| match message.expect("valid rrd") {
+            rerun::log::LogMsg::ArrowMsg(_, arrow) => Some(rerun::log::Chunk::from_arrow_msg(&arrow).expect("chunk")),
+            _ => None,
+        })
+        .filter(|chunk| chunk.entity_path().to_string().trim_start_matches('/') == wanted)
+        .collect()
+}
+
+/// The values of component `C` (named by its field, e.g. "positions") logged under `entity`.
+fn component_values<C: rerun::Component + Clone>(rrd: &Path, entity: &str, field: &str) -> Vec<C> {
+    let mut values = Vec::new();
+    for chunk in chunks(rrd, entity) {
+        let descriptors: Vec<_> = chunk.component_descriptors().cloned().collect();
+        for d in descriptors.iter().filter(|d| d.component.to_string().ends_with(&format!(":{field}"))) {
+            for batch in chunk.iter_component::<C>(d.component) {
+                values.extend(batch.iter().cloned());
+            }
+        }
+    }
+    values
+}
+
 #[test]
 fn reduce_writes_a_recording_with_the_documented_layout() {
     let dir = tempfile::tempdir().unwrap();
@@ -99,7 +126,46 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
             .unwrap_or_else(|| panic!("no {path} in {:?}", found.keys()));
         assert!(logged.contains(archetype), "{path}: {logged:?}");
     }
-    assert!(found.keys().any(|k| k.contains("timestreams/feed00/")), "a timestream channel: {:?}", found.keys());
+    // By default one channel of each of two different fitted feeds: two different channels.
+    let streams: Vec<&String> = found.keys().filter(|k| k.contains("timestreams/feed")).collect();
+    assert_eq!(streams.len(), 2, "{streams:?}");
+    assert!(streams[0].contains("feed00/") && streams[1].contains("feed05/"), "{streams:?}");
+
+    // North up: every position is logged with y negated (Rerun draws +y down), so the
+    // raft's logged positions are (x, −y) of the dwells in mm.
+    let rrd = out.join("beammap.rrd");
+    let logged: Vec<rerun::components::Position2D> = component_values(&rrd, "mapper/raft/commanded", "positions");
+    let dwells = hotspot::rundir::read_run_log(&run).unwrap().dwells;
+    assert_eq!(logged.len(), dwells.len());
+    for (p, d) in logged.iter().zip(&dwells) {
+        let [x, y] = p.0 .0;
+        assert!((f64::from(x) - d.position.x * 1e3).abs() < 1e-3 && (f64::from(y) + d.position.y * 1e3).abs() < 1e-3);
+    }
+    // Maps are values (f32 adu), not colours: the depth image holds the map, northernmost
+    // row first, and the viewer colours it.
+    let maps = hotspot::reduce::products::Maps::read(&out.join("maps.parquet")).unwrap();
+    let image = maps.images().into_iter().find(|m| (m.feed, m.pol) == (0, 0)).unwrap();
+    let buffers: Vec<rerun::components::ImageBuffer> = component_values(&rrd, "maps/feed00/pol0", "buffer");
+    let bytes: &[u8] = &buffers[0].0 .0;
+    let pixels: Vec<f32> = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    assert_eq!(pixels.len(), image.rows * image.cols);
+    for row in 0..image.rows {
+        for col in 0..image.cols {
+            let expected = image.values[(image.rows - 1 - row) * image.cols + col] as f32;
+            let got = pixels[row * image.cols + col];
+            assert!(
+                got == expected || (got.is_nan() && expected.is_nan()),
+                "pixel ({row}, {col}): {got} vs {expected}"
+            );
+        }
+    }
+    // The recording opens with its own layout: a blueprint store rides along.
+    let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    let blueprints = re_log_encoding::DecoderApp::decode_lazy(reader)
+        .filter(|m| matches!(m, Ok(rerun::log::LogMsg::BlueprintActivationCommand(c)) if c.make_default))
+        .count();
+    assert_eq!(blueprints, 1, "one default blueprint");
+
     // `publish` re-publishes from the directory alone.
     std::fs::remove_file(out.join("beammap.rrd")).unwrap();
     let output = hotspot(&["publish", "--reduced", path_str(&out)]);

@@ -520,3 +520,118 @@ fn combined_polarisations_add_their_information() {
     assert_eq!((row[0], row[1]), ("0", "2"));
     assert!(value("dx_m").hypot(value("dy_m")) < 1e-3, "{row:?}");
 }
+
+/// `--spec-bins 4` on data whose beams scale as λ (FWHM ∝ 1/ν across 186–324 GHz, the
+/// table's width at the 255 GHz band centre): each band's map is fitted, the fits grow with
+/// wavelength as injected, the power law through them has α ≈ −1, and every file carries
+/// the band.
+#[test]
+fn spectral_bands_recover_beams_that_grow_with_wavelength() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["snake", "--geometry", "K1", "--nx", "13", "--ny", "9", "--span", "0.24,0.16", "--center", "0.29,0.23"];
+    let run = common::simulated_run(d, &args);
+    std::fs::write(
+        d.join("beams.csv"),
+        "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n3,*,0.29,0.23,0.05,0.05,0\n",
+    )
+    .unwrap();
+    let data = d.join("synth");
+    let synth_args =
+        ["--feeds", "3", "--pols", "0", "--specs", "0-59", "--snr", "5", "--fwhm-scaling", "--format", "parquet"];
+    common::synthesize(&run, &d.join("beams.csv"), &data, &synth_args);
+    let out = d.join("reduced");
+    let output = reduce(&run, &data, &out, &["--spec-bins", "4", "--clock-offset", "0"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let printed = common::stdout(&output);
+    assert!(printed.contains("4 spectral bands at"), "{printed}");
+
+    let fits = common::reduction::fit_rows(&out);
+    let coadd: Vec<_> = fits.iter().filter(|r| r["band"] == "-1").collect();
+    assert_eq!(coadd.len(), 1, "one co-add: feed 3 pol 0");
+    let mut bands: Vec<(f64, f64)> = fits
+        .iter()
+        .filter(|r| r["band"] != "-1")
+        .map(|r| {
+            assert_eq!(r["status"], "converged", "{r:?}");
+            let size = (r["fwhm_major_m"].parse::<f64>().unwrap() * r["fwhm_minor_m"].parse::<f64>().unwrap()).sqrt();
+            (r["freq_ghz"].parse::<f64>().unwrap(), size)
+        })
+        .collect();
+    bands.sort_by(|a, b| a.0.total_cmp(&b.0));
+    assert_eq!(bands.len(), 4);
+    // Band k co-adds channels 15k .. 15k+14: centred on channel 15k + 7.
+    for (k, &(frequency, size)) in bands.iter().enumerate() {
+        let expected_frequency = 186.0 + 138.0 * (15.0 * k as f64 + 7.0) / 59.0;
+        assert!((frequency - expected_frequency).abs() < 1e-9, "band {k} at {frequency} GHz");
+        // A band co-adds beams 1.1× wide from end to end: its fit is their mean within 2 %.
+        let truth = 0.05 * 255.0 / frequency;
+        assert!((size / truth - 1.0).abs() < 0.02, "band {k}: {size} m against {truth} m");
+    }
+    assert!(bands.windows(2).all(|w| w[1].1 < w[0].1), "larger at longer wavelength: {bands:?}");
+
+    let summary = hotspot::publish::summary::Summary::read(&out.join("summary.json")).unwrap();
+    assert_eq!(summary.band_beams.len(), 4);
+    let schema: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(common::repo_file("docs/summary.schema.json")).unwrap()).unwrap();
+    let document: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(common::schema::violations(&document, &schema), Vec::<String>::new());
+    let scaling = &summary.band_scaling[0];
+    let (alpha, error) = (scaling.alpha.unwrap(), scaling.alpha_err.unwrap());
+    assert!((alpha + 1.0).abs() < 0.05 && error > 0.0 && error < 0.05, "α = {alpha} ± {error}");
+    let maps = read_frame(&out.join("maps.parquet"));
+    let band = maps.column("band").unwrap().i32().unwrap();
+    assert_eq!(band.iter().filter(|b| *b == Some(-1)).count(), 117, "the co-add's 13 × 9 pixels");
+    assert_eq!(band.len(), 5 * 117, "and each band's");
+    assert!(out.join("maps/band_sizes.png").exists());
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("## Beams across the band") && report.contains("consistent with diffraction"), "{report}");
+
+    // Impossible binnings are refused before any work, naming the flag.
+    let too_many = reduce(&run, &data, &d.join("bad"), &["--spec-bins", "61"]);
+    common::assert_exit(&too_many, 2, "--spec-bins asks for 61 bands");
+    let outside = reduce(&run, &data, &d.join("bad"), &["--spec-group", "0-9", "--spec-group", "70-80"]);
+    common::assert_exit(&outside, 2, "spectral group 2");
+    assert!(!d.join("bad").exists(), "nothing left behind");
+}
+
+/// Timestreams reduced against a run directory from another measurement over the same
+/// time span (another plan: its chop windows fall elsewhere) fail loudly — a non-zero exit
+/// saying no map detected the source, or a warning that most maps did not — and never
+/// print an absurd number as if it were a measurement.
+#[test]
+fn a_run_directory_from_another_measurement_is_not_a_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = run_dir(d);
+    let data = synth(d, &run, "synth", &["--snr", "5"]);
+    let other_dir = d.join("other");
+    std::fs::create_dir_all(&other_dir).unwrap();
+    let other = common::simulated_run(
+        &other_dir,
+        &["raster", "--geometry", "K1", "--nx", "6", "--ny", "6", "--span", "0.2,0.14", "--center", "0.3,0.22"],
+    );
+    let out = d.join("wrong");
+    let output = reduce(&other, &data, &out, &[]);
+    let (printed, errors) = (common::stdout(&output), stderr(&output));
+    match output.status.code() {
+        Some(2) => {
+            assert!(errors.contains("no map detected the source") && errors.contains("does not belong"), "{errors}")
+        }
+        Some(0) => assert!(printed.contains("warning: only"), "{printed}"),
+        other => panic!("exit {other:?}: {errors}"),
+    }
+    // Nothing printed looks like a measurement of a beam the size of a galaxy.
+    for token in printed.split_whitespace().chain(errors.split_whitespace()) {
+        if let Ok(v) =
+            token.trim_matches(|c: char| !c.is_ascii_digit() && c != '.' && c != '-' && c != '+').parse::<f64>()
+        {
+            assert!(v.abs() < 1e7, "absurd number {token} in:\n{printed}\n{errors}");
+        }
+    }
+    // The files stay for inspection; the summary says why.
+    let summary = hotspot::publish::summary::Summary::read(&out.join("summary.json")).unwrap();
+    assert!(summary.warnings.iter().any(|w| w.contains("does not belong")), "{:?}", summary.warnings);
+    assert!(summary.beams.iter().all(|b| b.status != "converged" || b.x0_m.is_some()));
+}

@@ -193,7 +193,7 @@ fn a_report_on_maps_with_no_finite_value_finishes_and_says_no_detection() {
     for (row, col) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
         let position = Point::new(0.28 + 0.01 * f64::from(col), 0.22 + 0.01 * f64::from(row));
         let pixel = Pixel { row, col, position, value: f64::NAN, sigma: f64::NAN, n_channels: 0 };
-        maps.rows.push(MapRow { feed: 3, pol: 0, pixel });
+        maps.rows.push(MapRow { feed: 3, pol: 0, band: None, pixel });
     }
     maps.write(&dir.path().join("maps.parquet")).unwrap();
     common::record_reduced(dir.path(), &[dir.path().join("maps.parquet")]);

@@ -65,7 +65,7 @@ pub fn read_measured(path: &Path, origin: [f64; 3]) -> Result<Vec<Measured>> {
 }
 
 /// Per-axis summary statistics (m).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct AxisStats {
     pub mean: f64,
     pub std: f64,
@@ -110,7 +110,7 @@ pub struct PointError {
 }
 
 /// Repeatability from tie-point visits (m).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Repeatability {
     pub visits: usize,
     /// Half the 16–84 % spread per axis (x, y, z).

@@ -88,6 +88,17 @@ pub struct BeamFit {
     pub round: bool,
 }
 
+impl BeamFit {
+    /// The beam's size √(FWHM_major · FWHM_minor) (m) and its 1σ error: half the
+    /// quadrature sum of the axes' relative errors (their correlation is small for a beam
+    /// sampled across its width, and neglected).
+    pub fn size_with_error(&self) -> (f64, f64) {
+        let size = (self.beam.fwhm_major * self.beam.fwhm_minor).sqrt();
+        let relative = (self.fwhm_major_err / self.beam.fwhm_major).hypot(self.fwhm_minor_err / self.beam.fwhm_minor);
+        (size, size * relative / 2.0)
+    }
+}
+
 /// Parameters: x0, y0, ln σa, ln σb, θ, A, C.
 type Params = SVector<f64, 7>;
 
@@ -261,6 +272,9 @@ pub fn fit_map(samples: &[Sample], snr_min: f64) -> BeamFit {
         FitStatus::AtBound
     } else if p[5] / typical_sigma < snr_min {
         FitStatus::NoDetection
+    } else if ![err(0), err(1), sa_err, sb_err, err(5)].iter().all(|e| e.is_finite() && *e > 0.0) {
+        // A parameter without an uncertainty was not measured: the fit is degenerate.
+        FitStatus::Failed
     } else {
         FitStatus::Converged
     };

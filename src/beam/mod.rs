@@ -103,3 +103,16 @@ pub fn beam_for(entries: &[BeamEntry], feed: u32, pol: u32) -> Option<GaussianBe
     };
     exact.or_else(any).map(|e| e.beam).or_else(|| if pol == COMBINED_POL { shared() } else { None })
 }
+
+/// `band` as `maps.parquet` and `fits.csv` store it: −1 for the co-add of every spectral
+/// channel.
+pub const COADD_BAND: i32 = -1;
+
+/// A spectral band a map was co-added over: its index among the reduction's bands and its
+/// centre frequency (the mean nominal frequency of its spectral channels).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Band {
+    pub index: u32,
+    /// Centre frequency (GHz), as `maps.parquet` and `fits.csv` store it.
+    pub frequency_ghz: f64,
+}

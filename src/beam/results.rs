@@ -6,16 +6,19 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::beam::fit::{fit_map, BeamFit, FitStatus, Sample};
-use crate::beam::{beam_for, BeamEntry};
+use crate::beam::{beam_for, Band, BeamEntry, COADD_BAND};
 use crate::csvio::{fmt_f64, write_csv, CsvTable};
 use crate::error::{Error, Result};
 use crate::geometry::Point;
 
-/// One feed/pol's fit and, when predicted, the comparison.
+/// One feed/pol's fit — of the co-add of all its spectral channels, or of one spectral
+/// band — and, when predicted, the comparison.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeedResult {
     pub feed: u32,
     pub pol: u32,
+    /// None for the co-add of every spectral channel.
+    pub band: Option<Band>,
     pub fit: BeamFit,
     pub predicted: Option<crate::beam::GaussianBeam>,
 }
@@ -66,16 +69,53 @@ impl FeedResult {
     }
 }
 
-/// Fits every map and attaches the prediction of its feed/pol.
+/// Fits every co-added map and attaches the prediction of its feed/pol.
 pub fn fit_all(maps: &BTreeMap<(u32, u32), Vec<Sample>>, predicted: &[BeamEntry], snr_min: f64) -> Vec<FeedResult> {
     maps.iter()
         .map(|(&(feed, pol), samples)| FeedResult {
             feed,
             pol,
+            band: None,
             fit: fit_map(samples, snr_min),
             predicted: beam_for(predicted, feed, pol),
         })
         .collect()
+}
+
+/// Fits every spectral band's map. The prediction is of the co-add, so band fits carry
+/// none: they are compared with each other, across frequency.
+pub fn fit_bands(maps: &BTreeMap<(u32, u32, u32), Vec<Sample>>, bands: &[Band], snr_min: f64) -> Vec<FeedResult> {
+    maps.iter()
+        .filter_map(|(&(feed, pol, index), samples)| {
+            let band = *bands.iter().find(|b| b.index == index)?;
+            Some(FeedResult { feed, pol, band: Some(band), fit: fit_map(samples, snr_min), predicted: None })
+        })
+        .collect()
+}
+
+/// The power law FWHM ∝ ν^α through a beam's band fits (geometric-mean FWHM, weighted by
+/// its uncertainty in log space): (α, σ_α, bands used). A beam limited by diffraction has
+/// α = −1. Needs two converged bands at different frequencies.
+pub fn frequency_exponent(bands: &[&FeedResult]) -> Option<(f64, f64, usize)> {
+    let points: Vec<(f64, f64, f64)> = bands
+        .iter()
+        .filter(|r| r.fit.status == FitStatus::Converged)
+        .filter_map(|r| {
+            let (size, sigma) = r.fit.size_with_error();
+            let frequency = r.band?.frequency_ghz;
+            (size > 0.0 && sigma > 0.0 && sigma.is_finite()).then(|| (frequency.ln(), size.ln(), sigma / size))
+        })
+        .collect();
+    let weight = |p: &(f64, f64, f64)| p.2.powi(-2);
+    let total: f64 = points.iter().map(weight).sum();
+    let mean_x = points.iter().map(|p| weight(p) * p.0).sum::<f64>() / total;
+    let mean_y = points.iter().map(|p| weight(p) * p.1).sum::<f64>() / total;
+    let sxx: f64 = points.iter().map(|p| weight(p) * (p.0 - mean_x).powi(2)).sum();
+    if points.len() < 2 || sxx.is_nan() || sxx <= 0.0 {
+        return None;
+    }
+    let slope = points.iter().map(|p| weight(p) * (p.0 - mean_x) * (p.1 - mean_y)).sum::<f64>() / sxx;
+    Some((slope, sxx.sqrt().recip(), points.len()))
 }
 
 /// The seven fitted parameters, in `fits.csv` order (each followed later by its `_err`).
@@ -87,7 +127,7 @@ const PREDICTED_PARAMETERS: [&str; 5] =
 /// Writes `fits.csv`.
 pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
     let names = FIT_PARAMETERS;
-    let mut header: Vec<String> = vec!["feed".into(), "pol".into()];
+    let mut header: Vec<String> = ["feed", "pol", "band", "freq_ghz"].map(String::from).to_vec();
     header.extend(names.iter().map(|n| n.to_string()));
     header.extend(names.iter().map(|n| format!("{n}_err")));
     header.extend(["chi2_red", "status", "round"].map(String::from));
@@ -112,6 +152,10 @@ pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
         let f = &r.fit;
         let b = &f.beam;
         let mut row = vec![r.feed.to_string(), r.pol.to_string()];
+        row.extend(match r.band {
+            Some(b) => [b.index.to_string(), fmt_f64(b.frequency_ghz)],
+            None => [COADD_BAND.to_string(), String::new()],
+        });
         row.extend([b.center.x, b.center.y, b.fwhm_major, b.fwhm_minor, b.theta, f.peak, f.offset].map(fmt_f64));
         row.extend(
             [f.x0_err, f.y0_err, f.fwhm_major_err, f.fwhm_minor_err, f.theta_err, f.peak_err, f.offset_err]
@@ -182,12 +226,31 @@ pub fn summarise(results: &[FeedResult]) -> Option<MirrorSummary> {
     })
 }
 
+/// A row's band: None for the co-add ([`COADD_BAND`]), else its index and frequency.
+fn read_band(r: &crate::csvio::CsvRow, column: usize, frequency: Option<usize>) -> Result<Option<Band>> {
+    let index = r.parse::<i64>(column, "a band index (−1: the co-add)")?;
+    if index == i64::from(COADD_BAND) {
+        return Ok(None);
+    }
+    let index = u32::try_from(index).ok().filter(|i| *i < 10_000).ok_or_else(|| {
+        Error::input(r.location(column), format!("band {index} is neither −1 (the co-add) nor a band"))
+    })?;
+    let at = frequency.ok_or_else(|| Error::input(r.location(column), "a band, but no freq_ghz column"))?;
+    let ghz = r.parse::<f64>(at, "a frequency in GHz")?;
+    if !(ghz.is_finite() && (1e-3..1e6).contains(&ghz)) {
+        return Err(Error::input(r.location(at), format!("{ghz} GHz is not a band's frequency")));
+    }
+    Ok(Some(Band { index, frequency_ghz: ghz }))
+}
+
 /// Reads `fits.csv` back into the fits and predictions it was written from (the
 /// comparison columns are derived, so they are recomputed, not read). NaN is a value
 /// here: a round beam has no angle, a failed fit no parameters.
 pub fn read_fits(path: &Path) -> Result<Vec<FeedResult>> {
     let table = CsvTable::read(path)?;
     let (feed, pol) = (table.column("feed")?, table.column("pol")?);
+    // Files from before spectral bands hold co-adds only.
+    let (band, frequency) = (table.optional_column("band"), table.optional_column("freq_ghz"));
     let value_columns: Vec<usize> = FIT_PARAMETERS.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
     let error_columns: Vec<usize> =
         FIT_PARAMETERS.iter().map(|n| table.column(&format!("{n}_err"))).collect::<Result<_>>()?;
@@ -229,9 +292,14 @@ pub fn read_fits(path: &Path) -> Result<Vec<FeedResult>> {
         } else {
             None
         };
+        let band = match band {
+            Some(column) => read_band(&r, column, frequency)?,
+            None => None,
+        };
         results.push(FeedResult {
             feed: r.parse(feed, "a feed number")?,
             pol: r.parse(pol, "a polarisation")?,
+            band,
             fit,
             predicted: prediction,
         });

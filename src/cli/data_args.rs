@@ -10,6 +10,7 @@ use hotspot::commands::timestreams::TimestreamSource;
 use hotspot::geometry::Point;
 use hotspot::instrument::synth::{SynthConfig, SynthFormat};
 use hotspot::instrument::FrameTiming;
+use hotspot::reduce::bands::SpecBinning;
 use hotspot::reduce::{ClockOffset, ReduceConfig, ReduceInputs};
 
 use super::plan_args::parse_point;
@@ -132,6 +133,14 @@ pub(crate) struct ReduceArgs {
     /// Spectral channels to use, e.g. 0-59.
     #[arg(long, value_parser = parse_list)]
     pub(crate) specs: Option<IndexList>,
+    /// Also map and fit N spectral bands of (near) equal width beside the co-add of every
+    /// spectral channel: maps.parquet and fits.csv carry the band, the report plots FWHM
+    /// against frequency per feed.
+    #[arg(long, value_name = "N", conflicts_with = "spec_group")]
+    pub(crate) spec_bins: Option<usize>,
+    /// One explicit spectral band (e.g. 0-19); repeat for more bands, in the order given.
+    #[arg(long, value_parser = parse_list, value_name = "LIST")]
+    pub(crate) spec_group: Vec<IndexList>,
     /// Polarisations to use.
     #[arg(long, value_parser = parse_list)]
     pub(crate) pols: Option<IndexList>,
@@ -172,6 +181,10 @@ pub(crate) struct ReduceArgs {
     /// write, fit, report, publish); they are in provenance.json and summary.json either way.
     #[arg(long)]
     pub(crate) timings: bool,
+    /// Print summary.json (software, command, inputs, per-beam results with errors, the
+    /// mirror's headline, warnings) instead of the tables.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 impl ReduceArgs {
@@ -184,8 +197,18 @@ impl ReduceArgs {
                 )?)
             }
         };
+        let spec_bands = match (self.spec_bins, self.spec_group.is_empty()) {
+            (Some(n), _) => Some(SpecBinning::Equal(n)),
+            (None, false) => Some(SpecBinning::Groups(self.spec_group.iter().map(|g| g.0.clone()).collect())),
+            (None, true) => None,
+        };
+        if let Some(problem) = spec_bands.as_ref().and_then(SpecBinning::problem) {
+            let flag = if self.spec_bins.is_some() { "--spec-bins" } else { "--spec-group" };
+            return Err(hotspot::Error::Rejected(format!("{flag} {problem}")));
+        }
         let config = ReduceConfig {
             specs: self.specs.clone().map(|l| l.0),
+            spec_bands,
             pols: self.pols.clone().map(|l| l.0),
             spike_threshold: self.spike_threshold,
             spike_dilate: self.spike_dilate,
@@ -211,7 +234,8 @@ impl ReduceArgs {
             run: self.run.clone(),
             out: self.out.clone(),
         };
-        commands::beams::reduce(&inputs, &config, self.predicted.as_deref(), self.timings, &TerminalProgress)
+        let printing = commands::beams::Printing { timings: self.timings, json: self.json };
+        commands::beams::reduce(&inputs, &config, self.predicted.as_deref(), printing, &TerminalProgress)
     }
 }
 

@@ -28,6 +28,38 @@ impl MeasuredRun {
     }
 }
 
+/// The accuracy analysis for scripts, written beside `accuracy.md`.
+pub const ACCURACY_JSON: &str = "accuracy.json";
+
+/// `accuracy.json`: the statistics and requirement checks of one measured run (metres).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AccuracyRecord {
+    pub software: String,
+    pub version: String,
+    pub plan: String,
+    pub measured: String,
+    pub points: usize,
+    pub unmeasured: usize,
+    pub rmse_xy_m: f64,
+    pub max_xy_m: f64,
+    pub x: crate::accuracy::AxisStats,
+    pub y: crate::accuracy::AxisStats,
+    pub z_dev: crate::accuracy::AxisStats,
+    pub repeatability: Option<crate::accuracy::Repeatability>,
+    pub checks: Vec<CheckRecord>,
+    /// The earlier run's in-plane RMSE and worst error, when one was compared with.
+    pub before: Option<[f64; 2]>,
+}
+
+/// One requirement check.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CheckRecord {
+    pub metric: String,
+    pub value_m: f64,
+    pub requirement_m: f64,
+    pub pass: bool,
+}
+
 /// `hotspot accuracy`: absolute accuracy and repeatability against requirements, the
 /// measured error field for `plan --correction`, figures, and (with `before`) the
 /// comparison with an earlier run.
@@ -71,8 +103,33 @@ requirement table:
             if check.pass() { "pass" } else { "FAIL" }
         ));
     }
+    let mut record = AccuracyRecord {
+        software: "hotspot".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        plan: run.plan.display().to_string(),
+        measured: run.measured.display().to_string(),
+        points: report.points.len(),
+        unmeasured: report.unmeasured,
+        rmse_xy_m: report.rmse_xy,
+        max_xy_m: report.max_xy,
+        x: report.x,
+        y: report.y,
+        z_dev: report.z_dev,
+        repeatability: report.repeatability,
+        checks: checks
+            .iter()
+            .map(|c| CheckRecord {
+                metric: c.metric.to_string(),
+                value_m: c.value_m,
+                requirement_m: c.requirement_m,
+                pass: c.pass(),
+            })
+            .collect(),
+        before: None,
+    };
     if let Some(before) = before {
         let (_, earlier) = before.analyse()?;
+        record.before = Some([earlier.rmse_xy, earlier.max_xy]);
         text.push_str(&format!(
             "
 before -> after: in-plane RMSE {:.2} -> {:.2} mm ({:.1}x), worst {:.2} -> {:.2} mm
@@ -84,11 +141,13 @@ before -> after: in-plane RMSE {:.2} -> {:.2} mm ({:.1}x), worst {:.2} -> {:.2} 
             report.max_xy * 1e3
         ));
     }
+    let json = serde_json::to_string_pretty(&record).map_err(|e| crate::error::Error::Runtime(e.to_string()))?;
+    write_atomically(&out.join(ACCURACY_JSON), |w| w.write_all(json.as_bytes()))?;
     let summary = text.clone();
     write_atomically(&out.join("accuracy.md"), |w| {
         write!(w, "# Positioning accuracy: {title}\n\n```\n{summary}```\n")
     })?;
-    text.push_str(&format!("wrote {} (accuracy.md, accuracy_points.csv, error_field.csv, quiver.png, error_magnitude.png, z_deviation.png, corner.png)", out.display()));
+    text.push_str(&format!("wrote {} (accuracy.md, accuracy.json, accuracy_points.csv, error_field.csv, quiver.png, error_magnitude.png, z_deviation.png, corner.png)", out.display()));
     Ok(text)
 }
 

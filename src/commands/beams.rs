@@ -6,8 +6,9 @@ use std::path::Path;
 use crate::error::Result;
 use crate::pipeline::{self, FitSet, PipelineOutcome, ReportOutcome};
 use crate::progress::Progress;
-use crate::publish::report::diagnose;
+use crate::publish::report::{diagnose, weighted_mean};
 use crate::publish::rerun_log::RerunTarget;
+use crate::publish::review::band_series;
 use crate::reduce::products::ReductionPaths;
 use crate::reduce::{ReduceConfig, ReduceInputs};
 
@@ -37,7 +38,7 @@ fn fit_summary(fits: &FitSet, fits_csv: &Path) -> String {
             continue;
         }
         text.push_str(&format!(
-            "\n{:>4} {:>3} {:<12} {:>8.2} {:>8.2}  {:>7.2} x {:>7.2}  {:>8.1}",
+            "\n{:>4} {:>3} {:<12} {:>8.2} {:>8.2}  {:>7.2} x {:>7.2}  {:>8}",
             r.feed,
             r.pol,
             f.status.to_string(),
@@ -45,7 +46,8 @@ fn fit_summary(fits: &FitSet, fits_csv: &Path) -> String {
             f.beam.center.y * 1e3,
             f.beam.fwhm_major * 1e3,
             f.beam.fwhm_minor * 1e3,
-            f.beam.theta.to_degrees()
+            // A round beam has no axis: its angle is undefined, not a number to print.
+            if f.beam.theta.is_finite() { format!("{:.1}", f.beam.theta.to_degrees()) } else { "n/a".into() }
         ));
         if let Some(c) = r.comparison() {
             text.push_str(&format!(
@@ -72,11 +74,37 @@ fn fit_summary(fits: &FitSet, fits_csv: &Path) -> String {
     text
 }
 
+/// One line on the spectral bands, when there are any: how many, and how the beams'
+/// sizes scale with frequency.
+fn band_summary(fits: &FitSet) -> String {
+    if fits.bands.is_empty() {
+        return String::new();
+    }
+    let mut bands: Vec<(u32, f64)> =
+        fits.bands.iter().filter_map(|r| r.band.map(|b| (b.index, b.frequency_ghz))).collect();
+    bands.sort_by_key(|b| b.0);
+    bands.dedup_by_key(|b| b.0);
+    let centres: Vec<String> = bands.iter().map(|b| format!("{:.0}", b.1)).collect();
+    let series = band_series(&fits.results, &fits.bands);
+    let exponents: Vec<(f64, f64)> = series.iter().filter_map(|s| s.exponent.map(|e| (e.0, e.1))).collect();
+    let scaling = match weighted_mean(&exponents) {
+        Some((a, e)) => {
+            format!("beam size ∝ ν^α, α = {a:.3} ± {e:.3} over {} beams (diffraction: −1)", exponents.len())
+        }
+        None => "too few converged band fits for a frequency scaling".into(),
+    };
+    format!("\n{} spectral bands at {} GHz: {scaling}", bands.len(), centres.join(", "))
+}
+
 /// The report stage's lines: the fit table, the diagnosis, and what was written.
 fn report_summary(fits: &FitSet, report: &ReportOutcome, fits_csv: &Path) -> String {
     let mut text = fit_summary(fits, fits_csv);
     for sentence in diagnose(fits.summary.as_ref(), &fits.results) {
         text.push_str(&format!("\n{sentence}"));
+    }
+    text.push_str(&band_summary(fits));
+    for warning in &report.warnings {
+        text.push_str(&format!("\nwarning: {warning}"));
     }
     text.push_str(&format!(
         "\nwrote {} FITS and PNG maps in {}, panel.png, {}, {}",
@@ -117,28 +145,81 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
     )
 }
 
+/// How a command prints its result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Printing {
+    /// A last line with every stage's wall time.
+    pub timings: bool,
+    /// The result as JSON (the `summary.json` document) instead of the tables.
+    pub json: bool,
+}
+
 /// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.
-/// With `timings`, a last line gives every stage's wall time.
 pub fn reduce(
     inputs: &ReduceInputs,
     config: &ReduceConfig,
     predicted: Option<&Path>,
-    timings: bool,
+    printing: Printing,
     progress: &dyn Progress,
 ) -> Result<String> {
     let result = pipeline::reduce_report_publish(inputs, config, predicted, progress)?;
-    let mut text = reduction_summary(&result, &inputs.out);
-    if timings {
+    let mut text = if printing.json {
+        let path = ReductionPaths::new(&inputs.out).summary();
+        std::fs::read_to_string(&path).map_err(|e| crate::error::Error::reading(&path, e))?
+    } else {
+        reduction_summary(&result, &inputs.out)
+    };
+    if printing.timings && !printing.json {
         text.push_str(&format!("\ntimings: {}", result.timings.line()));
     }
-    Ok(text)
+    nothing_detected(&result.fits, &inputs.out, &inputs.run)
+        .map_or(Ok(text.clone()), |why| Err(crate::error::Error::Rejected(format!("{text}\n{why}"))))
+}
+
+/// Why a reduction whose maps all failed is no result, or None when a map converged. The
+/// reduction's files are kept for inspection; the command still fails.
+fn nothing_detected(fits: &FitSet, out: &Path, run: &Path) -> Option<String> {
+    use crate::beam::fit::FitStatus;
+    // Judged by the signal: maps too small to fit at all (status `failed`, e.g. binned to a
+    // few pixels) are a choice of the user's, not a sign of the wrong run.
+    let unseen = fits.results.iter().filter(|r| matches!(r.fit.status, FitStatus::NoDetection | FitStatus::AtBound));
+    let converged = fits.results.iter().any(|r| r.fit.status == FitStatus::Converged);
+    if fits.results.is_empty() || converged || unseen.count() * 2 < fits.results.len() {
+        return None;
+    }
+    let mut counts: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
+    for r in &fits.results {
+        *counts.entry(r.fit.status.to_string()).or_default() += 1;
+    }
+    let counts: Vec<String> = counts.into_iter().map(|(status, n)| format!("{n} {status}")).collect();
+    Some(format!(
+        "no map detected the source: none of {} maps gave a converged fit ({}). Most often the run directory ({}) does not belong to these timestreams: its chop windows fall where the emitters were not seen. The files in {} are kept for inspection.",
+        fits.results.len(),
+        counts.join(", "),
+        run.display(),
+        out.display()
+    ))
 }
 
 /// `hotspot fit`: fits every map, compares with predictions, writes `fits.csv`; returns
 /// a one-screen summary.
-pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> Result<String> {
+/// With `json`, prints the fits as a `summary.json` document (its run fields empty: a maps
+/// file alone does not say which run it came from).
+pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path, json: bool) -> Result<String> {
     let fits = pipeline::fit(maps, predicted, snr_min, out)?;
-    Ok(fit_summary(&fits, &ReductionPaths::new(out).fits()))
+    if !json {
+        return Ok(fit_summary(&fits, &ReductionPaths::new(out).fits()));
+    }
+    let context = crate::publish::report::ReportContext::default();
+    let series = band_series(&fits.results, &fits.bands);
+    let warnings = crate::publish::report::warnings(&fits.results, &context);
+    let sections = crate::publish::report::ReportSections {
+        results: &fits.results,
+        summary: fits.summary.as_ref(),
+        bands: &series,
+        warnings: &warnings,
+    };
+    crate::publish::summary::Summary::new(&context, sections, &fits.bands).to_json()
 }
 
 /// `hotspot report`: fits, FITS and PNG maps, the panel, and report.md/report.html for a

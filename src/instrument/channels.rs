@@ -13,6 +13,20 @@ use crate::csvio::{write_csv, CsvTable};
 use crate::error::{Error, Location, Result};
 
 pub const CHANNEL_COLUMNS: [&str; 8] = ["channel", "mce", "mux_row", "mux_col", "feed", "pol", "spec", "good"];
+/// TIME's band edges (Hz): its spectral channels span 186–324 GHz.
+pub const TIME_BAND_HZ: (f64, f64) = (186e9, 324e9);
+/// Spectral channels across the band (`spec` 0 is the lowest frequency).
+pub const SPECTRAL_CHANNELS: u32 = 60;
+
+/// Nominal centre frequency (Hz) of spectral channel `spec`: evenly spaced across the band,
+/// channel 0 at its low edge and channel 59 at its high edge. Nominal — the real channels'
+/// centres are set by the grating and have not been measured into this project — but every
+/// stage (the synthetic instrument, spectral bands, the report) uses this one model.
+pub fn nominal_frequency_hz(spec: u32) -> f64 {
+    let (low, high) = TIME_BAND_HZ;
+    low + (high - low) * f64::from(spec) / f64::from(SPECTRAL_CHANNELS - 1)
+}
+
 /// The dark-SQUID mux row of TIME's MCEs.
 pub const DARK_ROW: u32 = 32;
 

@@ -33,14 +33,12 @@ use crate::beam::{beam_for, read_beam_table, BeamEntry, GaussianBeam};
 use crate::csvio::{fmt_f64, write_atomically, write_csv};
 use crate::error::{Error, Result};
 use crate::hardware::emitter::lit_emitters;
-use crate::instrument::channels::{ChannelInfo, ChannelMap};
+use crate::instrument::channels::{nominal_frequency_hz as frequency, ChannelInfo, ChannelMap, TIME_BAND_HZ as BAND};
 use crate::instrument::mce::{FlatWriter, Layout, MCE_CLOCK_HZ};
 use crate::instrument::parquet::ChunkedParquetWriter;
 use crate::instrument::Timestreams;
 use crate::rundir::{read_run_log, RunLog};
 
-/// TIME's band edges (Hz).
-pub const BAND: (f64, f64) = (186e9, 324e9);
 /// MCE timing of the synthetic data: 33 rows × 92 × data_rate 165 ≈ 99.8 Hz.
 pub const SYNTH_ROWS: i32 = 33;
 pub const SYNTH_ROW_LEN: i32 = 92;
@@ -116,11 +114,6 @@ impl Default for SynthConfig {
             seed: 1,
         }
     }
-}
-
-/// Band-centre-relative frequency of spectral channel `spec` of 60.
-fn frequency(spec: u32) -> f64 {
-    BAND.0 + (BAND.1 - BAND.0) * f64::from(spec) / 59.0
 }
 
 /// One synthesised detector.

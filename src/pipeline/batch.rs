@@ -12,6 +12,7 @@
 //! predicted = "K1/predicted.csv"            # optional
 //! specs = [0, 1, 2]                         # optional
 //! pols = [0]                                # optional
+//! spec_bins = 4                             # optional: bands mapped beside the co-add
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -40,6 +41,20 @@ pub struct Job {
     pub predicted: Option<PathBuf>,
     pub specs: Option<Vec<u32>>,
     pub pols: Option<Vec<u32>>,
+    /// Equal spectral bands mapped on their own beside the co-add.
+    pub spec_bins: Option<usize>,
+}
+
+impl Job {
+    /// The reduction settings the job asks for (the rest are the defaults).
+    pub fn config(&self) -> ReduceConfig {
+        ReduceConfig {
+            specs: self.specs.clone(),
+            pols: self.pols.clone(),
+            spec_bands: self.spec_bins.map(crate::reduce::bands::SpecBinning::Equal),
+            ..Default::default()
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -52,7 +67,7 @@ const STAMP: &str = "batch_stamp.txt";
 
 /// The job's identity: every input file's SHA-256 and the parameters.
 fn fingerprint(job: &Job) -> Result<String> {
-    let mut text = format!("{:?}|{:?}|{:?}\n", job.specs, job.pols, ReduceConfig::default());
+    let mut text = format!("{:?}\n", job.config());
     let mut files: Vec<PathBuf> = job.timestreams.clone();
     let run_files = RunFiles::new(&job.run);
     files.extend([job.channels.clone(), run_files.dwells(), run_files.edges()]);
@@ -111,7 +126,7 @@ pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
         let finished = crate::reduce::output_set::is_complete(&job.out, crate::reduce::output_set::Stage::Report)?;
         let results = if finished && std::fs::read_to_string(&stamp_path).is_ok_and(|s| s == stamp) {
             lines.push(format!("{}: skipped (up to date)", job.name));
-            read_fits(&ReductionPaths::new(&job.out).fits())?
+            read_fits(&ReductionPaths::new(&job.out).fits())?.into_iter().filter(|r| r.band.is_none()).collect()
         } else {
             let inputs = ReduceInputs {
                 timestreams: job.timestreams.clone(),
@@ -121,7 +136,7 @@ pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
                 run: job.run.clone(),
                 out: job.out.clone(),
             };
-            let config = ReduceConfig { specs: job.specs.clone(), pols: job.pols.clone(), ..Default::default() };
+            let config = job.config();
             let outcome = reduce_report_publish(&inputs, &config, job.predicted.as_deref(), progress)?;
             write_atomically(&stamp_path, |w| w.write_all(stamp.as_bytes()))?;
             lines.push(format!("{}: reduced into {}", job.name, job.out.display()));

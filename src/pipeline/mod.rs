@@ -8,16 +8,16 @@ pub mod batch;
 use std::path::{Path, PathBuf};
 
 use crate::beam::predicted::read_predicted;
-use crate::beam::results::{fit_all, read_fits, summarise, write_fits, FeedResult, MirrorSummary};
+use crate::beam::results::{fit_all, fit_bands, read_fits, summarise, write_fits, FeedResult, MirrorSummary};
 use crate::beam::BeamEntry;
 use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
 use crate::progress::{Progress, Timings};
 use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
-use crate::publish::report::{write_report, ReportContext};
+use crate::publish::report::{write_report, ReportContext, ReportSections};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
-use crate::publish::review::{plot_alignment, plot_residuals};
+use crate::publish::review::{band_series, plot_alignment, plot_band_sizes, plot_residuals};
 use crate::publish::summary::Summary;
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
 use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
@@ -29,23 +29,30 @@ pub const DETECTION_SNR: f64 = 5.0;
 /// The fits of a reduction's maps and what they say about the mirror.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FitSet {
+    /// The co-added maps' fits.
     pub results: Vec<FeedResult>,
+    /// The spectral bands' fits (empty without bands), by feed, pol and band.
+    pub bands: Vec<FeedResult>,
     pub summary: Option<MirrorSummary>,
     /// Whether a prediction was compared with.
     pub predicted: bool,
 }
 
-/// Fits every map once against the predictions and writes `fits.csv`.
+/// Fits every map once — co-adds against the predictions, then each band's — and writes
+/// `fits.csv` (co-adds first).
 pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &Path) -> Result<FitSet> {
     let results = fit_all(&maps.samples(), predicted, snr_min);
-    write_fits(fits_csv, &results)?;
+    let bands = fit_bands(&maps.band_samples(), &maps.bands, snr_min);
+    write_fits(fits_csv, &[results.as_slice(), bands.as_slice()].concat())?;
     let summary = summarise(&results);
-    Ok(FitSet { results, summary, predicted: !predicted.is_empty() })
+    Ok(FitSet { results, bands, summary, predicted: !predicted.is_empty() })
 }
 
 /// What the report stage wrote.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReportOutcome {
+    /// What a reader must know before trusting the numbers (also in the report and summary).
+    pub warnings: Vec<String>,
     pub maps: usize,
     pub map_dir: PathBuf,
     pub report_md: PathBuf,
@@ -95,7 +102,7 @@ fn write_report_files(
     provenance: Option<&Provenance>,
     timings: &Timings,
 ) -> Result<ReportOutcome> {
-    let context = ReportContext::gather(run, provenance);
+    let context = ReportContext::gather(run, provenance, &paths.dir);
     let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
     let map_dir = paths.map_dir();
     std::fs::create_dir_all(&map_dir).map_err(|e| Error::writing(&map_dir, e))?;
@@ -134,12 +141,22 @@ fn write_report_files(
         // No comparison this time: an earlier reduction's figure would mislead.
         let _ = std::fs::remove_file(paths.alignment());
     }
-    write_report(&paths.dir, &context, &fits.results, fits.summary.as_ref())?;
-    let mut summary = Summary::new(&context, &fits.results, fits.summary.as_ref());
+    let series = band_series(&fits.results, &fits.bands);
+    if plot_band_sizes(&paths.band_sizes(), &series, &mirror)? {
+        files.push(paths.band_sizes());
+    } else {
+        let _ = std::fs::remove_file(paths.band_sizes());
+    }
+    let warnings = crate::publish::report::warnings(&fits.results, &context);
+    let sections =
+        ReportSections { results: &fits.results, summary: fits.summary.as_ref(), bands: &series, warnings: &warnings };
+    write_report(&paths.dir, &context, sections)?;
+    let mut summary = Summary::new(&context, sections, &fits.bands);
     summary.stage_seconds = timings.clone();
     summary.write(&paths.summary())?;
     files.extend([paths.panel(), paths.report_md(), paths.report_html(), paths.summary()]);
     Ok(ReportOutcome {
+        warnings,
         maps: images.len(),
         map_dir,
         report_md: paths.report_md(),
@@ -329,7 +346,7 @@ pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> R
 /// anew (without writing anything).
 fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>> {
     if is_complete(&paths.dir, Stage::Report)? {
-        return read_fits(&paths.fits());
+        return Ok(read_fits(&paths.fits())?.into_iter().filter(|r| r.band.is_none()).collect());
     }
     let (beams, _) = prediction(paths, None)?;
     Ok(fit_all(&maps.samples(), &beams, DETECTION_SNR))

@@ -4,10 +4,12 @@
 //! - the move from the previous point (the first from the frame centre, where homing
 //!   leaves the raft) in ≤ `segment_length_m` segments; each segment's axes run at
 //!   synchronised speed with a trapezoidal profile at the driver's acceleration;
-//! - per segment, the serial traffic of the reference's move loop: four encoder reads
-//!   (`?8`), four loads (`V…A…`), one all-call run (`/_R`), and `Q` polls of all four axes
-//!   every `poll_interval_s` until the move ends; each exchange costs
-//!   `command_latency_s` plus its bytes at the bus baud rate (10 bits per byte);
+//! - per segment, the serial traffic of the executive's move loop: four encoder reads
+//!   (`?8`), four loads (`V…A…`), one all-call run (`/_R`), then rounds of `Q` polls of the
+//!   four axes, `poll_interval_s` apart, until a round finds every axis ready (a round
+//!   that starts after the move ends); each exchange costs `command_latency_s` plus its
+//!   bytes at the bus baud rate (10 bits per byte) — the simulator charges each reply the
+//!   same, so a simulated run takes what this estimate says;
 //! - after the move, four encoder reads to verify the position, then `settle_s`;
 //! - the chop sequence: `n_flashes` periods at `chop_hz` (starting OFF).
 
@@ -81,12 +83,17 @@ pub fn estimate_duration(plan: &Plan, kinematics: &Kinematics, rig: &Rig) -> Dur
             let sync = synchronised_move(ticks, next, motion.max_speed_ticks_per_s);
             let longest = sync.duration_s * motion.max_speed_ticks_per_s;
             let move_s = trapezoid_time(longest, motion.max_speed_ticks_per_s, accel);
-            let polls = (move_s / timing.poll_interval_s).ceil().max(1.0);
+            // The move starts with the run command; a poll round takes four exchanges and
+            // is followed by a pause. The last round is the first to start after the move
+            // ends, so the time spent beyond the loads is whole rounds, not the move itself.
+            let round = 4.0 * exchange(BYTES_PER_POLL);
+            let rounds = (move_s / (round + timing.poll_interval_s)).floor() + 1.0;
+            let waited = rounds * round + (rounds - 1.0) * timing.poll_interval_s;
             estimate.motion_s += move_s;
             estimate.serial_s += 4.0 * exchange(BYTES_PER_QUERY)
                 + 4.0 * exchange(BYTES_PER_LOAD)
                 + exchange(BYTES_PER_RUN)
-                + 4.0 * polls * exchange(BYTES_PER_POLL);
+                + (waited - move_s).max(0.0);
             estimate.segments += 1;
             ticks = next;
         }

@@ -11,7 +11,8 @@ use crate::beam::fit::FitStatus;
 use crate::beam::results::{FeedResult, MirrorSummary};
 use crate::csvio::write_atomically;
 use crate::error::Result;
-use crate::reduce::products::{Provenance, ReductionPaths};
+use crate::publish::review::BandSeries;
+use crate::reduce::products::{InputFile, Provenance, ReductionPaths};
 use crate::rundir::{read_run_log, utc_string, RunMeta};
 
 /// What the report says about the run and the reduction.
@@ -26,21 +27,32 @@ pub struct ReportContext {
     pub channels_used: Option<u64>,
     pub channels_flagged: String,
     pub clock_offset: Option<f64>,
+    /// 68 % interval of an estimated clock offset (s); none when it was given.
+    pub clock_offset_interval: Option<(f64, f64)>,
+    /// Whether the offset was searched for (not given).
+    pub clock_offset_estimated: bool,
+    /// The run's (median) chop frequency (Hz).
+    pub chop_hz: Option<f64>,
     pub tie_scatter: Option<f64>,
     /// Every emitter group any dwell lit (bitmask; 0 when the run is unknown).
     pub sources: u8,
+    /// The reduction's inputs with their SHA-256, paths relative to its folder.
+    pub inputs: Vec<InputFile>,
 }
 
 impl ReportContext {
     /// Gathers what is known from a run directory (given, or the one the reduction read)
     /// and the reduction's provenance. Missing pieces stay empty: a report is still useful.
-    pub fn gather(run: Option<&Path>, provenance: Option<&Provenance>) -> ReportContext {
+    pub fn gather(run: Option<&Path>, provenance: Option<&Provenance>, folder: &Path) -> ReportContext {
         let mut context = ReportContext::default();
         if let Some(p) = provenance {
+            context.inputs = p.inputs_from(folder);
             let results = &p.results;
             context.channels_used = Some(results.channels_used as u64);
             context.channels_flagged = serde_json::to_string(&results.channels_flagged).unwrap_or_default();
             context.clock_offset = Some(results.clock_offset_s);
+            context.clock_offset_interval = results.clock_offset_interval_s.map(|[low, high]| (low, high));
+            context.clock_offset_estimated = p.parameters.clock_offset.starts_with("auto");
             context.tie_scatter = results.tie_point_gain_scatter;
         }
         let run = run.map(Path::to_path_buf).or_else(|| provenance.and_then(Provenance::run_dir));
@@ -51,6 +63,9 @@ impl ReportContext {
                 context.start = log.dwells.iter().map(|d| d.t_start).reduce(f64::min);
                 context.end = log.dwells.iter().map(|d| d.t_end).reduce(f64::max);
                 context.sources = log.dwells.iter().fold(0, |lit, d| lit | d.sources);
+                let mut rates: Vec<f64> = log.dwells.iter().map(|d| d.chop.hz).collect();
+                rates.sort_by(f64::total_cmp);
+                context.chop_hz = rates.get(rates.len() / 2).copied();
             }
             if let Ok(meta) = RunMeta::read(&run) {
                 context.mirror = meta.geometry;
@@ -159,18 +174,124 @@ fn table(results: &[FeedResult]) -> String {
     text
 }
 
-/// Writes `report.md` and `report.html` into `out` (the panel PNG must already exist there).
-pub fn write_report(
-    out: &Path,
-    context: &ReportContext,
-    results: &[FeedResult],
-    summary: Option<&MirrorSummary>,
-) -> Result<()> {
+/// Widest 68 % clock-offset interval trusted, as a fraction of the chop period: beyond it
+/// the lock-in's phase is uncertain by more than ±0.08 rad, ~0.3 % of amplitude lost and,
+/// worse, the offset the data chose is not pinned down.
+const CLOCK_INTERVAL_PERIODS: f64 = 0.025;
+
+/// What a reader must know before trusting a reduction's numbers: most maps without a
+/// fit (judged by the signal, not by how much of the timestreams the run covers — an
+/// archive holds the whole night), and a clock offset the data barely constrain.
+pub fn warnings(results: &[FeedResult], context: &ReportContext) -> Vec<String> {
+    let mut warnings = Vec::new();
+    let converged = results.iter().filter(|r| r.fit.status == FitStatus::Converged).count();
+    if !results.is_empty() && converged * 2 < results.len() {
+        warnings.push(format!(
+            "only {converged} of {} maps detected the source and gave a converged fit: most often the run directory does not belong to these timestreams (other chop windows), or the emitters were not seen",
+            results.len()
+        ));
+    }
+    if let (true, Some(hz)) = (context.clock_offset_estimated, context.chop_hz) {
+        let period = 1.0 / hz;
+        match context.clock_offset_interval {
+            None => warnings.push(
+                "the clock offset could not be estimated from the data (no channel pinned a phase): the maps use the search's best guess".into(),
+            ),
+            Some((low, high)) if (high - low) / 2.0 > CLOCK_INTERVAL_PERIODS * period => warnings.push(format!(
+                "the clock offset is poorly constrained: its 68 % interval spans {:.1} ms, {:.1} % of the {:.2} s chop period (give --clock-offset if it is known)",
+                (high - low) * 1e3,
+                (high - low) / period * 100.0,
+                period
+            )),
+            Some(_) => {}
+        }
+    }
+    warnings
+}
+
+/// The table of beam sizes per band: each beam's co-add size, its band sizes (up to
+/// eight bands as columns) and the exponent α of FWHM ∝ ν^α.
+fn band_table(series: &[BandSeries<'_>]) -> String {
+    let mut frequencies: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
+    frequencies.sort_by(f64::total_cmp);
+    frequencies.dedup();
+    let columns = if frequencies.len() <= 8 { frequencies.as_slice() } else { &[] };
+    let mut text = String::from("Sizes are √(FWHM_maj·FWHM_min) in mm, ±1σ, of the co-add of every spectral channel and of each band (by its nominal centre frequency); diffraction predicts α = −1.\n\n| feed | pol | co-add |");
+    for f in columns {
+        let _ = write!(text, " {f:.0} GHz |");
+    }
+    text.push_str(" α | bands |\n|---|---|---|");
+    text.push_str(&"---|".repeat(columns.len() + 2));
+    text.push('\n');
+    for s in series {
+        let (size, sigma) = s.coadd.fit.size_with_error();
+        let _ = write!(text, "| {} | {} | {:.2} ± {:.2} |", s.coadd.feed, s.coadd.pol, size * 1e3, sigma * 1e3);
+        for f in columns {
+            match s.points.iter().find(|p| p.0 == *f) {
+                Some(&(_, v, e)) => {
+                    let _ = write!(text, " {:.2} ± {:.2} |", v * 1e3, e * 1e3);
+                }
+                None => text.push_str(" — |"),
+            }
+        }
+        match s.exponent {
+            Some((a, e, n)) => {
+                let _ = writeln!(text, " {a:.3} ± {e:.3} | {n} |");
+            }
+            None => {
+                let _ = writeln!(text, " n/a | {} |", s.points.len());
+            }
+        }
+    }
+    let exponents: Vec<(f64, f64)> = series.iter().filter_map(|s| s.exponent.map(|(a, e, _)| (a, e))).collect();
+    if let Some((mean, error)) = weighted_mean(&exponents) {
+        let verdict = if (mean + 1.0).abs() <= 3.0 * error.max(0.01) {
+            "consistent with diffraction (α = −1)"
+        } else {
+            "not the scaling diffraction predicts (α = −1): the beams are not set by the aperture alone"
+        };
+        let _ = writeln!(
+            text,
+            "\nOver {} beams the sizes scale as ν^α with α = {mean:.3} ± {error:.3} (inverse-variance mean): {verdict}.",
+            exponents.len()
+        );
+    }
+    text
+}
+
+/// Inverse-variance weighted mean of (value, σ) pairs and its σ (pairs without a usable σ
+/// are left out).
+pub fn weighted_mean(values: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let usable: Vec<&(f64, f64)> = values.iter().filter(|(v, e)| v.is_finite() && e.is_finite() && *e > 0.0).collect();
+    let total: f64 = usable.iter().map(|(_, e)| e.powi(-2)).sum();
+    (total > 0.0).then(|| (usable.iter().map(|(v, e)| v * e.powi(-2)).sum::<f64>() / total, total.sqrt().recip()))
+}
+
+/// What the report says beyond the run: the fits, the mirror's summary, the beams across
+/// the band and the warnings.
+#[derive(Clone, Copy)]
+pub struct ReportSections<'a> {
+    pub results: &'a [FeedResult],
+    pub summary: Option<&'a MirrorSummary>,
+    pub bands: &'a [BandSeries<'a>],
+    pub warnings: &'a [String],
+}
+
+/// Writes `report.md` and `report.html` into `out` (the figures must already exist there).
+pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSections<'_>) -> Result<()> {
+    let ReportSections { results, summary, bands, warnings } = sections;
     let duration = context.start.zip(context.end).map(|(a, b)| b - a);
     let mut md = format!(
         "# hotspot alignment report: {}\n\n## Run\n\n",
         if context.mirror.is_empty() { "mirror" } else { &context.mirror }
     );
+    if !warnings.is_empty() {
+        md.push_str("**Warnings**\n\n");
+        for w in warnings {
+            let _ = writeln!(md, "- **{w}**");
+        }
+        md.push('\n');
+    }
     let _ = writeln!(md, "- mirror: {}", if context.mirror.is_empty() { "unknown" } else { &context.mirror });
     let _ = writeln!(md, "- plan: {}", if context.plan.is_empty() { "unknown" } else { &context.plan });
     let _ = writeln!(md, "- run directory: {}", context.run_dir);
@@ -203,12 +324,24 @@ pub fn write_report(
     if paths.alignment().exists() {
         md.push_str("\n## Alignment\n\n![offsets and FWHM ratios per feed](maps/alignment.png)\n");
     }
+    if !bands.is_empty() {
+        md.push_str("\n## Beams across the band\n\n");
+        md.push_str(&band_table(bands));
+        if paths.band_sizes().exists() {
+            md.push_str("\n![beam size against frequency](maps/band_sizes.png)\n");
+        }
+    }
     md.push_str("\n## Maps\n\n![all maps](maps/panel.png)\n");
     write_atomically(&paths.report_md(), |w| w.write_all(md.as_bytes()))?;
 
     // Self-contained: the figures travel inside the page.
     let mut body = markdown_to_html(&md);
-    for (name, file) in [("maps/panel.png", paths.panel()), ("maps/alignment.png", paths.alignment())] {
+    let figures = [
+        ("maps/panel.png", paths.panel()),
+        ("maps/alignment.png", paths.alignment()),
+        ("maps/band_sizes.png", paths.band_sizes()),
+    ];
+    for (name, file) in figures {
         let image = base64::engine::general_purpose::STANDARD.encode(std::fs::read(file).unwrap_or_default());
         body = body.replace(&format!("src=\"{name}\""), &format!("src=\"data:image/png;base64,{image}\""));
     }

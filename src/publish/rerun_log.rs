@@ -101,8 +101,49 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
     })
 }
 
+/// The viewer layout the recording opens with: left, the mirror (frame, plan, raft, every
+/// map and its ellipses, north up) over the timestreams; right, tabs of one view per map
+/// with its own ellipses, the lock-in values per dwell, and the report.
+fn layout(maps: &[MapImage]) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        Blueprint, Grid, Horizontal, Spatial2DView, Tabs, TextDocumentView, TimeSeriesView, Vertical,
+    };
+    let overview = Spatial2DView::new("mirror").with_origin("/").with_contents([
+        "+ /mirror/**",
+        "+ /mapper/**",
+        "+ /maps/**",
+        "+ /fits/**",
+    ]);
+    let timestreams = TimeSeriesView::new("timestreams").with_origin("/timestreams");
+    let per_map: Vec<rerun::blueprint::ContainerLike> = maps
+        .iter()
+        .map(|m| {
+            let (feed, pol) = (m.feed, m.pol);
+            Spatial2DView::new(format!("feed {feed} pol {pol}"))
+                .with_origin("/")
+                .with_contents([
+                    format!("+ /maps/feed{feed:02}/pol{pol}"),
+                    format!("+ /fits/feed{feed:02}/pol{pol}/**"),
+                ])
+                .into()
+        })
+        .collect();
+    let columns = (per_map.len() as f64).sqrt().ceil().max(1.0) as u32;
+    let tabs = Tabs::new([
+        Grid::new(per_map).with_name("maps").with_grid_columns(columns).into(),
+        TimeSeriesView::new("lock-in per dwell").with_origin("/lockin").into(),
+        TextDocumentView::new("report").with_origin("/report").into(),
+    ]);
+    Blueprint::new(Horizontal::new([
+        Vertical::new([overview.into(), timestreams.into()]).with_row_shares([3.0, 1.0]).into(),
+        tabs.into(),
+    ]))
+    .with_auto_views(false)
+}
+
 /// Logs everything into an open recording stream.
 fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()> {
+    layout(inputs.maps).send(rec, rerun::blueprint::BlueprintActivation::default()).map_err(rerun_error)?;
     let mm = |x: f64| (x * 1e3) as f32;
     // Rerun's 2-D views draw +y downward; every position is logged with y negated (the
     // view's y is −north), so the mirror appears as it hangs: north up, east… as in the PNGs.
@@ -210,29 +251,45 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
             // The contour is in mm already; north up like every other entity.
             half_max_contour(beam).iter().map(|&(x, y)| [x as f32, -(y as f32)]).collect()
         };
-        if r.fit.beam.center.x.is_finite() {
-            let measured =
-                rerun::LineStrips2D::new([strip(&r.fit.beam)]).with_colors([rerun::Color::from_rgb(255, 255, 255)]);
+        let b = &r.fit.beam;
+        let converged = r.fit.status == crate::beam::fit::FitStatus::Converged;
+        // A round beam has no axis angle; a fit that did not converge measured nothing.
+        let angle = if b.theta.is_finite() { format!("{:.1}°", b.theta.to_degrees()) } else { "n/a (round)".into() };
+        if converged {
+            let label =
+                format!("feed {} pol {}: {:.1} × {:.1} mm", r.feed, r.pol, b.fwhm_major * 1e3, b.fwhm_minor * 1e3);
+            let measured = rerun::LineStrips2D::new([strip(b)])
+                .with_colors([rerun::Color::from_rgb(255, 255, 255)])
+                .with_labels([label]);
             rec.log_static(format!("{base}/measured"), &measured).map_err(rerun_error)?;
         }
         if let Some(p) = &r.predicted {
-            let predicted = rerun::LineStrips2D::new([strip(p)]).with_colors([rerun::Color::from_rgb(230, 40, 40)]);
+            let predicted = rerun::LineStrips2D::new([strip(p)])
+                .with_colors([rerun::Color::from_rgb(230, 40, 40)])
+                .with_labels([format!("predicted {:.1} × {:.1} mm", p.fwhm_major * 1e3, p.fwhm_minor * 1e3)]);
             rec.log_static(format!("{base}/predicted"), &predicted).map_err(rerun_error)?;
         }
-        let b = &r.fit.beam;
-        let text = format!(
-            "**feed {} pol {}** — {}\n\nx0 = {:.2} ± {:.2} mm, y0 = {:.2} ± {:.2} mm\n\nFWHM = {:.1} × {:.1} mm, θ = {:.1}°",
-            r.feed,
-            r.pol,
-            r.fit.status,
-            b.center.x * 1e3,
-            r.fit.x0_err * 1e3,
-            b.center.y * 1e3,
-            r.fit.y0_err * 1e3,
-            b.fwhm_major * 1e3,
-            b.fwhm_minor * 1e3,
-            b.theta.to_degrees()
-        );
+        let text = if converged {
+            format!(
+                "**feed {} pol {}** — {}\n\nx0 = {:.2} ± {:.2} mm, y0 = {:.2} ± {:.2} mm\n\nFWHM = {:.1} ± {:.1} × {:.1} ± {:.1} mm, θ = {angle}\n\npeak = {:.1} ± {:.1} adu, χ²_red = {:.2}",
+                r.feed,
+                r.pol,
+                r.fit.status,
+                b.center.x * 1e3,
+                r.fit.x0_err * 1e3,
+                b.center.y * 1e3,
+                r.fit.y0_err * 1e3,
+                b.fwhm_major * 1e3,
+                r.fit.fwhm_major_err * 1e3,
+                b.fwhm_minor * 1e3,
+                r.fit.fwhm_minor_err * 1e3,
+                r.fit.peak,
+                r.fit.peak_err,
+                r.fit.chi2_red
+            )
+        } else {
+            format!("**feed {} pol {}** — {}: no measurement", r.feed, r.pol, r.fit.status)
+        };
         rec.log_static(format!("{base}/values"), &rerun::TextDocument::from_markdown(text)).map_err(rerun_error)?;
     }
     if let Ok(report) = std::fs::read_to_string(ReductionPaths::new(inputs.reduced).report_md()) {

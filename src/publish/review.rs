@@ -66,12 +66,9 @@ pub fn plot_alignment(path: &Path, results: &[FeedResult], mirror: &str) -> Resu
         let ratios: Vec<(u32, u32, f64, f64)> = beams
             .iter()
             .map(|(r, c, _)| {
-                // The ratio is √(major ratio × minor ratio): half the quadrature sum of the
-                // axes' relative errors (the prediction is taken as exact).
-                let f = &r.fit;
-                let major = f.fwhm_major_err / f.beam.fwhm_major;
-                let minor = f.fwhm_minor_err / f.beam.fwhm_minor;
-                (r.feed, r.pol, c.size_ratio(), c.size_ratio() * major.hypot(minor) / 2.0)
+                // The ratio's relative error is the size's (the prediction is taken as exact).
+                let (size, sigma) = r.fit.size_with_error();
+                (r.feed, r.pol, c.size_ratio(), c.size_ratio() * sigma / size)
             })
             .collect();
         let (lo, hi) = ratios.iter().fold((1.0f64, 1.0f64), |(a, b), &(_, _, v, e)| {
@@ -222,4 +219,153 @@ fn diverging(t: f64) -> RGBColor {
     } else {
         RGBColor(fade(178.0), fade(24.0), fade(43.0))
     }
+}
+
+/// A co-added beam and its converged band fits, for the frequency figure and tables:
+/// the co-add, and per band (frequency GHz, size √(FWHM_maj·FWHM_min) m, its 1σ).
+pub struct BandSeries<'a> {
+    pub coadd: &'a FeedResult,
+    pub points: Vec<(f64, f64, f64)>,
+    /// FWHM ∝ ν^α through the bands: (α, σ_α, bands used).
+    pub exponent: Option<(f64, f64, usize)>,
+}
+
+impl BandSeries<'_> {
+    /// The diffraction law through the points: A of size = A/ν (GHz·m), weighted by 1/σ².
+    fn lambda_law(&self) -> Option<f64> {
+        let usable = self.points.iter().filter(|p| p.2.is_finite() && p.2 > 0.0);
+        let (num, den) = usable.fold((0.0, 0.0), |(n, d), &(f, s, e)| (n + s / f / (e * e), d + 1.0 / (f * f * e * e)));
+        (den > 0.0).then(|| num / den)
+    }
+}
+
+/// The band series of every converged co-add with band fits.
+pub fn band_series<'a>(coadds: &'a [FeedResult], bands: &'a [FeedResult]) -> Vec<BandSeries<'a>> {
+    coadds
+        .iter()
+        .filter(|c| c.fit.status == FitStatus::Converged)
+        .filter_map(|coadd| {
+            let own: Vec<&FeedResult> = bands.iter().filter(|b| b.feed == coadd.feed && b.pol == coadd.pol).collect();
+            let points: Vec<(f64, f64, f64)> = own
+                .iter()
+                .filter(|b| b.fit.status == FitStatus::Converged)
+                .filter_map(|b| {
+                    let (size, sigma) = b.fit.size_with_error();
+                    Some((b.band?.frequency_ghz, size, sigma))
+                })
+                .collect();
+            (!points.is_empty()).then(|| BandSeries {
+                coadd,
+                points,
+                exponent: crate::beam::results::frequency_exponent(&own),
+            })
+        })
+        .collect()
+}
+
+/// Beam size across the band: left, every beam's band sizes (±1σ, coloured by feed)
+/// divided by the diffraction law A/ν fitted through them at the bands' mean frequency ν̄,
+/// against frequency, with that law (ν̄/ν) — a beam limited by diffraction follows the
+/// curve; right, each beam's fitted exponent α of FWHM ∝ ν^α with its 1σ, and α = −1.
+/// Returns false (writing nothing) without band fits.
+pub fn plot_band_sizes(path: &Path, series: &[BandSeries<'_>], mirror: &str) -> Result<bool> {
+    let frequencies: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
+    if frequencies.is_empty() {
+        return Ok(false);
+    }
+    let (f0, f1) = frequencies.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &f| (a.min(f), b.max(f)));
+    let mean_frequency = frequencies.iter().sum::<f64>() / frequencies.len() as f64;
+    let pad = ((f1 - f0) * 0.08).max(5.0);
+    let (f0, f1) = (f0 - pad, f1 + pad);
+    let expected = |f: f64| mean_frequency / f;
+    // Each beam's sizes in units of its own law at ν̄: (feed, pol, frequency, value, σ).
+    let normalised: Vec<(u32, u32, f64, f64, f64)> = series
+        .iter()
+        .filter_map(|s| Some((s, s.lambda_law()?)))
+        .flat_map(|(s, law)| {
+            let unit = law / mean_frequency;
+            s.points.iter().map(move |&(f, v, e)| (s.coadd.feed, s.coadd.pol, f, v / unit, e / unit))
+        })
+        .collect();
+    let (mut lo, mut hi) = (expected(f1), expected(f0));
+    for &(_, _, _, v, e) in &normalised {
+        let e = if e.is_finite() { e } else { 0.0 };
+        (lo, hi) = (lo.min(v - e), hi.max(v + e));
+    }
+    let margin = (hi - lo) * 0.08;
+    let colour = |feed: u32| Palette99::pick(feed as usize).to_rgba();
+    render_png(path, (1200, 560), |root| {
+        let (left, right) = root.split_horizontally(700);
+        let caption = format!("{mirror}: band sizes ÷ their λ law at {mean_frequency:.0} GHz, ±1σ; black: ∝ λ");
+        let mut chart = ChartBuilder::on(&left)
+            .caption(caption, (FONT, 16))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(f0..f1, (lo - margin)..(hi + margin))
+            .map_err(drawing_error)?;
+        chart
+            .configure_mesh()
+            .light_line_style(WHITE)
+            .x_desc("band centre frequency (GHz)")
+            .y_desc("√(FWHM_maj·FWHM_min), relative")
+            .label_style((FONT, 12))
+            .draw()
+            .map_err(drawing_error)?;
+        let curve: Vec<(f64, f64)> =
+            (0..=100).map(|k| f0 + (f1 - f0) * f64::from(k) / 100.0).map(|f| (f, expected(f))).collect();
+        chart.draw_series(LineSeries::new(curve, BLACK.stroke_width(2))).map_err(drawing_error)?;
+        for &(feed, pol, f, v, e) in &normalised {
+            // Polarisations a little apart so their bars do not hide each other.
+            let x = f + f64::from(pol.min(2)) * 0.6 - 0.6;
+            let c = colour(feed);
+            if e.is_finite() {
+                chart
+                    .draw_series(LineSeries::new([(x, v - e), (x, v + e)], c.stroke_width(1)))
+                    .map_err(drawing_error)?;
+            }
+            chart.draw_series(std::iter::once(Circle::new((x, v), 3, c.filled()))).map_err(drawing_error)?;
+        }
+        let exponents: Vec<(u32, u32, f64, f64)> =
+            series.iter().filter_map(|s| s.exponent.map(|(a, e, _)| (s.coadd.feed, s.coadd.pol, a, e))).collect();
+        let (mut a0, mut a1) = (-1.2f64, -0.8f64);
+        for &(_, _, a, e) in &exponents {
+            let e = if e.is_finite() { e } else { 0.0 };
+            (a0, a1) = (a0.min(a - e), a1.max(a + e));
+        }
+        let last_feed = f64::from(series.iter().map(|s| s.coadd.feed).max().unwrap_or(0));
+        let mut alpha = ChartBuilder::on(&right)
+            .caption("exponent α of FWHM ∝ ν^α, ±1σ (diffraction: −1)", (FONT, 16))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(-0.5..last_feed + 0.5, (a0 - 0.05)..(a1 + 0.05))
+            .map_err(drawing_error)?;
+        alpha
+            .configure_mesh()
+            .disable_x_mesh()
+            .light_line_style(WHITE)
+            .x_labels((last_feed as usize + 1).min(40))
+            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() })
+            .x_desc("feed")
+            .y_desc("α")
+            .label_style((FONT, 11))
+            .draw()
+            .map_err(drawing_error)?;
+        alpha
+            .draw_series(LineSeries::new([(-0.5, -1.0), (last_feed + 0.5, -1.0)], BLACK.stroke_width(1)))
+            .map_err(drawing_error)?;
+        for &(feed, pol, a, e) in &exponents {
+            let x = f64::from(feed) + f64::from(pol.min(2)) * 0.3 - 0.15;
+            let c = colour(feed);
+            if e.is_finite() {
+                alpha
+                    .draw_series(LineSeries::new([(x, a - e), (x, a + e)], c.stroke_width(2)))
+                    .map_err(drawing_error)?;
+            }
+            alpha.draw_series(std::iter::once(Circle::new((x, a), 4, c.filled()))).map_err(drawing_error)?;
+        }
+        Ok(())
+    })?;
+    Ok(true)
 }

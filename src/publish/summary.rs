@@ -8,10 +8,10 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::beam::fit::FitStatus;
-use crate::beam::results::{FeedResult, MirrorSummary};
+use crate::beam::results::FeedResult;
 use crate::csvio::write_atomically;
 use crate::error::{Error, Location, Result};
-use crate::publish::report::{diagnose, ReportContext};
+use crate::publish::report::{diagnose, ReportContext, ReportSections};
 use crate::rundir::utc_string;
 
 /// The whole file.
@@ -22,6 +22,10 @@ pub struct Summary {
     /// The command that wrote this summary (program arguments).
     pub command: Vec<String>,
     pub created_utc: String,
+    /// What was reduced: each input's path relative to this file's folder (when they
+    /// share a root), where it was when reduced, and its SHA-256.
+    #[serde(default)]
+    pub inputs: Vec<crate::reduce::products::InputFile>,
     pub mirror: String,
     pub run_dir: String,
     pub run_start_utc: Option<String>,
@@ -34,7 +38,18 @@ pub struct Summary {
     /// Over converged beams with a prediction; absent without one.
     pub headline: Option<Headline>,
     pub diagnosis: Vec<String>,
+    /// What a reader must know before trusting the numbers (e.g. most maps did not detect
+    /// the source, the clock offset is poorly constrained); empty when nothing is amiss.
+    #[serde(default)]
+    pub warnings: Vec<String>,
+    /// The co-added maps' fits, one per feed/pol.
     pub beams: Vec<BeamRecord>,
+    /// The spectral bands' fits (with `--spec-bins`/`--spec-group`), one per feed/pol/band.
+    #[serde(default)]
+    pub band_beams: Vec<BeamRecord>,
+    /// Per co-added beam with band fits: how its size scales with frequency.
+    #[serde(default)]
+    pub band_scaling: Vec<ScalingRecord>,
     /// Wall time of each stage before this summary was written (`stage`, `seconds`).
     #[serde(default)]
     pub stage_seconds: crate::progress::Timings,
@@ -50,11 +65,27 @@ pub struct Headline {
     pub fwhm_ratio_spread: f64,
 }
 
+/// How one beam's size scales across the band: FWHM ∝ ν^α (diffraction: α = −1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScalingRecord {
+    pub feed: u32,
+    pub pol: u32,
+    pub alpha: Option<f64>,
+    pub alpha_err: Option<f64>,
+    /// Converged band fits it rests on.
+    pub bands: usize,
+}
+
 /// One beam: fit, errors, prediction, comparison (metres and radians).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BeamRecord {
     pub feed: u32,
     pub pol: u32,
+    /// The spectral band (absent or null: the co-add of every spectral channel).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub band: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub freq_ghz: Option<f64>,
     pub status: String,
     pub x0_m: Option<f64>,
     pub x0_err_m: Option<f64>,
@@ -101,6 +132,8 @@ impl BeamRecord {
         BeamRecord {
             feed: r.feed,
             pol: r.pol,
+            band: r.band.map(|b| b.index),
+            freq_ghz: r.band.map(|b| b.frequency_ghz),
             status: f.status.to_string(),
             x0_m: fitted(b.center.x),
             x0_err_m: fitted(f.x0_err),
@@ -132,12 +165,15 @@ impl BeamRecord {
 }
 
 impl Summary {
-    pub fn new(context: &ReportContext, results: &[FeedResult], summary: Option<&MirrorSummary>) -> Summary {
+    /// The summary of what the report says (`sections`) and the band fits behind it.
+    pub fn new(context: &ReportContext, sections: ReportSections<'_>, bands: &[FeedResult]) -> Summary {
+        let ReportSections { results, summary, bands: series, warnings } = sections;
         Summary {
             software: "hotspot".into(),
             version: env!("CARGO_PKG_VERSION").into(),
             command: std::env::args().collect(),
             created_utc: utc_string(crate::clock::unix_now()),
+            inputs: context.inputs.clone(),
             mirror: context.mirror.clone(),
             run_dir: context.run_dir.clone(),
             run_start_utc: context.start.map(utc_string),
@@ -154,13 +190,30 @@ impl Summary {
                 fwhm_ratio_spread: s.fwhm_ratio_spread,
             }),
             diagnosis: diagnose(summary, results),
+            warnings: warnings.to_vec(),
             beams: results.iter().map(BeamRecord::of).collect(),
+            band_beams: bands.iter().map(BeamRecord::of).collect(),
+            band_scaling: series
+                .iter()
+                .map(|s| ScalingRecord {
+                    feed: s.coadd.feed,
+                    pol: s.coadd.pol,
+                    alpha: s.exponent.and_then(|e| number(e.0)),
+                    alpha_err: s.exponent.and_then(|e| number(e.1)),
+                    bands: s.exponent.map_or(s.points.len(), |e| e.2),
+                })
+                .collect(),
             stage_seconds: crate::progress::Timings::default(),
         }
     }
 
+    /// The document as `summary.json` holds it.
+    pub fn to_json(&self) -> Result<String> {
+        serde_json::to_string_pretty(self).map_err(|e| Error::Runtime(e.to_string()))
+    }
+
     pub fn write(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| Error::Runtime(e.to_string()))?;
+        let text = self.to_json()?;
         write_atomically(path, |out| out.write_all(text.as_bytes()))
     }
 

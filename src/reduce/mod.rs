@@ -8,6 +8,7 @@
 //! clock offset a light first pass over a few channels finds it. Within a block, channels
 //! (QA, despiking) and dwells (lock-in) run in parallel (rayon).
 
+pub mod bands;
 pub mod block;
 pub mod calibrate;
 pub mod clock;
@@ -29,6 +30,7 @@ use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::stream::StreamSet;
 use crate::progress::{Progress, Timings};
 use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles, RunLog};
+use bands::{SpecBinning, SpectralBand};
 use block::median_rate;
 use lockin::LockIn;
 use passes::{clock_candidates, clock_pass, main_pass, Pass, Segments};
@@ -49,6 +51,8 @@ pub enum ClockOffset {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReduceConfig {
     pub specs: Option<Vec<u32>>,
+    /// Spectral bands to map on their own beside the co-add of every spectral channel.
+    pub spec_bands: Option<SpecBinning>,
     pub pols: Option<Vec<u32>>,
     pub spike_threshold: f64,
     pub spike_dilate: usize,
@@ -71,6 +75,7 @@ impl Default for ReduceConfig {
     fn default() -> Self {
         ReduceConfig {
             specs: None,
+            spec_bands: None,
             pols: None,
             spike_threshold: 6.0,
             spike_dilate: 2,
@@ -124,6 +129,9 @@ impl ReduceConfig {
 
     /// Refuses settings no reduction can use, naming the setting.
     pub fn validate(&self) -> Result<()> {
+        if let Some(problem) = self.spec_bands.as_ref().and_then(SpecBinning::problem) {
+            return Err(Error::Rejected(format!("the reduction setting spec_bands {problem}")));
+        }
         match self.invalid_setting() {
             Some((name, problem)) => Err(Error::Rejected(format!("the reduction setting {name} {problem}"))),
             None => Ok(()),
@@ -196,6 +204,8 @@ pub struct ReduceOutcome {
     pub dwells_flagged: usize,
     pub tie_scatter: Option<f64>,
     pub maps: usize,
+    /// The spectral bands mapped beside the co-add (empty: the co-add only).
+    pub bands: Vec<SpectralBand>,
     /// Blocks the timestreams were streamed in.
     pub blocks: usize,
     /// Gaps the timestream files record (masked: their frames are absent).
@@ -396,30 +406,37 @@ fn calibrate_channels(
     Calibrated { phases, values, tie_scatter }
 }
 
-/// Co-adds and grids each (feed, pol) over the grid dwells; returns the maps and how
-/// many there are.
+/// Co-adds and grids each (feed, pol) over the grid dwells — all its spectral channels,
+/// then each band's on their own; returns the maps and how many co-adds there are.
 fn coadd_maps(
     values: &[coadd::ChannelValues],
     good: &[usize],
     channels: &[ChannelInfo],
     windows: &[DwellWindow],
+    bands: &[SpectralBand],
     config: &ReduceConfig,
 ) -> (Maps, usize) {
     let grid_dwells: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
+    let places: Vec<(i32, i32, Point)> =
+        grid_dwells.iter().map(|&d| (windows[d].row, windows[d].col, windows[d].position)).collect();
     let mut groups: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
     for &k in good {
         let pol = if config.combine_pols { COMBINED_POL } else { channels[k].pol };
         groups.entry((channels[k].feed, pol)).or_default().push(k);
     }
-    let mut maps = Maps::default();
+    let mut maps = Maps { rows: Vec::new(), bands: bands.iter().map(|b| b.band).collect() };
     for (&(feed, pol), members) in &groups {
-        let per_channel: Vec<coadd::ChannelValues> =
-            members.iter().map(|&k| grid_dwells.iter().map(|&d| values[k][d]).collect()).collect();
-        let (combined, _) = coadd::coadd(&per_channel, grid_dwells.len());
-        let places: Vec<(i32, i32, Point)> =
-            grid_dwells.iter().map(|&d| (windows[d].row, windows[d].col, windows[d].position)).collect();
-        for pixel in coadd::grid(&places, &combined, config.pixel) {
-            maps.rows.push(MapRow { feed, pol, pixel });
+        let subsets = std::iter::once((None, members.clone())).chain(bands.iter().map(|b| {
+            let inside: Vec<usize> = members.iter().copied().filter(|&k| b.specs.contains(&channels[k].spec)).collect();
+            (Some(b.band.index), inside)
+        }));
+        for (band, subset) in subsets.filter(|(_, subset)| !subset.is_empty()) {
+            let per_channel: Vec<coadd::ChannelValues> =
+                subset.iter().map(|&k| grid_dwells.iter().map(|&d| values[k][d]).collect()).collect();
+            let (combined, _) = coadd::coadd(&per_channel, grid_dwells.len());
+            for pixel in coadd::grid(&places, &combined, config.pixel) {
+                maps.rows.push(MapRow { feed, pol, band, pixel });
+            }
         }
     }
     (maps, groups.len())
@@ -434,6 +451,11 @@ fn lockin_rows(windows: &[DwellWindow], channels: &[ChannelInfo], lockins: &[Vec
                 rows.push(LockinRow {
                     point_id: w.point_id,
                     channel: c.channel.clone(),
+                    feed: c.feed,
+                    pol: c.pol,
+                    spec: c.spec,
+                    x_m: w.position.x,
+                    y_m: w.position.y,
                     i: l.i,
                     q: l.q,
                     amp: l.amplitude(),
@@ -478,11 +500,31 @@ fn provenance(
             phase_snr_min: config.phase_snr_min,
             pixel_m: config.pixel.map(|p| [p.x, p.y]),
             pols: config.pols.clone(),
+            spec_bands: config.spec_bands.as_ref().map(|b| match b {
+                SpecBinning::Equal(n) => format!("{n} equal bands"),
+                SpecBinning::Groups(groups) => format!(
+                    "groups {}",
+                    groups
+                        .iter()
+                        .map(|g| g.iter().map(u32::to_string).collect::<Vec<_>>().join(","))
+                        .collect::<Vec<_>>()
+                        .join(" / ")
+                ),
+            }),
             specs: config.specs.clone(),
             spike_dilate_samples: config.spike_dilate,
             spike_threshold_sigma: config.spike_threshold,
         },
         results: ResultsRecord {
+            bands: outcome
+                .bands
+                .iter()
+                .map(|b| products::BandRecord {
+                    band: b.band.index,
+                    freq_ghz: b.band.frequency_ghz,
+                    specs: b.specs.clone(),
+                })
+                .collect(),
             blocks: outcome.blocks,
             channels_flagged: outcome.channels_flagged.clone(),
             channels_used: outcome.channels_used,
@@ -524,6 +566,9 @@ pub fn reduce_with(
     let selection = timings.time("read", || select(inputs, config))?;
     let segments = plan_blocks(&selection, config);
     let Selection { windows, set, channels, columns } = &selection;
+    // Bands are settled before the passes, so an impossible binning costs nothing.
+    let present: Vec<u32> = channels.iter().map(|c| c.spec).collect();
+    let bands = config.spec_bands.as_ref().map(|b| b.resolve(&present)).transpose()?.unwrap_or_default();
 
     // Clock offset: a light first pass over a few channels.
     let estimate = match config.clock_offset {
@@ -548,7 +593,8 @@ pub fn reduce_with(
         .count();
     let calibrated =
         timings.time("calibration", || calibrate_channels(lockins, &quality, &good, channels, windows, config));
-    let (maps, map_count) = timings.time("co-add", || coadd_maps(&calibrated.values, &good, channels, windows, config));
+    let (maps, map_count) =
+        timings.time("co-add", || coadd_maps(&calibrated.values, &good, channels, windows, &bands, config));
 
     let paths = ReductionPaths::new(&inputs.out);
     before_writing()?;
@@ -575,6 +621,7 @@ pub fn reduce_with(
         dwells_flagged,
         tie_scatter: calibrated.tie_scatter,
         maps: map_count,
+        bands,
         blocks: segments.count(),
         timestream_gaps: set.gaps(),
         timings,

@@ -10,6 +10,7 @@ use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::beam::fit::Sample;
+use crate::beam::{Band, COADD_BAND};
 use crate::csvio::{fmt_f64, write_atomically, write_csv};
 use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
@@ -69,6 +70,10 @@ impl ReductionPaths {
     pub fn alignment(&self) -> PathBuf {
         self.map_dir().join("alignment.png")
     }
+    /// Beam size against frequency (written when there are band fits).
+    pub fn band_sizes(&self) -> PathBuf {
+        self.map_dir().join("band_sizes.png")
+    }
     pub fn report_md(&self) -> PathBuf {
         self.dir.join("report.md")
     }
@@ -87,9 +92,22 @@ impl ReductionPaths {
     }
 }
 
+/// Writes a table as Parquet. The file's own metadata names the writer instead of carrying
+/// polars' Arrow schema, whose `string_view` columns older Arrow readers (and tools built
+/// on them) do not know: readers take the Parquet logical types — plain UTF-8 strings.
 fn polars_write(path: &Path, columns: Vec<Column>) -> Result<()> {
     let mut frame = DataFrame::new_infer_height(columns).map_err(|e| Error::Runtime(e.to_string()))?;
-    write_atomically(path, |out| ParquetWriter::new(out).finish(&mut frame).map(drop).map_err(std::io::Error::other))
+    let writer = KeyValueMetadata::from_static(vec![(
+        "created_by_application".to_string(),
+        format!("hotspot {}", env!("CARGO_PKG_VERSION")),
+    )]);
+    write_atomically(path, |out| {
+        ParquetWriter::new(out)
+            .with_key_value_metadata(Some(writer))
+            .finish(&mut frame)
+            .map(drop)
+            .map_err(std::io::Error::other)
+    })
 }
 
 /// A Parquet file read whole, with typed column access that names the file and column.
@@ -105,6 +123,10 @@ impl<'a> ParquetTable<'a> {
             ParquetReader::new(file).finish().map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))
         })?;
         Ok(ParquetTable { path, frame })
+    }
+
+    fn has(&self, name: &str) -> bool {
+        self.frame.column(name).is_ok()
     }
 
     /// A numeric column as f64 (NaN for nulls).
@@ -145,6 +167,12 @@ impl<'a> ParquetTable<'a> {
 pub struct LockinRow {
     pub point_id: u32,
     pub channel: String,
+    /// The channel's detector and the dwell's position, so the table reads without joins.
+    pub feed: u32,
+    pub pol: u32,
+    pub spec: u32,
+    pub x_m: f64,
+    pub y_m: f64,
     pub i: f64,
     pub q: f64,
     pub amp: f64,
@@ -162,6 +190,11 @@ pub fn write_lockin(path: &Path, rows: &[LockinRow]) -> Result<()> {
         vec![
             Column::new("point_id".into(), rows.iter().map(|r| r.point_id).collect::<Vec<_>>()),
             Column::new("channel".into(), rows.iter().map(|r| r.channel.clone()).collect::<Vec<_>>()),
+            Column::new("feed".into(), rows.iter().map(|r| r.feed).collect::<Vec<_>>()),
+            Column::new("pol".into(), rows.iter().map(|r| r.pol).collect::<Vec<_>>()),
+            Column::new("spec".into(), rows.iter().map(|r| r.spec).collect::<Vec<_>>()),
+            Column::new("x_m".into(), f(|r| r.x_m)),
+            Column::new("y_m".into(), f(|r| r.y_m)),
             Column::new("i".into(), f(|r| r.i)),
             Column::new("q".into(), f(|r| r.q)),
             Column::new("amp".into(), f(|r| r.amp)),
@@ -180,10 +213,18 @@ pub fn read_lockin(path: &Path) -> Result<Vec<LockinRow>> {
     let (i, q, amp, phase, sigma) =
         (table.f64s("i")?, table.f64s("q")?, table.f64s("amp")?, table.f64s("phase")?, table.f64s("sigma")?);
     let (used, masked) = (table.integers::<u32>("n_used")?, table.integers::<u32>("n_masked")?);
+    let (feed, pol, spec) =
+        (table.integers::<u32>("feed")?, table.integers::<u32>("pol")?, table.integers::<u32>("spec")?);
+    let (x, y) = (table.f64s("x_m")?, table.f64s("y_m")?);
     Ok((0..ids.len())
         .map(|k| LockinRow {
             point_id: ids[k],
             channel: channels[k].clone(),
+            feed: feed[k],
+            pol: pol[k],
+            spec: spec[k],
+            x_m: x[k],
+            y_m: y[k],
             i: i[k],
             q: q[k],
             amp: amp[k],
@@ -195,18 +236,22 @@ pub fn read_lockin(path: &Path) -> Result<Vec<LockinRow>> {
         .collect())
 }
 
-/// One map pixel of one (feed, pol).
+/// One map pixel of one (feed, pol): of the co-add of every spectral channel (`band`
+/// None) or of one spectral band.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapRow {
     pub feed: u32,
     pub pol: u32,
+    pub band: Option<u32>,
     pub pixel: Pixel,
 }
 
-/// Every map of a reduction, pixel by pixel, in file order.
+/// Every map of a reduction, pixel by pixel, in file order, and the spectral bands some
+/// of them are of.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Maps {
     pub rows: Vec<MapRow>,
+    pub bands: Vec<Band>,
 }
 
 /// One gridded map, ready to draw or save as an image.
@@ -241,10 +286,19 @@ impl MapImage {
 /// map, beyond any scan; a corrupt index must not size the image buffer.
 const MAX_MAP_CELLS: usize = 4_000_000;
 
+/// Which map each row of `maps.parquet` belongs to.
+#[derive(Clone, Copy)]
+struct MapKeys<'a> {
+    feed: &'a [u32],
+    pol: &'a [u32],
+    band: &'a [i32],
+}
+
 /// Refuses rows no reduction writes: indices beyond any grid, two pixels in one cell,
 /// positions that are not finite or lie beyond ±100 m, infinite values or negative σ.
-fn check_map_rows(path: &Path, feed: &[u32], pol: &[u32], row: &[i32], col: &[i32], f: [&Vec<f64>; 4]) -> Result<()> {
+fn check_map_rows(path: &Path, keys: MapKeys<'_>, row: &[i32], col: &[i32], f: [&Vec<f64>; 4]) -> Result<()> {
     let [x, y, value, sigma] = f;
+    let MapKeys { feed, pol, band } = keys;
     let grid = -1..=crate::plan::MAX_GRID_INDEX;
     let mut cells = std::collections::HashSet::new();
     let mut extent: BTreeMap<(u32, u32), (usize, usize)> = BTreeMap::new();
@@ -258,15 +312,16 @@ fn check_map_rows(path: &Path, feed: &[u32], pol: &[u32], row: &[i32], col: &[i3
             Some(("value", format!("{} is not a map value (finite, or NaN for no data)", value[k])))
         } else if sigma[k] < 0.0 || sigma[k].is_infinite() {
             Some(("sigma", format!("{} is not an uncertainty (finite and ≥ 0, or NaN)", sigma[k])))
-        } else if row[k] >= 0 && col[k] >= 0 && !cells.insert((feed[k], pol[k], row[k], col[k])) {
-            Some(("row", format!("feed {} pol {} has two pixels in cell ({}, {})", feed[k], pol[k], row[k], col[k])))
+        } else if row[k] >= 0 && col[k] >= 0 && !cells.insert((feed[k], pol[k], band[k], row[k], col[k])) {
+            let what = format!("feed {} pol {} band {}", feed[k], pol[k], band[k]);
+            Some(("row", format!("{what} has two pixels in cell ({}, {})", row[k], col[k])))
         } else {
             None
         };
         if let Some((column, message)) = problem {
             return Err(Error::input(at(column), format!("row {}: {message}", k + 1)));
         }
-        if row[k] >= 0 && col[k] >= 0 {
+        if row[k] >= 0 && col[k] >= 0 && band[k] == COADD_BAND {
             let e = extent.entry((feed[k], pol[k])).or_default();
             *e = (e.0.max(row[k] as usize + 1), e.1.max(col[k] as usize + 1));
         }
@@ -278,6 +333,38 @@ fn check_map_rows(path: &Path, feed: &[u32], pol: &[u32], row: &[i32], col: &[i3
         ));
     }
     Ok(())
+}
+
+/// The fitter's samples of a map's pixels.
+fn samples_of(rows: &[&MapRow]) -> Vec<Sample> {
+    rows.iter().map(|r| Sample { position: r.pixel.position, value: r.pixel.value, sigma: r.pixel.sigma }).collect()
+}
+
+/// The bands a `maps.parquet` holds: one frequency per band index, finite and positive.
+fn band_list(path: &Path, band: &[i32], frequency: &[f64]) -> Result<Vec<Band>> {
+    let mut bands: BTreeMap<u32, f64> = BTreeMap::new();
+    for (k, (&b, &f)) in band.iter().zip(frequency).enumerate() {
+        let at = |column: &str| Location::file(path).at_column(column);
+        let Ok(index) = u32::try_from(b) else {
+            if b != COADD_BAND {
+                return Err(Error::input(
+                    at("band"),
+                    format!("row {}: band {b} is neither −1 (co-add) nor ≥ 0", k + 1),
+                ));
+            }
+            continue;
+        };
+        if !(f.is_finite() && (1e-3..1e6).contains(&f)) {
+            return Err(Error::input(at("freq_ghz"), format!("row {}: band {index} at {f} GHz", k + 1)));
+        }
+        if bands.insert(index, f).is_some_and(|earlier| earlier != f) {
+            return Err(Error::input(at("freq_ghz"), format!("row {}: band {index} has two frequencies", k + 1)));
+        }
+    }
+    if bands.len() > crate::instrument::channels::SPECTRAL_CHANNELS as usize {
+        return Err(Error::input(Location::file(path).at_column("band"), format!("{} bands: at most 60", bands.len())));
+    }
+    Ok(bands.into_iter().map(|(index, f)| Band { index, frequency_ghz: f }).collect())
 }
 
 /// Least-squares line v = a + b·i through (index, value) pairs: a grid's origin and pitch
@@ -302,6 +389,11 @@ impl Maps {
             vec![
                 Column::new("feed".into(), rows.iter().map(|r| r.feed).collect::<Vec<_>>()),
                 Column::new("pol".into(), rows.iter().map(|r| r.pol).collect::<Vec<_>>()),
+                Column::new(
+                    "band".into(),
+                    rows.iter().map(|r| r.band.map_or(COADD_BAND, |b| b as i32)).collect::<Vec<_>>(),
+                ),
+                Column::new("freq_ghz".into(), rows.iter().map(|r| self.frequency_ghz(r.band)).collect::<Vec<_>>()),
                 Column::new("row".into(), rows.iter().map(|r| r.pixel.row).collect::<Vec<_>>()),
                 Column::new("col".into(), rows.iter().map(|r| r.pixel.col).collect::<Vec<_>>()),
                 Column::new("x_m".into(), f(|r| r.pixel.position.x)),
@@ -321,11 +413,19 @@ impl Maps {
         let (x, y, value, sigma) = (table.f64s("x_m")?, table.f64s("y_m")?, table.f64s("value")?, table.f64s("sigma")?);
         // Older files may lack the channel count; it is informative only.
         let n = table.integers::<u32>("n_channels").unwrap_or_else(|_| vec![0; feed.len()]);
-        check_map_rows(path, &feed, &pol, &row, &col, [&x, &y, &value, &sigma])?;
+        // Files from before spectral bands hold the co-add only.
+        let band: Vec<i32> = match table.has("band") {
+            true => table.integers::<i32>("band")?,
+            false => vec![COADD_BAND; feed.len()],
+        };
+        let frequency = if table.has("freq_ghz") { table.f64s("freq_ghz")? } else { vec![f64::NAN; feed.len()] };
+        check_map_rows(path, MapKeys { feed: &feed, pol: &pol, band: &band }, &row, &col, [&x, &y, &value, &sigma])?;
+        let bands = band_list(path, &band, &frequency)?;
         let rows = (0..feed.len())
             .map(|k| MapRow {
                 feed: feed[k],
                 pol: pol[k],
+                band: u32::try_from(band[k]).ok(),
                 pixel: Pixel {
                     row: row[k],
                     col: col[k],
@@ -336,29 +436,43 @@ impl Maps {
                 },
             })
             .collect();
-        Ok(Maps { rows })
+        Ok(Maps { rows, bands })
     }
 
+    /// The centre frequency (GHz) of a band's maps; for the co-add, the mean of the bands'
+    /// (NaN without bands: the co-add's channels are not known here).
+    fn frequency_ghz(&self, band: Option<u32>) -> f64 {
+        let of = |b: &Band| b.frequency_ghz;
+        match band {
+            Some(index) => self.bands.iter().find(|b| b.index == index).map_or(f64::NAN, of),
+            None if self.bands.is_empty() => f64::NAN,
+            None => self.bands.iter().map(of).sum::<f64>() / self.bands.len() as f64,
+        }
+    }
+
+    /// The co-added maps' rows per (feed, pol).
     fn groups(&self) -> BTreeMap<(u32, u32), Vec<&MapRow>> {
         let mut groups: BTreeMap<(u32, u32), Vec<&MapRow>> = BTreeMap::new();
-        for r in &self.rows {
+        for r in self.rows.iter().filter(|r| r.band.is_none()) {
             groups.entry((r.feed, r.pol)).or_default().push(r);
         }
         groups
     }
 
-    /// The fitter's samples per (feed, pol).
+    /// The fitter's samples of the co-added maps, per (feed, pol).
     pub fn samples(&self) -> BTreeMap<(u32, u32), Vec<Sample>> {
-        self.groups()
-            .into_iter()
-            .map(|(key, rows)| {
-                let samples = rows
-                    .iter()
-                    .map(|r| Sample { position: r.pixel.position, value: r.pixel.value, sigma: r.pixel.sigma })
-                    .collect();
-                (key, samples)
-            })
-            .collect()
+        self.groups().into_iter().map(|(key, rows)| (key, samples_of(&rows))).collect()
+    }
+
+    /// The fitter's samples of each spectral band's maps, per (feed, pol, band).
+    pub fn band_samples(&self) -> BTreeMap<(u32, u32, u32), Vec<Sample>> {
+        let mut groups: BTreeMap<(u32, u32, u32), Vec<&MapRow>> = BTreeMap::new();
+        for r in &self.rows {
+            if let Some(band) = r.band {
+                groups.entry((r.feed, r.pol, band)).or_default().push(r);
+            }
+        }
+        groups.into_iter().map(|(key, rows)| (key, samples_of(&rows))).collect()
     }
 
     /// One image per (feed, pol); pixels with a negative row or column are left out.
@@ -494,14 +608,29 @@ pub struct Parameters {
     pub phase_snr_min: f64,
     pub pixel_m: Option<[f64; 2]>,
     pub pols: Option<Vec<u32>>,
+    /// How spectral channels were grouped into bands mapped on their own (none: co-add only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spec_bands: Option<String>,
     pub specs: Option<Vec<u32>>,
     pub spike_dilate_samples: usize,
     pub spike_threshold_sigma: f64,
 }
 
+/// A spectral band the reduction mapped: its index in `maps.parquet`/`fits.csv`, its
+/// nominal centre frequency and the spectral channels it co-adds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BandRecord {
+    pub band: u32,
+    pub freq_ghz: f64,
+    pub specs: Vec<u32>,
+}
+
 /// What the reduction found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ResultsRecord {
+    /// The spectral bands mapped beside the co-add; none in older records.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bands: Vec<BandRecord>,
     pub blocks: usize,
     pub channels_flagged: BTreeMap<String, usize>,
     pub channels_used: usize,
@@ -520,16 +649,24 @@ pub struct ResultsRecord {
 }
 
 impl Provenance {
+    /// The inputs as a file in `folder` records them: each path relative to the folder
+    /// when the two share a root (so the folder can move with its inputs), and absolute.
+    pub fn inputs_from(&self, folder: &Path) -> Vec<InputFile> {
+        let mut inputs = self.inputs.clone();
+        for input in &mut inputs {
+            let file = PathBuf::from(&input.path);
+            if let Some(relative) = relative_to(folder, &file) {
+                input.path = relative.display().to_string();
+            }
+        }
+        inputs
+    }
+
     /// Writes the record with input paths relative to the file's folder (and absolute).
     pub fn write(&self, path: &Path) -> Result<()> {
         let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         let mut stored = self.clone();
-        for input in &mut stored.inputs {
-            let file = PathBuf::from(&input.path);
-            if let Some(relative) = relative_to(base, &file) {
-                input.path = relative.display().to_string();
-            }
-        }
+        stored.inputs = self.inputs_from(base);
         let text = serde_json::to_string_pretty(&stored).map_err(|e| Error::Runtime(e.to_string()))?;
         write_atomically(path, |out| out.write_all(text.as_bytes()))
     }

@@ -3,6 +3,7 @@
 
 pub mod mutate;
 pub mod reduction;
+pub mod schema;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -51,6 +51,9 @@ pub struct SimWorld {
     plant: Plant,
     boards: [SimBoard; 4],
     bus_baud: u32,
+    /// A board's turnaround before its reply starts (the rig's `command_latency_s`, the
+    /// same figure the plan's duration estimate charges per exchange).
+    turnaround_s: f64,
     faults: FaultSpec,
     rng: SmallRng,
     stepper_line: Vec<u8>,
@@ -76,6 +79,7 @@ impl SimWorld {
             plant,
             boards,
             bus_baud: POWER_UP_BAUD,
+            turnaround_s: config.rig.timing.command_latency_s,
             faults: config.faults,
             rng,
             stepper_line: Vec::new(),
@@ -184,8 +188,8 @@ impl SimWorld {
             noise.append(&mut bytes);
             bytes = noise;
         }
-        // Board turnaround (~1 ms) plus the bytes on the wire.
-        let mut release = t + 1e-3 + bytes.len() as f64 * 10.0 / f64::from(self.bus_baud);
+        // Board turnaround plus the bytes on the wire.
+        let mut release = t + self.turnaround_s + bytes.len() as f64 * 10.0 / f64::from(self.bus_baud);
         if self.rng.random_bool(self.faults.delay) {
             release += self.rng.random_range(0.3..1.0);
         }
