@@ -471,3 +471,46 @@ fn a_utc_step_during_a_chop_neither_stretches_nor_squeezes_the_flashes() {
         assert!((jumps[0] - (period / 2.0 - step)).abs() < 0.01, "{jumps:?}");
     }
 }
+
+/// One duration model: `plan check`'s estimate and a simulated run of the same plan (the
+/// executive's real move loop on the simulator's bus and plant, virtual clock) agree, from
+/// the end of homing to the last dwell, within 3 %.
+#[test]
+fn the_plan_estimate_and_a_simulated_run_take_the_same_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = [
+        "snake",
+        "--geometry",
+        "K1",
+        "--nx",
+        "8",
+        "--ny",
+        "6",
+        "--span",
+        "0.2,0.14",
+        "--tie",
+        "0.29,0.23",
+        "--tie-every",
+        "row",
+    ];
+    let run = common::simulated_run(dir.path(), &args);
+    let setup = Setup::load("K1", None).unwrap();
+    let plan = hotspot::plan::io::read_plan(&dir.path().join("plan.csv")).unwrap();
+    let estimate = hotspot::plan::timing::estimate_duration(&plan, &setup.kinematics(), &setup.rig).total_s();
+    // Seconds of the day of an events.log stamp (the run starts and ends on one day).
+    let seconds = |line: &str| {
+        let clock = &line[11..23];
+        let parts: Vec<f64> = clock.split(':').map(|p| p.parse().unwrap()).collect();
+        parts[0] * 3600.0 + parts[1] * 60.0 + parts[2]
+    };
+    let events = std::fs::read_to_string(run.join("events.log")).unwrap();
+    let (started, homed) =
+        (seconds(events.lines().next().unwrap()), seconds(events.lines().find(|l| l.contains(" homed: ")).unwrap()));
+    let start_unix = hotspot::rundir::RunMeta::read(&run).unwrap().start_time_unix;
+    let last = hotspot::rundir::read_run_log(&run).unwrap().dwells.last().unwrap().t_end;
+    let simulated = last - start_unix - (homed - started);
+    assert!(
+        (simulated / estimate - 1.0).abs() < 0.03,
+        "simulated {simulated:.1} s against the estimate {estimate:.1} s"
+    );
+}

@@ -44,7 +44,62 @@ pub struct CheckReport {
     /// Smallest and largest cable tension over the feasible points (N).
     pub tension_range_n: Option<(f64, f64)>,
     pub duration: DurationEstimate,
+    /// The rig figures the estimate rests on, and the command latency that would give the
+    /// paper's rate for this plan.
+    pub timing: TimingBasis,
     pub spool_correction: bool,
+}
+
+/// What decides a plan's duration, for printing beside the estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimingBasis {
+    pub command_latency_s: f64,
+    pub baud: u32,
+    pub poll_interval_s: f64,
+    pub settle_s: f64,
+    pub chop_hz: f64,
+    pub n_flashes: u32,
+    pub segment_length_m: f64,
+    pub max_speed_ticks_per_s: f64,
+    /// Latency per exchange (s) at which the estimate equals the paper's rate; None when
+    /// even none would (motion, settle and chop alone take longer).
+    pub latency_for_paper_s: Option<f64>,
+}
+
+impl TimingBasis {
+    fn of(plan: &Plan, kinematics: &Kinematics, rig: &Rig) -> TimingBasis {
+        let (t, m) = (&rig.timing, &rig.motion);
+        let target = paper_rate_minutes(plan.len()) * 60.0;
+        let with_latency = |latency: f64| {
+            let mut trial = rig.clone();
+            trial.timing.command_latency_s = latency;
+            estimate_duration(plan, kinematics, &trial).total_s()
+        };
+        // The estimate grows with the latency: bisect on [0, 1 s].
+        let latency_for_paper_s = (!plan.is_empty() && with_latency(0.0) <= target).then(|| {
+            let (mut low, mut high) = (0.0, 1.0);
+            for _ in 0..40 {
+                let mid = 0.5 * (low + high);
+                if with_latency(mid) > target {
+                    high = mid;
+                } else {
+                    low = mid;
+                }
+            }
+            0.5 * (low + high)
+        });
+        TimingBasis {
+            command_latency_s: t.command_latency_s,
+            baud: t.baud,
+            poll_interval_s: t.poll_interval_s,
+            settle_s: t.settle_s,
+            chop_hz: t.chop_hz,
+            n_flashes: t.n_flashes,
+            segment_length_m: m.segment_length_m,
+            max_speed_ticks_per_s: m.max_speed_ticks_per_s,
+            latency_for_paper_s,
+        }
+    }
 }
 
 impl CheckReport {
@@ -111,6 +166,7 @@ pub fn check_plan(plan: &Plan, kinematics: &Kinematics, rig: &Rig) -> CheckRepor
         offences,
         tension_range_n: tension_range,
         duration: estimate_duration(plan, kinematics, rig),
+        timing: TimingBasis::of(plan, kinematics, rig),
         spool_correction: kinematics.spool_correction(),
     }
 }
@@ -148,6 +204,27 @@ impl fmt::Display for CheckReport {
             paper_rate_minutes(self.points),
             self.points
         )?;
+        let b = &self.timing;
+        writeln!(
+            f,
+            "the estimate is the simulator's model (a simulated run of the plan takes the same to within 3 %): {:.0} ms per bus exchange (rig timing.command_latency_s) at {} baud, axes polled every {:.0} ms, settle {:.2} s, {} flashes at {} Hz, moves in segments of at most {:.0} mm at up to {:.0} ticks/s",
+            b.command_latency_s * 1e3,
+            b.baud,
+            b.poll_interval_s * 1e3,
+            b.settle_s,
+            b.n_flashes,
+            b.chop_hz,
+            b.segment_length_m * 1e3,
+            b.max_speed_ticks_per_s
+        )?;
+        match b.latency_for_paper_s {
+            Some(latency) => writeln!(
+                f,
+                "the paper's rate corresponds to {:.1} ms per exchange with these settings (the latency is the least known of them: the rig file's value is an assumption, not a measurement)",
+                latency * 1e3
+            )?,
+            None => writeln!(f, "the paper's rate is faster than motion, settle and chop alone allow with these settings")?,
+        }
         write!(f, "spool correction: {}", if self.spool_correction { "on" } else { "off" })
     }
 }

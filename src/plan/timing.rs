@@ -5,7 +5,7 @@
 //!   leaves the raft) in ≤ `segment_length_m` segments; each segment's axes run at
 //!   synchronised speed with a trapezoidal profile at the driver's acceleration;
 //! - per segment, the serial traffic of the executive's move loop: four encoder reads
-//!   (`?8`), four loads (`V…A…`), one all-call run (`/_R`), then rounds of `Q` polls of the
+//!   (`?8`), four loads (`V…A…`), one all-call run (`/_R`, unanswered), then rounds of `Q` polls of the
 //!   four axes, `poll_interval_s` apart, until a round finds every axis ready (a round
 //!   that starts after the move ends); each exchange costs `command_latency_s` plus its
 //!   bytes at the bus baud rate (10 bits per byte) — the simulator charges each reply the
@@ -83,16 +83,20 @@ pub fn estimate_duration(plan: &Plan, kinematics: &Kinematics, rig: &Rig) -> Dur
             let sync = synchronised_move(ticks, next, motion.max_speed_ticks_per_s);
             let longest = sync.duration_s * motion.max_speed_ticks_per_s;
             let move_s = trapezoid_time(longest, motion.max_speed_ticks_per_s, accel);
-            // The move starts with the run command; a poll round takes four exchanges and
-            // is followed by a pause. The last round is the first to start after the move
-            // ends, so the time spent beyond the loads is whole rounds, not the move itself.
-            let round = 4.0 * exchange(BYTES_PER_POLL);
-            let rounds = (move_s / (round + timing.poll_interval_s)).floor() + 1.0;
-            let waited = rounds * round + (rounds - 1.0) * timing.poll_interval_s;
+            // The executive's wait: a round queries the axes not yet ready, one exchange
+            // each, then pauses `poll_interval_s`. Rounds start every `period` from the run
+            // command; the one running when the move ends finds the axes queried after the
+            // end ready, and the next round re-queries only those asked before it.
+            let poll = exchange(BYTES_PER_POLL);
+            let period = 4.0 * poll + timing.poll_interval_s;
+            let last_start = (move_s / period).floor() * period;
+            let asked_before_end = ((move_s - last_start) / poll).ceil().clamp(0.0, 4.0);
+            let waited = last_start + period + asked_before_end * poll;
             estimate.motion_s += move_s;
             estimate.serial_s += 4.0 * exchange(BYTES_PER_QUERY)
                 + 4.0 * exchange(BYTES_PER_LOAD)
-                + exchange(BYTES_PER_RUN)
+                // The all-call run is answered by no board: its bytes only.
+                + BYTES_PER_RUN * byte_s
                 + (waited - move_s).max(0.0);
             estimate.segments += 1;
             ticks = next;

@@ -133,10 +133,13 @@ impl SimWorld {
         self.last_update = t;
     }
 
-    /// Bytes arriving on the stepper bus at time `t`, sent at `baud`.
+    /// Bytes sent on the stepper bus at time `t` at `baud`: each frame reaches the boards
+    /// once its last byte is on the wire (10 bits a byte), as on the real line.
     pub fn receive_stepper(&mut self, bytes: &[u8], baud: u32, t: f64) {
         self.update(t);
-        for &byte in bytes {
+        let byte_s = 10.0 / f64::from(baud.max(1));
+        for (k, &byte) in bytes.iter().enumerate() {
+            let t = t + (k + 1) as f64 * byte_s;
             if byte != b'\n' && byte != b'\r' {
                 self.stepper_line.push(byte);
                 continue;
