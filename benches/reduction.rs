@@ -1,19 +1,27 @@
-//! Reduction throughput on a full-size synthetic mirror: 1920 channels (16 feeds × 2 pols
-//! × 60 spectral channels, two MCE flat files), a 25 × 25 dwell map, 100 Hz — about 0.5 G
-//! samples. Prints, as medians of fresh processes, the time merely to read (decode) the
-//! input block by block, the reduction's wall time with a fixed and with an automatic clock
-//! offset, samples per second, peak RSS (and of it the heap), and the ratio reduction ÷ read.
-//! Reading includes opening the files: the frame scan with checksums and the SHA-256 the
-//! provenance records.
+//! Reduction throughput on full-size synthetic mirrors, for each input path:
+//! - `parquet`: one wide Parquet file of 256 channels (16 feeds × 2 pols × 8 spectral
+//!   channels), a 25 × 25 dwell map at 100 Hz (~0.27 G samples, ~1 GB as f32);
+//! - `mce`: 1920 channels (16 feeds × 2 pols × 60 spectral channels) in two MCE flat files,
+//!   the same map (~0.5 G samples);
+//! - `netcdf`: the `mce` mirror as TIME's netCDF archives (both MCEs, a file every 100 s;
+//!   ~4 GB of f8 at side 25), written by `benches/time_archive.py` where python3 has numpy
+//!   and netCDF4 (skipped, saying so, elsewhere).
 //!
-//! The same mirror as TIME's netCDF archives (both MCEs, 100 Hz, a file every 100 s; about
-//! 4 GB of f8 at side 25) is written by `benches/time_archive.py` where python3 has numpy
-//! and netCDF4, and measured the same way; without them that source is skipped, saying so.
+//! Phases, each as the median of fresh processes: `read` (decode every mapped sample block
+//! by block, opening included: the frame scan, checksums and the SHA-256 provenance
+//! records), `fixed` and `auto` (the core reduction with a given and with a searched clock
+//! offset), and `pipeline` (everything `hotspot reduce` does by default: the reduction, the
+//! fits, the report with its FITS and figures, and `beammap.rrd`). Each prints samples per
+//! second and peak RSS (and of it the heap); `pipeline` prints its per-stage table. Ratios:
+//! reduction ÷ read per source, and for Parquet the core reduction ÷ a bare pyarrow read of
+//! the same columns and the end-to-end time against `benches/numpy_reduce.py`, a vectorised
+//! numpy/scipy reduction of the same file doing the same stages (where python3 has numpy,
+//! scipy and pyarrow).
 //!
 //! `cargo bench --bench reduction`. `HOTSPOT_BENCH_SIDE` sets the map side (default 25),
 //! `HOTSPOT_BENCH_REPEATS` the repeats (default 3), `HOTSPOT_BENCH_SOURCES` the inputs
-//! (default `mce,netcdf`), `HOTSPOT_BENCH_DIR` where the synthetic data are kept between
-//! runs (default: the system temporary directory).
+//! (default `parquet,mce,netcdf`), `HOTSPOT_BENCH_DIR` where the synthetic data are kept
+//! between runs (default: the system temporary directory).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -22,6 +30,7 @@ use std::time::Instant;
 use hotspot::csvio::{fmt_f64, write_csv};
 use hotspot::instrument::stream::StreamSet;
 use hotspot::instrument::synth::{synthesize, SynthConfig, SynthFormat};
+use hotspot::pipeline::reduce_report_publish;
 use hotspot::reduce::{reduce, ClockOffset, ReduceConfig, ReduceInputs};
 use hotspot::rundir::{DWELL_COLUMNS, EDGE_COLUMNS};
 
@@ -72,14 +81,26 @@ fn write_beams(path: &Path) {
     std::fs::write(path, text).unwrap();
 }
 
-fn prepare(dir: &Path, side: usize) -> (PathBuf, PathBuf) {
-    let (run, data) = (dir.join(format!("run{side}")), dir.join(format!("data{side}")));
+/// The run and data directories of a source (`parquet` has its own, smaller array).
+fn source_dirs(dir: &Path, side: usize, source: &str) -> (PathBuf, PathBuf) {
+    let data = if source == "parquet" { format!("parquet{side}") } else { format!("data{side}") };
+    (dir.join(format!("run{side}")), dir.join(data))
+}
+
+fn prepare(dir: &Path, side: usize, source: &str) -> (PathBuf, PathBuf) {
+    let (run, data) = source_dirs(dir, side, source);
     if !data.join("channels.csv").exists() {
         let start = Instant::now();
-        write_run(&run, side);
+        if !run.join("dwells.csv").exists() {
+            write_run(&run, side);
+        }
         write_beams(&dir.join("beams.csv"));
-        let config =
-            SynthConfig { format: SynthFormat::Mce, snr: 1.0, knee: 0.1, spikes: 1e-5, dead: 20, ..Default::default() };
+        let base = SynthConfig { snr: 1.0, knee: 0.1, spikes: 1e-5, ..Default::default() };
+        let config = if source == "parquet" {
+            SynthConfig { format: SynthFormat::Parquet, specs: (0..8).collect(), dead: 3, ..base }
+        } else {
+            SynthConfig { format: SynthFormat::Mce, dead: 20, ..base }
+        };
         synthesize(&run, &dir.join("beams.csv"), &data, &config).unwrap();
         eprintln!("generated {} in {:.1} s", data.display(), start.elapsed().as_secs_f64());
     }
@@ -89,7 +110,7 @@ fn prepare(dir: &Path, side: usize) -> (PathBuf, PathBuf) {
 /// Writes the mirror as netCDF archives beside the flat files, once; false (and says why)
 /// where python3 lacks numpy or netCDF4.
 fn prepare_archive(dir: &Path, side: usize) -> bool {
-    let (run, data) = (dir.join(format!("run{side}")), dir.join(format!("data{side}")));
+    let (run, data) = source_dirs(dir, side, "mce");
     let archive = data.join("archive");
     if archive.exists() {
         return true;
@@ -116,13 +137,12 @@ fn prepare_archive(dir: &Path, side: usize) -> bool {
     true
 }
 
-fn inputs(run: &Path, data: &Path, out: &Path) -> ReduceInputs {
-    let netcdf = std::env::var("HOTSPOT_BENCH_SOURCE").is_ok_and(|s| s == "netcdf");
+fn inputs(source: &str, run: &Path, data: &Path, out: &Path) -> ReduceInputs {
     ReduceInputs {
-        timestreams: if netcdf {
-            vec![data.join("archive")]
-        } else {
-            vec![data.join("mce0.dat"), data.join("mce1.dat")]
+        timestreams: match source {
+            "netcdf" => vec![data.join("archive")],
+            "parquet" => vec![data.join("timestreams.parquet")],
+            _ => vec![data.join("mce0.dat"), data.join("mce1.dat")],
         },
         runfile: None,
         archive_t0: None,
@@ -157,9 +177,11 @@ fn watch_heap() -> (std::sync::Arc<std::sync::atomic::AtomicBool>, std::thread::
     (stop, handle)
 }
 
-/// One measurement in this (fresh) process; prints `seconds samples rss_mb`.
-fn measure(phase: &str, run: &Path, data: &Path) {
-    let inputs = inputs(run, data, &std::env::temp_dir().join(format!("hotspot-bench-out-{}", std::process::id())));
+/// One measurement in this (fresh) process; prints `seconds samples rss_mb heap_mb`, and
+/// the stages' wall times on standard error.
+fn measure(source: &str, phase: &str, run: &Path, data: &Path, beams: &Path) {
+    let out = std::env::temp_dir().join(format!("hotspot-bench-out-{}", std::process::id()));
+    let inputs = inputs(source, run, data, &out);
     let (stop, heap) = watch_heap();
     let start = Instant::now();
     let (seconds, samples) = match phase {
@@ -193,6 +215,24 @@ fn measure(phase: &str, run: &Path, data: &Path) {
             let set = StreamSet::open(&inputs.timestreams, None).unwrap();
             (seconds, set.frames() * (outcome.channels_used + outcome.channels_flagged.values().sum::<usize>()))
         }
+        "pipeline" => {
+            let config = ReduceConfig::default();
+            let outcome = reduce_report_publish(&inputs, &config, Some(beams), &hotspot::progress::Silent).unwrap();
+            let seconds = start.elapsed().as_secs_f64();
+            for stage in &outcome.timings.0 {
+                eprintln!("stage {} {}", stage.stage, stage.seconds);
+            }
+            let fits = &outcome.fits.results;
+            let converged = fits.iter().filter(|r| r.fit.status == hotspot::beam::fit::FitStatus::Converged).count();
+            eprintln!(
+                "fits {converged} of {} converged; mean offset {:?}",
+                fits.len(),
+                outcome.fits.summary.map(|s| s.mean_offset)
+            );
+            let reduced = &outcome.reduction.outcome;
+            let set = StreamSet::open(&inputs.timestreams, None).unwrap();
+            (seconds, set.frames() * (reduced.channels_used + reduced.channels_flagged.values().sum::<usize>()))
+        }
         other => panic!("unknown phase {other}"),
     };
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -211,28 +251,40 @@ fn main() {
     let dir =
         std::env::var("HOTSPOT_BENCH_DIR").map_or_else(|_| std::env::temp_dir().join("hotspot-bench"), PathBuf::from);
     if let Ok(phase) = std::env::var("HOTSPOT_BENCH_PHASE") {
-        let (run, data) = (dir.join(format!("run{side}")), dir.join(format!("data{side}")));
-        measure(&phase, &run, &data);
+        let source = std::env::var("HOTSPOT_BENCH_SOURCE").unwrap_or_else(|_| "mce".into());
+        let (run, data) = source_dirs(&dir, side, &source);
+        measure(&source, &phase, &run, &data, &dir.join("beams.csv"));
         return;
     }
     std::fs::create_dir_all(&dir).unwrap();
-    prepare(&dir, side);
-    let sources = std::env::var("HOTSPOT_BENCH_SOURCES").unwrap_or_else(|_| "mce,netcdf".into());
+    let sources = std::env::var("HOTSPOT_BENCH_SOURCES").unwrap_or_else(|_| "parquet,mce,netcdf".into());
     for source in sources.split(',') {
+        prepare(&dir, side, if source == "netcdf" { "mce" } else { source });
         if source == "netcdf" && !prepare_archive(&dir, side) {
             continue;
         }
-        bench_source(source, &dir, side);
+        let results = bench_source(source, &dir, side);
+        if source == "parquet" {
+            compare_with_numpy(&dir, side, &results);
+        }
     }
 }
 
-/// The three phases on one input format, each in fresh processes.
-fn bench_source(source: &str, dir: &Path, side: usize) {
+/// Median seconds of each phase of one source.
+struct PhaseTimes {
+    read: f64,
+    fixed: f64,
+    pipeline: f64,
+}
+
+/// The phases on one input format, each in fresh processes.
+fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
     let repeats = env_usize("HOTSPOT_BENCH_REPEATS", 3);
     let exe = std::env::current_exe().unwrap();
     let mut results = Vec::new();
-    for phase in ["read", "fixed", "auto"] {
-        let mut last_stages = String::new();
+    for phase in ["read", "fixed", "auto", "pipeline"] {
+        let mut last_stages: Vec<(String, f64)> = Vec::new();
+        let mut notes = String::new();
         let runs: Vec<(f64, f64, f64, f64)> = (0..repeats)
             .map(|_| {
                 let output = Command::new(&exe)
@@ -245,9 +297,19 @@ fn bench_source(source: &str, dir: &Path, side: usize) {
                 assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
                 let text = String::from_utf8_lossy(&output.stdout);
                 let v: Vec<f64> = text.split_whitespace().map(|x| x.parse().unwrap()).collect();
-                let stages = String::from_utf8_lossy(&output.stderr);
-                if let Some(line) = stages.lines().find(|l| l.starts_with("stages: ")) {
-                    last_stages = line.to_string();
+                let errors = String::from_utf8_lossy(&output.stderr);
+                let stages: Vec<(String, f64)> = errors
+                    .lines()
+                    .filter_map(|l| l.strip_prefix("stage "))
+                    .filter_map(|l| {
+                        l.rsplit_once(' ').map(|(name, s)| (name.to_string(), s.parse().unwrap_or(f64::NAN)))
+                    })
+                    .collect();
+                if !stages.is_empty() {
+                    last_stages = stages;
+                }
+                if let Some(line) = errors.lines().find(|l| l.starts_with("stages: ") || l.starts_with("fits ")) {
+                    notes = line.to_string();
                 }
                 (v[0], v[1], v[2], v[3])
             })
@@ -257,18 +319,68 @@ fn bench_source(source: &str, dir: &Path, side: usize) {
         let rss = median(runs.iter().map(|r| r.2).collect());
         let heap = median(runs.iter().map(|r| r.3).collect());
         println!(
-            "{source:>6} {phase:>5}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB (heap {heap:.0} MB; the rest is the mapped input)",
+            "{source:>7} {phase:>8}: {seconds:7.2} s (median of {repeats}; all {:?}), {:6.1} M samples/s, peak RSS {rss:.0} MB (heap {heap:.0} MB; the rest is the mapped input)",
             runs.iter().map(|r| (r.0 * 100.0).round() / 100.0).collect::<Vec<_>>(),
             samples / seconds / 1e6
         );
+        if !notes.is_empty() {
+            println!("{source:>7} {phase:>8}   {notes} (last run)");
+        }
         if !last_stages.is_empty() {
-            println!("{source:>6} {phase:>5}   {last_stages} (last run)");
+            let total: f64 = last_stages.iter().map(|s| s.1).sum();
+            println!("{source:>7} {phase:>8}   stage          seconds   share (last run)");
+            for (stage, s) in &last_stages {
+                println!("{source:>7} {phase:>8}   {stage:<12} {s:9.3}  {:5.1} %", 100.0 * s / total);
+            }
         }
         results.push(seconds);
     }
     println!(
-        "{source}: {side}x{side} dwells, 1920 channels: reduction / read = {:.2} (fixed clock offset), {:.2} (automatic)",
+        "{source}: {side}x{side} dwells: reduction / read = {:.2} (fixed clock offset), {:.2} (automatic); everything `reduce` does / read = {:.2}",
         results[1] / results[0],
-        results[2] / results[0]
+        results[2] / results[0],
+        results[3] / results[0]
+    );
+    PhaseTimes { read: results[0], fixed: results[1], pipeline: results[3] }
+}
+
+/// The numpy/scipy peer on the Parquet mirror: its time, its bare pyarrow read, and the
+/// ratios hotspot is measured by.
+fn compare_with_numpy(dir: &Path, side: usize, hotspot: &PhaseTimes) {
+    let available =
+        Command::new("python3").args(["-c", "import numpy, scipy, pyarrow"]).output().is_ok_and(|o| o.status.success());
+    if !available {
+        println!("numpy peer: skipped (python3 with numpy, scipy and pyarrow is needed)");
+        return;
+    }
+    let (run, data) = source_dirs(dir, side, "parquet");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/numpy_reduce.py");
+    let out = std::env::temp_dir().join(format!("hotspot-bench-numpy-{}", std::process::id()));
+    let repeats = env_usize("HOTSPOT_BENCH_REPEATS", 3);
+    let runs: Vec<serde_json::Value> = (0..repeats)
+        .map(|_| {
+            let output = Command::new("python3")
+                .arg(&script)
+                .args([&data.join("timestreams.parquet"), &data.join("channels.csv"), &run, &out])
+                .output()
+                .unwrap();
+            assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+            serde_json::from_slice(&output.stdout).unwrap()
+        })
+        .collect();
+    let _ = std::fs::remove_dir_all(&out);
+    let total = median(runs.iter().map(|r| r["total_s"].as_f64().unwrap()).collect());
+    let bare = median(runs.iter().map(|r| r["bare_read_s"].as_f64().unwrap()).collect());
+    let last = runs.last().unwrap();
+    println!(
+        "numpy peer: {total:.2} s (median of {repeats}; {} of {} maps fitted), stages of the last run: {}",
+        last["converged"], last["maps"], last["stages"]
+    );
+    println!("pyarrow bare read of the same columns: {bare:.2} s (median)");
+    println!(
+        "parquet: core reduction / bare pyarrow read = {:.2}; hotspot read / bare pyarrow read = {:.2}; everything `reduce` does is {:.1}x faster than the numpy peer",
+        hotspot.fixed / bare,
+        hotspot.read / bare,
+        total / hotspot.pipeline
     );
 }

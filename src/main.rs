@@ -19,7 +19,7 @@ use hotspot::commands::{self, beams, demo, plan, robot, timestreams};
 use hotspot::executive::runner::{describe_run_dir, RunRequest, RunStatus};
 use hotspot::hardware::sim::serve::serve;
 use hotspot::hardware::sim::SimConfig;
-use hotspot::instrument::synth::synthesize;
+use hotspot::instrument::synth::synthesize_with;
 use hotspot::plan::request::PatternRequest;
 use hotspot::publish::rerun_log::RerunTarget;
 use hotspot::reduce::products::ReductionPaths;
@@ -329,7 +329,7 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
             println!("{}", beams::publish(&reduced, run.as_deref(), &target, &channels)?);
         }
         Command::Report { reduced, run, predicted } => {
-            println!("{}", beams::report(&reduced, run.as_deref(), predicted.as_deref())?)
+            println!("{}", beams::report(&reduced, run.as_deref(), predicted.as_deref(), &TerminalProgress)?)
         }
         Command::Fit { maps, predicted, snr_min, out, json } => {
             println!("{}", beams::fit(&maps, predicted.as_deref(), snr_min, &out, json)?)
@@ -337,7 +337,9 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Predict { source, surface, out, png } => {
             println!("{}", hotspot::beam::optics::predict::predict(&source, &surface, &out, png, &TerminalProgress)?)
         }
-        Command::Synth(args) => println!("{}", synthesize(&args.run, &args.beams, &args.out, &args.config())?),
+        Command::Synth(args) => {
+            println!("{}", synthesize_with(&args.run, &args.beams, &args.out, &args.config(), &TerminalProgress)?)
+        }
         Command::Channels { layout, out } => println!("{}", timestreams::channel_map(&layout, &out)?),
         Command::Requirements { requirements } => {
             println!("{}", commands::accuracy::requirements(requirements.inputs()))

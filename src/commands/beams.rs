@@ -224,8 +224,8 @@ pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path, json
 
 /// `hotspot report`: fits, FITS and PNG maps, the panel, and report.md/report.html for a
 /// reduction directory.
-pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> Result<String> {
-    let (fits, report) = pipeline::report(reduced, run, predicted)?;
+pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>, progress: &dyn Progress) -> Result<String> {
+    let (fits, report) = pipeline::report(reduced, run, predicted, progress)?;
     Ok(report_summary(&fits, &report, &ReductionPaths::new(reduced).fits()))
 }
 

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::executive::runner::RunRequest;
 use crate::geometry::Point;
 use crate::hardware::sim::faults::FaultSpec;
-use crate::instrument::synth::{synthesize, SynthConfig, SynthFormat};
+use crate::instrument::synth::{synthesize_with, SynthConfig, SynthFormat};
 use crate::plan::patterns::TieEvery;
 use crate::plan::request::{GridRequest, PatternRequest, Span};
 use crate::progress::Progress;
@@ -91,7 +91,7 @@ pub fn demo(out_dir: &Path, full: bool, progress: &dyn Progress) -> Result<Strin
         seed: 1,
         ..Default::default()
     };
-    let synthesis = synthesize(&run_dir, &truth, &synth_dir, &config)?;
+    let synthesis = synthesize_with(&run_dir, &truth, &synth_dir, &config, progress)?;
     let timestreams = if full {
         vec![synth_dir.join("mce0.dat"), synth_dir.join("mce1.dat")]
     } else {

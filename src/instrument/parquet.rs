@@ -106,9 +106,23 @@ fn columns_of(path: &Path, channels: &[String], offset: usize, len: usize) -> Re
         let column = frame
             .column(name)
             .map_err(|_| Error::input(Location::file(path).at_column(name.as_str()), "missing channel column"))?;
-        let cast = column.cast(&DataType::Float32).map_err(|e| polars_error(path, e))?;
-        let values = cast.f32().map_err(|e| polars_error(path, e))?;
-        data.extend(values.iter().map(|v| v.unwrap_or(f32::NAN)));
+        // f32 columns (what hotspot writes) are copied chunk by chunk as they were
+        // decoded; other numeric types are cast first. Nulls become NaN.
+        let cast;
+        let values = if column.dtype() == &DataType::Float32 {
+            column.f32()
+        } else {
+            cast = column.cast(&DataType::Float32).map_err(|e| polars_error(path, e))?;
+            cast.f32()
+        }
+        .map_err(|e| polars_error(path, e))?;
+        for chunk in values.downcast_iter() {
+            if chunk.validity().is_none_or(|v| v.unset_bits() == 0) {
+                data.extend_from_slice(chunk.values());
+            } else {
+                data.extend(chunk.iter().map(|v| v.copied().unwrap_or(f32::NAN)));
+            }
+        }
     }
     let data = Array2::from_shape_vec((channels.len(), times.len()), data).expect("one value per row and channel");
     Ok((times, data))

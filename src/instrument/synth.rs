@@ -155,6 +155,17 @@ fn on_intervals(log: &RunLog, offset: f64) -> Vec<Vec<(f64, f64)>> {
 
 /// Synthesises timestreams for a run directory; returns a summary.
 pub fn synthesize(run: &Path, beams: &Path, out: &Path, config: &SynthConfig) -> Result<String> {
+    synthesize_with(run, beams, out, config, &crate::progress::Silent)
+}
+
+/// [`synthesize`], reporting the frames written to `progress`.
+pub fn synthesize_with(
+    run: &Path,
+    beams: &Path,
+    out: &Path,
+    config: &SynthConfig,
+    progress: &dyn crate::progress::Progress,
+) -> Result<String> {
     let log = read_run_log(run)?;
     let table = read_beam_table(beams)?;
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
@@ -223,7 +234,11 @@ pub fn synthesize(run: &Path, beams: &Path, out: &Path, config: &SynthConfig) ->
     let mut parquet_data: Vec<f32> = Vec::new();
     let mut dwell_cursor = 0usize;
     let mut counter = 0u32;
+    let stage = progress.stage("synth frames", n_frames as u64);
     for frame in 0..n_frames {
+        if (frame + 1) % 1024 == 0 || frame + 1 == n_frames {
+            stage.advance((frame % 1024 + 1) as u64);
+        }
         let t = first + frame as f64 * dt;
         while dwell_cursor + 1 < log.dwells.len() && intervals[dwell_cursor].last().is_some_and(|iv| t > iv.1 + 0.5) {
             dwell_cursor += 1;

@@ -101,6 +101,7 @@ fn write_report_files(
     fits: &FitSet,
     provenance: Option<&Provenance>,
     timings: &Timings,
+    progress: &dyn Progress,
 ) -> Result<ReportOutcome> {
     let context = ReportContext::gather(run, provenance, &paths.dir);
     let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
@@ -132,7 +133,16 @@ fn write_report_files(
         Ok(written)
     };
     use rayon::prelude::*;
-    let written: Vec<Vec<PathBuf>> = images.par_iter().map(per_beam).collect::<Result<_>>()?;
+    let stage = progress.stage("report maps", images.len() as u64);
+    let written: Vec<Vec<PathBuf>> = images
+        .par_iter()
+        .map(|image| {
+            let files = per_beam(image);
+            stage.advance(1);
+            files
+        })
+        .collect::<Result<_>>()?;
+    drop(stage);
     files.extend(written.into_iter().flatten());
     plot_panel(&paths.panel(), images, &fits.results, &mirror, footprint)?;
     if plot_alignment(&paths.alignment(), &fits.results, &mirror)? {
@@ -292,7 +302,7 @@ pub fn reduce_report_publish(
     let images = reduction.maps.images();
     let so_far = timings.clone();
     let report = timings.time("report", || {
-        write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance), &so_far)
+        write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance), &so_far, progress)
     })?;
     set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
@@ -317,7 +327,12 @@ fn existing_provenance(paths: &ReductionPaths) -> Option<Provenance> {
 /// `hotspot report` on an existing reduction: fits its maps (against the prediction
 /// given or kept), then writes the maps, the panel and the report.
 /// Refuses a directory whose reduction did not finish.
-pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> Result<(FitSet, ReportOutcome)> {
+pub fn report(
+    reduced: &Path,
+    run: Option<&Path>,
+    predicted: Option<&Path>,
+    progress: &dyn Progress,
+) -> Result<(FitSet, ReportOutcome)> {
     let paths = ReductionPaths::new(reduced);
     let set = OutputSet::lock(reduced)?;
     require_complete(reduced, Stage::Reduce)?;
@@ -329,7 +344,7 @@ pub fn report(reduced: &Path, run: Option<&Path>, predicted: Option<&Path>) -> R
     let mut timings = provenance.as_ref().map(|p| p.results.stage_seconds.clone()).unwrap_or_default();
     let fits = timings.time("fit", || fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits()))?;
     keep_prediction(&paths, given)?;
-    let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref(), &timings)?;
+    let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref(), &timings, progress)?;
     set.finish(Stage::Report, &outcome.files)?;
     Ok((fits, outcome))
 }
