@@ -197,3 +197,71 @@ fn map_axes_are_widened_to_one_scale_so_beams_keep_their_shape() {
     assert_eq!(y, 100.0..188.0);
     assert!((x.start + x.end - 416.4).abs() < 1e-9, "centred: {x:?}");
 }
+
+/// The pixel aspect of a drawn map, measured: a round beam's half-maximum ellipse (red, the
+/// prediction) on a grid of 16.4 × 8.8 mm pixels comes out round in the PNG within 2 %.
+#[test]
+fn a_round_beam_on_a_non_square_grid_is_drawn_round() {
+    use hotspot::beam::fit::{BeamFit, FitStatus};
+    use hotspot::beam::results::FeedResult;
+    use hotspot::beam::GaussianBeam;
+    use hotspot::geometry::Point;
+    let (cols, rows, dx, dy) = (21usize, 31usize, 0.0164, 0.0088);
+    let (x0, y0) = (0.12, 0.10);
+    let beam = GaussianBeam {
+        center: Point::new(x0 + 10.0 * dx, y0 + 15.0 * dy),
+        fwhm_major: 0.06,
+        fwhm_minor: 0.06,
+        theta: f64::NAN,
+    };
+    // A round beam has no axis angle; its response is computed at θ = 0.
+    let shape = GaussianBeam { theta: 0.0, ..beam };
+    let values: Vec<f64> = (0..rows * cols)
+        .map(|k| shape.response(Point::new(x0 + (k % cols) as f64 * dx, y0 + (k / cols) as f64 * dy)))
+        .collect();
+    assert!(values.iter().all(|v| v.is_finite()));
+    let image = hotspot::reduce::products::MapImage {
+        feed: 4,
+        pol: 0,
+        cols,
+        rows,
+        x0,
+        y0,
+        dx,
+        dy,
+        sigmas: vec![0.01; values.len()],
+        values,
+    };
+    let fit = BeamFit {
+        beam,
+        peak: 1.0,
+        offset: 0.0,
+        x0_err: 1e-4,
+        y0_err: 1e-4,
+        fwhm_major_err: 1e-4,
+        fwhm_minor_err: 1e-4,
+        theta_err: f64::NAN,
+        peak_err: 0.01,
+        offset_err: 0.01,
+        chi2_red: 1.0,
+        status: FitStatus::Converged,
+        round: true,
+    };
+    let result = FeedResult { feed: 4, pol: 0, band: None, fit, predicted: Some(beam) };
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("feed04_pol0.png");
+    hotspot::publish::maps::plot_map(&png, &image, Some(&result), "K1", None).unwrap();
+    if let Ok(keep) = std::env::var("HOTSPOT_KEEP_PNG") {
+        std::fs::copy(&png, keep).unwrap();
+    }
+    let picture = image::open(&png).unwrap().to_rgb8();
+    let red: Vec<(u32, u32)> = picture
+        .enumerate_pixels()
+        .filter(|(_, _, p)| p[0] > 200 && p[1] < 60 && p[2] < 60)
+        .map(|(x, y, _)| (x, y))
+        .collect();
+    assert!(red.len() > 100, "the ellipse is drawn: {} red pixels", red.len());
+    let extent = |values: Vec<u32>| (*values.iter().max().unwrap() - *values.iter().min().unwrap()) as f64;
+    let (width, height) = (extent(red.iter().map(|p| p.0).collect()), extent(red.iter().map(|p| p.1).collect()));
+    assert!((width / height - 1.0).abs() < 0.02, "a round beam drawn {width} × {height} px");
+}

@@ -55,6 +55,13 @@ pub fn write_map_fits(path: &Path, map: &MapImage, origin: &MapOrigin, fit: Opti
             cards.push(Card::new(keyword, Value::Text(fits_time(t)), "UTC, mapper clock"));
         }
     }
+    // The same instants as MJD (UTC), as WCS readers expect beside DATE-OBS (astropy
+    // otherwise derives them itself and warns).
+    for (keyword, t) in [("MJD-OBS", origin.start), ("MJD-END", origin.end)] {
+        if let Some(t) = t {
+            cards.push(Card::new(keyword, Value::Float(t / 86_400.0 + 40_587.0), "[d] MJD (UTC), mapper clock"));
+        }
+    }
     if let Some(r) = fit {
         let f = &r.fit;
         let b = &f.beam;
