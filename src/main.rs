@@ -193,8 +193,8 @@ enum Command {
         #[arg(long, conflicts_with = "spawn")]
         connect: Option<String>,
         /// Channels whose timestreams to record, e.g. m0r03c05,m1r03c05 (default: one
-        /// channel of each of the first two fitted feeds; at most 64).
-        #[arg(long, value_delimiter = ',')]
+        /// channel of each feed with a converged fit; at most 64; repeats are recorded once).
+        #[arg(long = "channels-to-log", visible_alias = "channels", value_delimiter = ',')]
         channels: Vec<String>,
     },
     /// Fits, FITS/PNG maps and the alignment report of a reduction directory.

@@ -180,8 +180,25 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
         entities(&out.join("beammap.rrd")).into_keys().filter(|k| k.contains("timestreams/feed")).collect();
     assert!(feed5.len() >= 2 && recorded.len() == feed5.len(), "{recorded:?} for {feed5:?}");
     assert!(feed5.iter().all(|c| recorded.iter().any(|k| k.ends_with(&format!("feed05/{c}")))), "{recorded:?}");
-    let output = hotspot(&["publish", "--reduced", path_str(&out), "--channels", "m9r99c99"]);
+    let output = hotspot(&["publish", "--reduced", path_str(&out), "--channels-to-log", "m9r99c99"]);
     common::assert_exit(&output, 2, "channel m9r99c99 is not in");
+    // `reduce` takes the same choice, checked before anything is reduced.
+    let refused = d.join("refused");
+    let output = hotspot(&[
+        "reduce",
+        "--timestreams",
+        path_str(&ts),
+        "--channels",
+        path_str(&channels),
+        "--run",
+        path_str(&run),
+        "--out",
+        path_str(&refused),
+        "--channels-to-log",
+        "m9r99c99",
+    ]);
+    common::assert_exit(&output, 2, "channel m9r99c99 (to log) is not in the channel map");
+    assert!(!refused.exists(), "nothing reduced");
 }
 
 #[test]

@@ -181,6 +181,10 @@ pub(crate) struct ReduceArgs {
     /// write, fit, report, publish); they are in provenance.json and summary.json either way.
     #[arg(long)]
     pub(crate) timings: bool,
+    /// Channels whose timestreams beammap.rrd records, e.g. m0r03c05,m1r03c05 (default: one
+    /// channel of each feed with a converged fit; at most 64).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) channels_to_log: Vec<String>,
     /// Print summary.json (software, command, inputs, per-beam results with errors, the
     /// mirror's headline, warnings) instead of the tables.
     #[arg(long)]
@@ -235,7 +239,11 @@ impl ReduceArgs {
             out: self.out.clone(),
         };
         let printing = commands::beams::Printing { timings: self.timings, json: self.json };
-        commands::beams::reduce(&inputs, &config, self.predicted.as_deref(), printing, &TerminalProgress)
+        let choice = commands::beams::ReduceChoice {
+            predicted: self.predicted.as_deref(),
+            channels_to_log: &self.channels_to_log,
+        };
+        commands::beams::reduce(&inputs, &config, choice, printing, &TerminalProgress)
     }
 }
 

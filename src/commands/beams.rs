@@ -154,15 +154,24 @@ pub struct Printing {
     pub json: bool,
 }
 
+/// What `reduce` compares with and records beyond the reduction's own settings.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReduceChoice<'a> {
+    pub predicted: Option<&'a Path>,
+    /// Channels whose timestreams the recording carries (empty: one per fitted feed).
+    pub channels_to_log: &'a [String],
+}
+
 /// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.
 pub fn reduce(
     inputs: &ReduceInputs,
     config: &ReduceConfig,
-    predicted: Option<&Path>,
+    choice: ReduceChoice<'_>,
     printing: Printing,
     progress: &dyn Progress,
 ) -> Result<String> {
-    let result = pipeline::reduce_report_publish(inputs, config, predicted, progress)?;
+    let result =
+        pipeline::reduce_report_publish_logging(inputs, config, choice.predicted, choice.channels_to_log, progress)?;
     let mut text = if printing.json {
         let path = ReductionPaths::new(&inputs.out).summary();
         std::fs::read_to_string(&path).map_err(|e| crate::error::Error::reading(&path, e))?

@@ -181,8 +181,8 @@ const RECORDED_SAMPLES: usize = 100_000;
 /// Most channels a recording carries as timestreams (each up to [`RECORDED_SAMPLES`]).
 const MOST_RECORDED_CHANNELS: usize = 64;
 
-/// Timestreams for the recording, decimated: the `chosen` channels, or by default one
-/// channel of each of the first two distinct feeds with converged fits.
+/// Timestreams for the recording, decimated: the `chosen` channels (each once), or by
+/// default one channel of each distinct feed with a converged fit.
 fn recorded_timestreams(
     timestreams: &[PathBuf],
     archive_t0: Option<f64>,
@@ -207,7 +207,7 @@ fn recorded_timestreams(
     let columns: Vec<(u32, usize)> = if chosen.is_empty() {
         let mut feeds: Vec<u32> = Vec::new();
         for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
-            if !feeds.contains(&r.feed) && feeds.len() < 2 {
+            if !feeds.contains(&r.feed) && feeds.len() < MOST_RECORDED_CHANNELS {
                 feeds.push(r.feed);
             }
         }
@@ -219,8 +219,13 @@ fn recorded_timestreams(
             })
             .collect()
     } else {
-        chosen
-            .iter()
+        let mut once: Vec<&String> = Vec::new();
+        for name in chosen {
+            if !once.contains(&name) {
+                once.push(name);
+            }
+        }
+        once.into_iter()
             .map(|name| {
                 let info = map.channels.iter().find(|c| &c.channel == name);
                 match (info, set.channels.iter().position(|n| n == name)) {
@@ -289,6 +294,34 @@ pub fn reduce_report_publish(
     predicted: Option<&Path>,
     progress: &dyn Progress,
 ) -> Result<PipelineOutcome> {
+    reduce_report_publish_logging(inputs, config, predicted, &[], progress)
+}
+
+/// [`reduce_report_publish`], recording the timestreams of `channels_to_log` (empty: one
+/// channel of each fitted feed).
+pub fn reduce_report_publish_logging(
+    inputs: &ReduceInputs,
+    config: &ReduceConfig,
+    predicted: Option<&Path>,
+    channels_to_log: &[String],
+    progress: &dyn Progress,
+) -> Result<PipelineOutcome> {
+    // Channels to record are checked against the map before anything is reduced.
+    if !channels_to_log.is_empty() {
+        let map = ChannelMap::read(&inputs.channels)?;
+        if let Some(unknown) = channels_to_log.iter().find(|c| !map.channels.iter().any(|m| &m.channel == *c)) {
+            return Err(Error::Rejected(format!(
+                "channel {unknown} (to log) is not in the channel map {}",
+                inputs.channels.display()
+            )));
+        }
+        if channels_to_log.len() > MOST_RECORDED_CHANNELS {
+            return Err(Error::Rejected(format!(
+                "{} channels to log: a recording carries at most {MOST_RECORDED_CHANNELS} timestreams",
+                channels_to_log.len()
+            )));
+        }
+    }
     let paths = ReductionPaths::new(&inputs.out);
     let set = OutputSet::lock(&inputs.out)?;
     // The prediction is read before anything is reduced, so a bad file costs nothing.
@@ -311,7 +344,7 @@ pub fn reduce_report_publish(
             files: &inputs.timestreams,
             archive_t0: inputs.archive_t0,
             channel_map: Some(&inputs.channels),
-            chosen: &[],
+            chosen: channels_to_log,
         };
         record(&paths, Some(&inputs.run), &images, &fits.results, &streams, &target)
     })?;
@@ -369,7 +402,7 @@ fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>>
 
 /// `hotspot publish` on an existing reduction: its maps, fits and inputs as a recording.
 /// Refuses a directory whose reduction did not finish. `channels` chooses the timestreams
-/// recorded (empty: one channel of each of the first two fitted feeds).
+/// recorded (empty: one channel of each feed with a converged fit).
 pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channels: &[String]) -> Result<String> {
     let paths = ReductionPaths::new(reduced);
     let set = OutputSet::lock(reduced)?;
