@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use crate::beam::results::FeedResult;
 use crate::error::{Error, Result};
+use crate::geometry::Point;
 use crate::publish::maps::{half_max_contour, value_range};
 use crate::reduce::products::{MapImage, ReductionPaths};
 use crate::rundir::{read_run_log, read_truth, RunMeta};
@@ -177,42 +178,82 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
         rec.log_static("mirror/plan/order", &rerun::LineStrips2D::new([path])).map_err(rerun_error)?;
         // A missing truth file is normal: only simulated runs have one.
         let truth = read_truth(run).unwrap_or_default();
-        for (k, d) in log.dwells.iter().enumerate() {
-            rec.set_time_sequence("dwell", k as i64);
-            rec.set_timestamp_secs_since_epoch("time", d.t_start);
-            rec.log(
-                "mapper/raft/commanded",
-                &rerun::Points2D::new([view(d.position.x, d.position.y)]).with_radii([4.0]),
+        // Series go in as columns (one chunk per entity), not a log call per value: the
+        // recording's time is then proportional to the data, not to the calls.
+        let sequence: Vec<i64> = (0..log.dwells.len() as i64).collect();
+        let starts: Vec<f64> = log.dwells.iter().map(|d| d.t_start).collect();
+        let dwell_times = || {
+            [
+                rerun::TimeColumn::new_sequence("dwell", sequence.iter().copied()),
+                rerun::TimeColumn::new_timestamp_secs_since_epoch("time", starts.iter().copied()),
+            ]
+        };
+        let commanded: Vec<[f32; 2]> = log.dwells.iter().map(|d| view(d.position.x, d.position.y)).collect();
+        rec.send_columns(
+            "mapper/raft/commanded",
+            dwell_times(),
+            rerun::Points2D::new(commanded)
+                .with_radii(std::iter::repeat_n(4.0, log.dwells.len()))
+                .columns_of_unit_batches()
+                .map_err(rerun_error)?,
+        )
+        .map_err(rerun_error)?;
+        let seen: Vec<(usize, Point)> = log
+            .dwells
+            .iter()
+            .enumerate()
+            .filter_map(|(k, d)| truth.iter().find(|t| t.0 == d.point_id).map(|(_, p)| (k, *p)))
+            .collect();
+        if !seen.is_empty() {
+            let times = [
+                rerun::TimeColumn::new_sequence("dwell", seen.iter().map(|(k, _)| *k as i64)),
+                rerun::TimeColumn::new_timestamp_secs_since_epoch("time", seen.iter().map(|(k, _)| starts[*k])),
+            ];
+            let points = rerun::Points2D::new(seen.iter().map(|(_, p)| view(p.x, p.y)))
+                .with_radii(std::iter::repeat_n(2.5, seen.len()));
+            rec.send_columns("mapper/raft/true", times, points.columns_of_unit_batches().map_err(rerun_error)?)
+                .map_err(rerun_error)?;
+        }
+        for map in inputs.maps {
+            let values: Vec<(usize, f64)> = log
+                .dwells
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| d.role != "tie")
+                .filter_map(|(k, d)| map_value_at(map, d.row, d.col).map(|v| (k, v)))
+                .collect();
+            if values.is_empty() {
+                continue;
+            }
+            let times = [
+                rerun::TimeColumn::new_sequence("dwell", values.iter().map(|(k, _)| *k as i64)),
+                rerun::TimeColumn::new_timestamp_secs_since_epoch("time", values.iter().map(|(k, _)| starts[*k])),
+            ];
+            let scalars = rerun::Scalars::new(values.iter().map(|(_, v)| *v));
+            rec.send_columns(
+                format!("lockin/feed{:02}/pol{}", map.feed, map.pol),
+                times,
+                scalars.columns_of_unit_batches().map_err(rerun_error)?,
             )
             .map_err(rerun_error)?;
-            if let Some((_, p)) = truth.iter().find(|t| t.0 == d.point_id) {
-                rec.log("mapper/raft/true", &rerun::Points2D::new([view(p.x, p.y)]).with_radii([2.5]))
-                    .map_err(rerun_error)?;
-            }
-            for map in inputs.maps {
-                if let Some(value) = map_value_at(map, d.row, d.col).filter(|_| d.role != "tie") {
-                    rec.log(format!("lockin/feed{:02}/pol{}", map.feed, map.pol), &rerun::Scalars::single(value))
-                        .map_err(rerun_error)?;
-                }
-            }
         }
-        rec.reset_time();
         // Emitter state on the time line, for reading the timestreams against.
-        for &(_, t, on) in &log.edges {
-            rec.set_timestamp_secs_since_epoch("time", t);
-            rec.log("timestreams/chop", &rerun::Scalars::single(if on { 1.0 } else { 0.0 })).map_err(rerun_error)?;
-        }
-        rec.reset_time();
+        let chop = rerun::Scalars::new(log.edges.iter().map(|&(_, _, on)| if on { 1.0 } else { 0.0 }));
+        rec.send_columns(
+            "timestreams/chop",
+            [rerun::TimeColumn::new_timestamp_secs_since_epoch("time", log.edges.iter().map(|e| e.1))],
+            chop.columns_of_unit_batches().map_err(rerun_error)?,
+        )
+        .map_err(rerun_error)?;
     }
 
     for (feed, channel, times, values) in inputs.timestreams {
         let entity = format!("timestreams/feed{feed:02}/{channel}");
-        for (t, v) in times.iter().zip(values) {
-            rec.set_timestamp_secs_since_epoch("time", *t);
-            rec.log(entity.as_str(), &rerun::Scalars::single(f64::from(*v))).map_err(rerun_error)?;
-        }
+        let time = rerun::TimeColumn::new_timestamp_secs_since_epoch("time", times.iter().copied());
+        let scalars = rerun::Scalars::new(values.iter().map(|v| f64::from(*v)));
+        rec.send_columns(entity.as_str(), [time], scalars.columns_of_unit_batches().map_err(rerun_error)?)
+            .map_err(rerun_error)?;
     }
-    rec.reset_time();
 
     for map in inputs.maps {
         let base = format!("maps/feed{:02}/pol{}", map.feed, map.pol);
