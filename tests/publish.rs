@@ -87,21 +87,13 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
     let out = d.join("reduced");
     let ts = synth.join("timestreams.parquet");
     let channels = synth.join("channels.csv");
-    let output = hotspot(&[
-        "reduce",
-        "--timestreams",
-        path_str(&ts),
-        "--channels",
-        path_str(&channels),
-        "--run",
-        path_str(&run),
-        "--out",
-        path_str(&out),
-        "--predicted",
-        path_str(&beams),
-        "--clock-offset",
-        "0",
-    ]);
+    let reduce = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["reduce", "--timestreams", path_str(&ts), "--channels", path_str(&channels)];
+        args.extend(["--run", path_str(&run), "--out", path_str(out)]);
+        args.extend_from_slice(extra);
+        hotspot(&args)
+    };
+    let output = reduce(&out, &["--predicted", path_str(&beams), "--clock-offset", "0"]);
     assert!(output.status.success(), "{}", stderr(&output));
     let found = entities(&out.join("beammap.rrd"));
     let expect = [
@@ -184,19 +176,7 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
     common::assert_exit(&output, 2, "channel m9r99c99 is not in");
     // `reduce` takes the same choice, checked before anything is reduced.
     let refused = d.join("refused");
-    let output = hotspot(&[
-        "reduce",
-        "--timestreams",
-        path_str(&ts),
-        "--channels",
-        path_str(&channels),
-        "--run",
-        path_str(&run),
-        "--out",
-        path_str(&refused),
-        "--channels-to-log",
-        "m9r99c99",
-    ]);
+    let output = reduce(&refused, &["--channels-to-log", "m9r99c99"]);
     common::assert_exit(&output, 2, "channel m9r99c99 (to log) is not in the channel map");
     assert!(!refused.exists(), "nothing reduced");
 }

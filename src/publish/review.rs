@@ -13,6 +13,27 @@ use crate::error::Result;
 use crate::plot::{drawing_error, mm_chart, render_png, FONT};
 use crate::reduce::products::MapImage;
 
+/// A value with its ±1σ bar (the bar left out when σ is not finite), as the review's
+/// per-beam panels draw them.
+fn point_with_bar<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    (x, value, sigma): (f64, f64, f64),
+    colour: RGBAColor,
+    (bar_width, radius): (u32, i32),
+) -> std::result::Result<(), String> {
+    if sigma.is_finite() {
+        chart
+            .draw_series(LineSeries::new([(x, value - sigma), (x, value + sigma)], colour.stroke_width(bar_width)))
+            .map_err(drawing_error)?;
+    }
+    chart.draw_series(std::iter::once(Circle::new((x, value), radius, colour.filled()))).map_err(drawing_error)?;
+    Ok(())
+}
+
 /// The figure an alignment review starts from, for converged beams with a prediction:
 /// left, the focal-plane quiver — an arrow per beam from its predicted centre along
 /// measured − predicted, magnified so the largest is a fifth of the field (the scale is
@@ -103,12 +124,7 @@ pub fn plot_alignment(path: &Path, results: &[FeedResult], mirror: &str) -> Resu
                     1 => 0.15,
                     _ => 0.0,
                 };
-            let colour = pol_colour(pol);
-            if e.is_finite() {
-                bars.draw_series(LineSeries::new([(x, v - e), (x, v + e)], colour.stroke_width(2)))
-                    .map_err(drawing_error)?;
-            }
-            bars.draw_series(std::iter::once(Circle::new((x, v), 4, colour.filled()))).map_err(drawing_error)?;
+            point_with_bar(&mut bars, (x, v, e), pol_colour(pol).to_rgba(), (2, 4))?;
         }
         Ok(())
     })?;
@@ -318,13 +334,7 @@ pub fn plot_band_sizes(path: &Path, series: &[BandSeries<'_>], mirror: &str) -> 
         for &(feed, pol, f, v, e) in &normalised {
             // Polarisations a little apart so their bars do not hide each other.
             let x = f + f64::from(pol.min(2)) * 0.6 - 0.6;
-            let c = colour(feed);
-            if e.is_finite() {
-                chart
-                    .draw_series(LineSeries::new([(x, v - e), (x, v + e)], c.stroke_width(1)))
-                    .map_err(drawing_error)?;
-            }
-            chart.draw_series(std::iter::once(Circle::new((x, v), 3, c.filled()))).map_err(drawing_error)?;
+            point_with_bar(&mut chart, (x, v, e), colour(feed), (1, 3))?;
         }
         let exponents: Vec<(u32, u32, f64, f64)> =
             series.iter().filter_map(|s| s.exponent.map(|(a, e, _)| (s.coadd.feed, s.coadd.pol, a, e))).collect();
@@ -357,13 +367,7 @@ pub fn plot_band_sizes(path: &Path, series: &[BandSeries<'_>], mirror: &str) -> 
             .map_err(drawing_error)?;
         for &(feed, pol, a, e) in &exponents {
             let x = f64::from(feed) + f64::from(pol.min(2)) * 0.3 - 0.15;
-            let c = colour(feed);
-            if e.is_finite() {
-                alpha
-                    .draw_series(LineSeries::new([(x, a - e), (x, a + e)], c.stroke_width(2)))
-                    .map_err(drawing_error)?;
-            }
-            alpha.draw_series(std::iter::once(Circle::new((x, a), 4, c.filled()))).map_err(drawing_error)?;
+            point_with_bar(&mut alpha, (x, a, e), colour(feed), (2, 4))?;
         }
         Ok(())
     })?;
