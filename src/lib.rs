@@ -16,6 +16,7 @@ pub mod geometry;
 pub mod hardware;
 pub mod instrument;
 pub mod kinematics;
+pub mod photo;
 pub mod pipeline;
 pub mod plan;
 pub mod plot;

@@ -10,7 +10,7 @@ use std::sync::Arc;
 mod cli;
 
 use clap::{Parser, Subcommand};
-use cli::data_args::{parse_triple, ReduceArgs, RequirementArgs, SourceArgs, SynthArgs};
+use cli::data_args::{parse_triple, PhotoCommand, ReduceArgs, RequirementArgs, SourceArgs, SynthArgs};
 use cli::plan_args::{GridPlanArgs, PlanCommand, SetupArgs};
 use cli::progress::TerminalProgress;
 use cli::robot_args::{HardwareArgs, ImportCommand, SimCommand};
@@ -112,6 +112,11 @@ enum Command {
     Sim {
         #[command(subcommand)]
         command: SimCommand,
+    },
+    /// Photogrammetry of the raft: the printable calibration board and targets.
+    Photo {
+        #[command(subcommand)]
+        command: PhotoCommand,
     },
     /// Import another executive's logs as a run directory.
     Import {
@@ -351,6 +356,9 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Console { setup, hardware, plan, out } => {
             let setup = hardware.setup(&setup)?;
             robot::console(&setup, &hardware.choice(), plan, out, &stop_flag())?;
+        }
+        Command::Photo { command: PhotoCommand::Board { board, dpi, out } } => {
+            println!("{}", commands::photo::board(board.as_deref(), dpi, &out)?)
         }
         Command::Import { command: ImportCommand::HotspotLog { log, profile, setup, out } } => {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;

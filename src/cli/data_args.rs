@@ -366,3 +366,23 @@ pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {
         .map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
     <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))
 }
+
+/// `hotspot photo …`: photogrammetry of the raft.
+#[derive(clap::Subcommand)]
+pub(crate) enum PhotoCommand {
+    /// Printable PNGs of the ChArUco calibration board and the loose targets (each named
+    /// with its physical size and carrying its resolution, so it prints true to size), and
+    /// the board file they were drawn from.
+    Board {
+        /// Board file (TOML: dictionary, squares, square_mm, marker_mm, first_id, targets);
+        /// default: the reference's 15 × 20 × 12 mm board with 8.82 mm markers and the
+        /// 24.93 mm targets 998 (origin) and 999 (raft).
+        #[arg(long)]
+        board: Option<PathBuf>,
+        /// Print resolution (dots per inch).
+        #[arg(long, default_value_t = 600.0)]
+        dpi: f64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}

@@ -5,6 +5,7 @@
 pub mod accuracy;
 pub mod beams;
 pub mod demo;
+pub mod photo;
 pub mod plan;
 pub mod robot;
 pub mod timestreams;
