@@ -81,6 +81,16 @@ impl StreamSet {
     /// [`StreamSet::open`], with `archive_t0` the UNIX time of the first frame of archive
     /// files whose `time` and `hk_time` hold no times.
     pub fn open_with_start(paths: &[PathBuf], runfile: Option<&Path>, archive_t0: Option<f64>) -> Result<StreamSet> {
+        StreamSet::open_files(paths, runfile, archive_t0, true)
+    }
+
+    /// [`StreamSet::open_with_start`] for reading samples only, as a recording does: Parquet
+    /// files are not hashed (their `hashes` are empty), which would read every byte of them.
+    pub fn open_for_samples(paths: &[PathBuf], archive_t0: Option<f64>) -> Result<StreamSet> {
+        StreamSet::open_files(paths, None, archive_t0, false)
+    }
+
+    fn open_files(paths: &[PathBuf], runfile: Option<&Path>, archive_t0: Option<f64>, hash: bool) -> Result<StreamSet> {
         let (archives, paths): (Vec<PathBuf>, Vec<PathBuf>) = paths.iter().cloned().partition(|p| is_archive(p));
         let mut set: Option<StreamSet> = None;
         if !archives.is_empty() {
@@ -99,7 +109,8 @@ impl StreamSet {
                     }
                     let times = read_parquet_chunk(path, &[], 0, rows)?.times;
                     let channels: Vec<String> = names.into_iter().filter(|n| n != "t").collect();
-                    Ok((Backing::Parquet { path: path.clone() }, times, channels, sha256_file(path)?))
+                    let sha256 = if hash { sha256_file(path)? } else { String::new() };
+                    Ok((Backing::Parquet { path: path.clone() }, times, channels, sha256))
                 } else {
                     let runfile_path =
                         runfile.map_or_else(|| PathBuf::from(format!("{}.run", path.display())), Path::to_path_buf);

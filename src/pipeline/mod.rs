@@ -203,7 +203,7 @@ fn recorded_timestreams(
         return Err(Error::Rejected("the reduction records no timestream files or channel map to choose from".into()));
     };
     let map = ChannelMap::read(map_path)?;
-    let set = StreamSet::open_with_start(timestreams, None, archive_t0)?;
+    let set = StreamSet::open_for_samples(timestreams, archive_t0)?;
     let columns: Vec<(u32, usize)> = if chosen.is_empty() {
         let mut feeds: Vec<u32> = Vec::new();
         for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
@@ -240,13 +240,20 @@ fn recorded_timestreams(
     };
     let step = (set.frames() / RECORDED_SAMPLES).max(1);
     let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
-    columns
+    if columns.is_empty() {
+        return Ok(Vec::new());
+    }
+    // One read of every chosen column (channel-major), decimated row by row.
+    let indices: Vec<usize> = columns.iter().map(|c| c.1).collect();
+    let samples = set.read(0..set.frames(), &indices)?;
+    Ok(columns
         .into_iter()
-        .map(|(feed, j)| {
-            let values: Vec<f32> = set.read(0..set.frames(), &[j])?.iter().step_by(step).copied().collect();
-            Ok((feed, set.channels[j].clone(), times.clone(), values))
+        .zip(samples.rows())
+        .map(|((feed, j), row)| {
+            let values: Vec<f32> = row.iter().step_by(step).copied().collect();
+            (feed, set.channels[j].clone(), times.clone(), values)
         })
-        .collect()
+        .collect())
 }
 
 /// Where the recording's timestreams come from, and which channels it keeps.
