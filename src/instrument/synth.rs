@@ -247,12 +247,16 @@ pub fn synthesize_with(
         // single-pole response is integrated exactly in continuous time.
         let segments = source_segments(&intervals[dwell_cursor], t - dt, t);
         let progress = (t - first) / (last - first);
+        // Every detector shares τ, so each piece's decay is computed once per frame.
+        let decays: Vec<(f64, bool)> = segments
+            .iter()
+            .map(|&(duration, lit)| (if config.tau > 0.0 { (-duration / config.tau).exp() } else { 0.0 }, lit))
+            .collect();
         let mut values = vec![0.0f64; detectors.len()];
         for (value, detector) in values.iter_mut().zip(detectors.iter_mut()) {
             let level = detector.dwell_signal[dwell_cursor];
-            for &(duration, lit) in &segments {
+            for &(decay, lit) in &decays {
                 let target = if lit { level } else { 0.0 };
-                let decay = if config.tau > 0.0 { (-duration / config.tau).exp() } else { 0.0 };
                 detector.filtered = target + (detector.filtered - target) * decay;
             }
             let mut noise = sigma * white.sample(&mut rng);
