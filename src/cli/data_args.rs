@@ -382,6 +382,7 @@ pub(crate) enum PhotoCommand {
         /// Print resolution (dots per inch).
         #[arg(long, default_value_t = 600.0)]
         dpi: f64,
+        /// Folder for the PNGs and board.toml (created if missing).
         #[arg(long)]
         out: PathBuf,
     },
