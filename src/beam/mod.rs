@@ -116,3 +116,11 @@ pub struct Band {
     /// Centre frequency (GHz), as `maps.parquet` and `fits.csv` store it.
     pub frequency_ghz: f64,
 }
+
+impl Band {
+    /// Whether `ghz` can be a band's centre frequency as a file records it: finite and in
+    /// 1 MHz .. 1 PHz (anything else is a corrupt value, not a band).
+    pub fn plausible_frequency_ghz(ghz: f64) -> bool {
+        ghz.is_finite() && (1e-3..1e6).contains(&ghz)
+    }
+}

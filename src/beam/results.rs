@@ -106,12 +106,16 @@ pub fn frequency_exponent(bands: &[&FeedResult]) -> Option<(f64, f64, usize)> {
             (size > 0.0 && sigma > 0.0 && sigma.is_finite()).then(|| (frequency.ln(), size.ln(), sigma / size))
         })
         .collect();
+    if points.len() < 2 {
+        return None;
+    }
     let weight = |p: &(f64, f64, f64)| p.2.powi(-2);
     let total: f64 = points.iter().map(weight).sum();
     let mean_x = points.iter().map(|p| weight(p) * p.0).sum::<f64>() / total;
     let mean_y = points.iter().map(|p| weight(p) * p.1).sum::<f64>() / total;
     let sxx: f64 = points.iter().map(|p| weight(p) * (p.0 - mean_x).powi(2)).sum();
-    if points.len() < 2 || sxx.is_nan() || sxx <= 0.0 {
+    // All bands at one frequency (or a degenerate weight) leave the slope undefined.
+    if sxx.is_nan() || sxx <= 0.0 {
         return None;
     }
     let slope = points.iter().map(|p| weight(p) * (p.0 - mean_x) * (p.1 - mean_y)).sum::<f64>() / sxx;
@@ -226,6 +230,12 @@ pub fn summarise(results: &[FeedResult]) -> Option<MirrorSummary> {
     })
 }
 
+/// The co-added maps' fits of a `fits.csv` (band fits left out), as the stages that
+/// compare with predictions and record maps use them.
+pub fn read_coadd_fits(path: &Path) -> Result<Vec<FeedResult>> {
+    Ok(read_fits(path)?.into_iter().filter(|r| r.band.is_none()).collect())
+}
+
 /// A row's band: None for the co-add ([`COADD_BAND`]), else its index and frequency.
 fn read_band(r: &crate::csvio::CsvRow, column: usize, frequency: Option<usize>) -> Result<Option<Band>> {
     let index = r.parse::<i64>(column, "a band index (−1: the co-add)")?;
@@ -237,7 +247,7 @@ fn read_band(r: &crate::csvio::CsvRow, column: usize, frequency: Option<usize>) 
     })?;
     let at = frequency.ok_or_else(|| Error::input(r.location(column), "a band, but no freq_ghz column"))?;
     let ghz = r.parse::<f64>(at, "a frequency in GHz")?;
-    if !(ghz.is_finite() && (1e-3..1e6).contains(&ghz)) {
+    if !Band::plausible_frequency_ghz(ghz) {
         return Err(Error::input(r.location(at), format!("{ghz} GHz is not a band's frequency")));
     }
     Ok(Some(Band { index, frequency_ghz: ghz }))

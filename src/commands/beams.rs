@@ -6,9 +6,9 @@ use std::path::Path;
 use crate::error::Result;
 use crate::pipeline::{self, FitSet, PipelineOutcome, ReportOutcome};
 use crate::progress::Progress;
-use crate::publish::report::{diagnose, weighted_mean};
+use crate::publish::report::diagnose;
 use crate::publish::rerun_log::RerunTarget;
-use crate::publish::review::band_series;
+use crate::publish::review::{band_series, mean_exponent};
 use crate::reduce::products::ReductionPaths;
 use crate::reduce::{ReduceConfig, ReduceInputs};
 
@@ -85,12 +85,8 @@ fn band_summary(fits: &FitSet) -> String {
     bands.sort_by_key(|b| b.0);
     bands.dedup_by_key(|b| b.0);
     let centres: Vec<String> = bands.iter().map(|b| format!("{:.0}", b.1)).collect();
-    let series = band_series(&fits.results, &fits.bands);
-    let exponents: Vec<(f64, f64)> = series.iter().filter_map(|s| s.exponent.map(|e| (e.0, e.1))).collect();
-    let scaling = match weighted_mean(&exponents) {
-        Some((a, e)) => {
-            format!("beam size ∝ ν^α, α = {a:.3} ± {e:.3} over {} beams (diffraction: −1)", exponents.len())
-        }
+    let scaling = match mean_exponent(&band_series(&fits.results, &fits.bands)) {
+        Some((a, e, beams)) => format!("beam size ∝ ν^α, α = {a:.3} ± {e:.3} over {beams} beams (diffraction: −1)"),
         None => "too few converged band fits for a frequency scaling".into(),
     };
     format!("\n{} spectral bands at {} GHz: {scaling}", bands.len(), centres.join(", "))

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::beam::fit::FitStatus;
-use crate::beam::results::read_fits;
+use crate::beam::results::read_coadd_fits;
 use crate::csvio::{fmt_f64, parse_toml, write_atomically, write_csv};
 use crate::error::{Error, Result};
 use crate::pipeline::reduce_report_publish;
@@ -126,7 +126,7 @@ pub fn run_batch(path: &Path, progress: &dyn Progress) -> Result<String> {
         let finished = crate::reduce::output_set::is_complete(&job.out, crate::reduce::output_set::Stage::Report)?;
         let results = if finished && std::fs::read_to_string(&stamp_path).is_ok_and(|s| s == stamp) {
             lines.push(format!("{}: skipped (up to date)", job.name));
-            read_fits(&ReductionPaths::new(&job.out).fits())?.into_iter().filter(|r| r.band.is_none()).collect()
+            read_coadd_fits(&ReductionPaths::new(&job.out).fits())?
         } else {
             let inputs = ReduceInputs {
                 timestreams: job.timestreams.clone(),

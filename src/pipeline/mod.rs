@@ -8,7 +8,7 @@ pub mod batch;
 use std::path::{Path, PathBuf};
 
 use crate::beam::predicted::read_predicted;
-use crate::beam::results::{fit_all, fit_bands, read_fits, summarise, write_fits, FeedResult, MirrorSummary};
+use crate::beam::results::{fit_all, fit_bands, read_coadd_fits, summarise, write_fits, FeedResult, MirrorSummary};
 use crate::beam::BeamEntry;
 use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
@@ -181,6 +181,17 @@ const RECORDED_SAMPLES: usize = 100_000;
 /// Most channels a recording carries as timestreams (each up to [`RECORDED_SAMPLES`]).
 const MOST_RECORDED_CHANNELS: usize = 64;
 
+/// Refuses more channels to record than a recording carries.
+fn within_recorded_limit(chosen: &[String]) -> Result<()> {
+    if chosen.len() > MOST_RECORDED_CHANNELS {
+        return Err(Error::Rejected(format!(
+            "{} channels to log: a recording carries at most {MOST_RECORDED_CHANNELS} timestreams",
+            chosen.len()
+        )));
+    }
+    Ok(())
+}
+
 /// Timestreams for the recording, decimated: the `chosen` channels (each once), or by
 /// default one channel of each distinct feed with a converged fit.
 fn recorded_timestreams(
@@ -190,12 +201,7 @@ fn recorded_timestreams(
     results: &[FeedResult],
     chosen: &[String],
 ) -> Result<Vec<Series>> {
-    if chosen.len() > MOST_RECORDED_CHANNELS {
-        return Err(Error::Rejected(format!(
-            "{} channels asked for: a recording carries at most {MOST_RECORDED_CHANNELS} timestreams",
-            chosen.len()
-        )));
-    }
+    within_recorded_limit(chosen)?;
     let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else {
         if chosen.is_empty() {
             return Ok(Vec::new());
@@ -238,11 +244,11 @@ fn recorded_timestreams(
             })
             .collect::<Result<_>>()?
     };
-    let step = (set.frames() / RECORDED_SAMPLES).max(1);
-    let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
     if columns.is_empty() {
         return Ok(Vec::new());
     }
+    let step = (set.frames() / RECORDED_SAMPLES).max(1);
+    let times: Vec<f64> = set.times.iter().step_by(step).copied().collect();
     // One read of every chosen column (channel-major), decimated row by row.
     let indices: Vec<usize> = columns.iter().map(|c| c.1).collect();
     let samples = set.read(0..set.frames(), &indices)?;
@@ -322,12 +328,7 @@ pub fn reduce_report_publish_logging(
                 inputs.channels.display()
             )));
         }
-        if channels_to_log.len() > MOST_RECORDED_CHANNELS {
-            return Err(Error::Rejected(format!(
-                "{} channels to log: a recording carries at most {MOST_RECORDED_CHANNELS} timestreams",
-                channels_to_log.len()
-            )));
-        }
+        within_recorded_limit(channels_to_log)?;
     }
     let paths = ReductionPaths::new(&inputs.out);
     let set = OutputSet::lock(&inputs.out)?;
@@ -401,7 +402,7 @@ pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> R
 /// anew (without writing anything).
 fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>> {
     if is_complete(&paths.dir, Stage::Report)? {
-        return Ok(read_fits(&paths.fits())?.into_iter().filter(|r| r.band.is_none()).collect());
+        return read_coadd_fits(&paths.fits());
     }
     let (beams, _) = prediction(paths, None)?;
     Ok(fit_all(&maps.samples(), &beams, DETECTION_SNR))

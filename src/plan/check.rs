@@ -50,17 +50,12 @@ pub struct CheckReport {
     pub spool_correction: bool,
 }
 
-/// What decides a plan's duration, for printing beside the estimate.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What decides a plan's duration, for printing beside the estimate: the rig's timing
+/// and motion tables the estimate used.
+#[derive(Debug, Clone, PartialEq)]
 pub struct TimingBasis {
-    pub command_latency_s: f64,
-    pub baud: u32,
-    pub poll_interval_s: f64,
-    pub settle_s: f64,
-    pub chop_hz: f64,
-    pub n_flashes: u32,
-    pub segment_length_m: f64,
-    pub max_speed_ticks_per_s: f64,
+    pub timing: crate::rig::Timing,
+    pub motion: crate::rig::Motion,
     /// Latency per exchange (s) at which the estimate equals the paper's rate; None when
     /// even none would (motion, settle and chop alone take longer).
     pub latency_for_paper_s: Option<f64>,
@@ -68,17 +63,17 @@ pub struct TimingBasis {
 
 impl TimingBasis {
     fn of(plan: &Plan, kinematics: &Kinematics, rig: &Rig) -> TimingBasis {
-        let (t, m) = (&rig.timing, &rig.motion);
         let target = paper_rate_minutes(plan.len()) * 60.0;
         let with_latency = |latency: f64| {
             let mut trial = rig.clone();
             trial.timing.command_latency_s = latency;
             estimate_duration(plan, kinematics, &trial).total_s()
         };
-        // The estimate grows with the latency: bisect on [0, 1 s].
+        // The estimate grows with the latency: bisect on [0, 1 s] to 1 s / 2²⁴ ≈ 60 ns, far
+        // below the 0.1 ms printed.
         let latency_for_paper_s = (!plan.is_empty() && with_latency(0.0) <= target).then(|| {
             let (mut low, mut high) = (0.0, 1.0);
-            for _ in 0..40 {
+            for _ in 0..24 {
                 let mid = 0.5 * (low + high);
                 if with_latency(mid) > target {
                     high = mid;
@@ -88,17 +83,7 @@ impl TimingBasis {
             }
             0.5 * (low + high)
         });
-        TimingBasis {
-            command_latency_s: t.command_latency_s,
-            baud: t.baud,
-            poll_interval_s: t.poll_interval_s,
-            settle_s: t.settle_s,
-            chop_hz: t.chop_hz,
-            n_flashes: t.n_flashes,
-            segment_length_m: m.segment_length_m,
-            max_speed_ticks_per_s: m.max_speed_ticks_per_s,
-            latency_for_paper_s,
-        }
+        TimingBasis { timing: rig.timing.clone(), motion: rig.motion.clone(), latency_for_paper_s }
     }
 }
 
@@ -204,20 +189,20 @@ impl fmt::Display for CheckReport {
             paper_rate_minutes(self.points),
             self.points
         )?;
-        let b = &self.timing;
+        let (t, m) = (&self.timing.timing, &self.timing.motion);
         writeln!(
             f,
             "the estimate is the simulator's model (a simulated run of the plan takes the same to within 3 %): {:.0} ms per bus exchange (rig timing.command_latency_s) at {} baud, axes polled every {:.0} ms, settle {:.2} s, {} flashes at {} Hz, moves in segments of at most {:.0} mm at up to {:.0} ticks/s",
-            b.command_latency_s * 1e3,
-            b.baud,
-            b.poll_interval_s * 1e3,
-            b.settle_s,
-            b.n_flashes,
-            b.chop_hz,
-            b.segment_length_m * 1e3,
-            b.max_speed_ticks_per_s
+            t.command_latency_s * 1e3,
+            t.baud,
+            t.poll_interval_s * 1e3,
+            t.settle_s,
+            t.n_flashes,
+            t.chop_hz,
+            m.segment_length_m * 1e3,
+            m.max_speed_ticks_per_s
         )?;
-        match b.latency_for_paper_s {
+        match self.timing.latency_for_paper_s {
             Some(latency) => writeln!(
                 f,
                 "the paper's rate corresponds to {:.1} ms per exchange with these settings (the latency is the least known of them: the rig file's value is an assumption, not a measurement)",

@@ -11,7 +11,7 @@ use crate::beam::fit::FitStatus;
 use crate::beam::results::{FeedResult, MirrorSummary};
 use crate::csvio::write_atomically;
 use crate::error::Result;
-use crate::publish::review::BandSeries;
+use crate::publish::review::{mean_exponent, BandSeries};
 use crate::reduce::products::{InputFile, Provenance, ReductionPaths};
 use crate::rundir::{read_run_log, utc_string, RunMeta};
 
@@ -243,8 +243,7 @@ fn band_table(series: &[BandSeries<'_>]) -> String {
             }
         }
     }
-    let exponents: Vec<(f64, f64)> = series.iter().filter_map(|s| s.exponent.map(|(a, e, _)| (a, e))).collect();
-    if let Some((mean, error)) = weighted_mean(&exponents) {
+    if let Some((mean, error, beams)) = mean_exponent(series) {
         let verdict = if (mean + 1.0).abs() <= 3.0 * error.max(0.01) {
             "consistent with diffraction (α = −1)"
         } else {
@@ -252,19 +251,10 @@ fn band_table(series: &[BandSeries<'_>]) -> String {
         };
         let _ = writeln!(
             text,
-            "\nOver {} beams the sizes scale as ν^α with α = {mean:.3} ± {error:.3} (inverse-variance mean): {verdict}.",
-            exponents.len()
+            "\nOver {beams} beams the sizes scale as ν^α with α = {mean:.3} ± {error:.3} (inverse-variance mean): {verdict}."
         );
     }
     text
-}
-
-/// Inverse-variance weighted mean of (value, σ) pairs and its σ (pairs without a usable σ
-/// are left out).
-pub fn weighted_mean(values: &[(f64, f64)]) -> Option<(f64, f64)> {
-    let usable: Vec<&(f64, f64)> = values.iter().filter(|(v, e)| v.is_finite() && e.is_finite() && *e > 0.0).collect();
-    let total: f64 = usable.iter().map(|(_, e)| e.powi(-2)).sum();
-    (total > 0.0).then(|| (usable.iter().map(|(v, e)| v * e.powi(-2)).sum::<f64>() / total, total.sqrt().recip()))
 }
 
 /// What the report says beyond the run: the fits, the mirror's summary, the beams across

@@ -34,6 +34,64 @@ fn point_with_bar<DB: DrawingBackend>(
     Ok(())
 }
 
+/// How a per-feed panel frames its values: its captions, the reference value drawn as a
+/// line, the y range always shown, and the margin beyond the values (a fraction of their
+/// span, at least a floor).
+struct FeedPanel<'a> {
+    caption: &'a str,
+    y_desc: &'a str,
+    reference: f64,
+    shown: (f64, f64),
+    margin: (f64, f64),
+}
+
+/// One value per beam against its feed with its ±1σ bar, polarisations side by side, over
+/// a horizontal reference line: the per-feed panels of the review figures. `points` are
+/// (feed, pol, value, σ); `colour` picks each point's colour from its feed and pol.
+fn feed_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    panel: &FeedPanel<'_>,
+    points: &[(u32, u32, f64, f64)],
+    colour: impl Fn(u32, u32) -> RGBAColor,
+) -> std::result::Result<(), String> {
+    let (lo, hi) = points.iter().fold(panel.shown, |(a, b), &(_, _, v, e)| {
+        let e = if e.is_finite() { e } else { 0.0 };
+        (a.min(v - e), b.max(v + e))
+    });
+    let margin = ((hi - lo) * panel.margin.0).max(panel.margin.1);
+    let last_feed = f64::from(points.iter().map(|p| p.0).max().unwrap_or(0));
+    let mut chart = ChartBuilder::on(area)
+        .caption(panel.caption, (FONT, 16))
+        .margin(10)
+        .x_label_area_size(38)
+        .y_label_area_size(52)
+        .build_cartesian_2d(-0.5..last_feed + 0.5, (lo - margin)..(hi + margin))
+        .map_err(drawing_error)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels((last_feed as usize + 1).min(40))
+        .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() })
+        .x_desc("feed")
+        .y_desc(panel.y_desc)
+        .label_style((FONT, 11))
+        .draw()
+        .map_err(drawing_error)?;
+    let line = [(-0.5, panel.reference), (last_feed + 0.5, panel.reference)];
+    chart.draw_series(LineSeries::new(line, BLACK.stroke_width(1))).map_err(drawing_error)?;
+    for &(feed, pol, v, e) in points {
+        // Polarisations side by side at their feed.
+        let x = f64::from(feed)
+            + match pol {
+                0 => -0.15,
+                1 => 0.15,
+                _ => 0.0,
+            };
+        point_with_bar(&mut chart, (x, v, e), colour(feed, pol), (2, 4))?;
+    }
+    Ok(())
+}
+
 /// The figure an alignment review starts from, for converged beams with a prediction:
 /// left, the focal-plane quiver — an arrow per beam from its predicted centre along
 /// measured − predicted, magnified so the largest is a fifth of the field (the scale is
@@ -92,41 +150,14 @@ pub fn plot_alignment(path: &Path, results: &[FeedResult], mirror: &str) -> Resu
                 (r.feed, r.pol, c.size_ratio(), c.size_ratio() * sigma / size)
             })
             .collect();
-        let (lo, hi) = ratios.iter().fold((1.0f64, 1.0f64), |(a, b), &(_, _, v, e)| {
-            let e = if e.is_finite() { e } else { 0.0 };
-            (a.min(v - e), b.max(v + e))
-        });
-        let margin = ((hi - lo) * 0.15).max(0.02);
-        let last_feed = f64::from(ratios.iter().map(|r| r.0).max().unwrap_or(0));
-        let mut bars = ChartBuilder::on(&right)
-            .caption("FWHM ratio (measured ÷ predicted), ±1σ; red pol 0, blue pol 1", (FONT, 16))
-            .margin(10)
-            .x_label_area_size(38)
-            .y_label_area_size(52)
-            .build_cartesian_2d(-0.5..last_feed + 0.5, (lo - margin)..(hi + margin))
-            .map_err(drawing_error)?;
-        bars.configure_mesh()
-            .disable_x_mesh()
-            .x_labels((last_feed as usize + 1).min(40))
-            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() })
-            .x_desc("feed")
-            .y_desc("FWHM ratio")
-            .label_style((FONT, 11))
-            .draw()
-            .map_err(drawing_error)?;
-        bars.draw_series(LineSeries::new([(-0.5, 1.0), (last_feed + 0.5, 1.0)], BLACK.stroke_width(1)))
-            .map_err(drawing_error)?;
-        for &(feed, pol, v, e) in &ratios {
-            // Polarisations side by side at their feed.
-            let x = f64::from(feed)
-                + match pol {
-                    0 => -0.15,
-                    1 => 0.15,
-                    _ => 0.0,
-                };
-            point_with_bar(&mut bars, (x, v, e), pol_colour(pol).to_rgba(), (2, 4))?;
-        }
-        Ok(())
+        let panel = FeedPanel {
+            caption: "FWHM ratio (measured ÷ predicted), ±1σ; red pol 0, blue pol 1",
+            y_desc: "FWHM ratio",
+            reference: 1.0,
+            shown: (1.0, 1.0),
+            margin: (0.15, 0.02),
+        };
+        feed_panel(&right, &panel, &ratios, |_, pol| pol_colour(pol).to_rgba())
     })?;
     Ok(true)
 }
@@ -255,6 +286,19 @@ impl BandSeries<'_> {
     }
 }
 
+/// The inverse-variance mean of the beams' exponents α and its σ, with how many beams
+/// (those whose α has a usable σ) it rests on.
+pub fn mean_exponent(series: &[BandSeries<'_>]) -> Option<(f64, f64, usize)> {
+    let usable: Vec<(f64, f64)> = series
+        .iter()
+        .filter_map(|s| s.exponent.map(|(a, e, _)| (a, e)))
+        .filter(|(a, e)| a.is_finite() && e.is_finite() && *e > 0.0)
+        .collect();
+    let total: f64 = usable.iter().map(|(_, e)| e.powi(-2)).sum();
+    let mean = usable.iter().map(|(a, e)| a * e.powi(-2)).sum::<f64>() / total;
+    (total > 0.0).then(|| (mean, total.sqrt().recip(), usable.len()))
+}
+
 /// The band series of every converged co-add with band fits.
 pub fn band_series<'a>(coadds: &'a [FeedResult], bands: &'a [FeedResult]) -> Vec<BandSeries<'a>> {
     coadds
@@ -338,38 +382,14 @@ pub fn plot_band_sizes(path: &Path, series: &[BandSeries<'_>], mirror: &str) -> 
         }
         let exponents: Vec<(u32, u32, f64, f64)> =
             series.iter().filter_map(|s| s.exponent.map(|(a, e, _)| (s.coadd.feed, s.coadd.pol, a, e))).collect();
-        let (mut a0, mut a1) = (-1.2f64, -0.8f64);
-        for &(_, _, a, e) in &exponents {
-            let e = if e.is_finite() { e } else { 0.0 };
-            (a0, a1) = (a0.min(a - e), a1.max(a + e));
-        }
-        let last_feed = f64::from(series.iter().map(|s| s.coadd.feed).max().unwrap_or(0));
-        let mut alpha = ChartBuilder::on(&right)
-            .caption("exponent α of FWHM ∝ ν^α, ±1σ (diffraction: −1)", (FONT, 16))
-            .margin(10)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(-0.5..last_feed + 0.5, (a0 - 0.05)..(a1 + 0.05))
-            .map_err(drawing_error)?;
-        alpha
-            .configure_mesh()
-            .disable_x_mesh()
-            .light_line_style(WHITE)
-            .x_labels((last_feed as usize + 1).min(40))
-            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() })
-            .x_desc("feed")
-            .y_desc("α")
-            .label_style((FONT, 11))
-            .draw()
-            .map_err(drawing_error)?;
-        alpha
-            .draw_series(LineSeries::new([(-0.5, -1.0), (last_feed + 0.5, -1.0)], BLACK.stroke_width(1)))
-            .map_err(drawing_error)?;
-        for &(feed, pol, a, e) in &exponents {
-            let x = f64::from(feed) + f64::from(pol.min(2)) * 0.3 - 0.15;
-            point_with_bar(&mut alpha, (x, a, e), colour(feed), (2, 4))?;
-        }
-        Ok(())
+        let panel = FeedPanel {
+            caption: "exponent α of FWHM ∝ ν^α, ±1σ (diffraction: −1)",
+            y_desc: "α",
+            reference: -1.0,
+            shown: (-1.2, -0.8),
+            margin: (0.0, 0.05),
+        };
+        feed_panel(&right, &panel, &exponents, |feed, _| colour(feed))
     })?;
     Ok(true)
 }

@@ -22,6 +22,20 @@ pub struct SpectralBand {
     pub specs: Vec<u32>,
 }
 
+impl std::fmt::Display for SpecBinning {
+    /// How provenance records the binning: `4 equal bands`, `groups 0,1,2 / 3,4`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SpecBinning::Equal(n) => write!(f, "{n} equal bands"),
+            SpecBinning::Groups(groups) => {
+                let groups: Vec<String> =
+                    groups.iter().map(|g| g.iter().map(u32::to_string).collect::<Vec<_>>().join(",")).collect();
+                write!(f, "groups {}", groups.join(" / "))
+            }
+        }
+    }
+}
+
 impl SpecBinning {
     /// What is wrong with the binning itself (before any channel is known), if anything.
     pub fn problem(&self) -> Option<String> {

@@ -500,17 +500,7 @@ fn provenance(
             phase_snr_min: config.phase_snr_min,
             pixel_m: config.pixel.map(|p| [p.x, p.y]),
             pols: config.pols.clone(),
-            spec_bands: config.spec_bands.as_ref().map(|b| match b {
-                SpecBinning::Equal(n) => format!("{n} equal bands"),
-                SpecBinning::Groups(groups) => format!(
-                    "groups {}",
-                    groups
-                        .iter()
-                        .map(|g| g.iter().map(u32::to_string).collect::<Vec<_>>().join(","))
-                        .collect::<Vec<_>>()
-                        .join(" / ")
-                ),
-            }),
+            spec_bands: config.spec_bands.as_ref().map(SpecBinning::to_string),
             specs: config.specs.clone(),
             spike_dilate_samples: config.spike_dilate,
             spike_threshold_sigma: config.spike_threshold,

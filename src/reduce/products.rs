@@ -354,7 +354,7 @@ fn band_list(path: &Path, band: &[i32], frequency: &[f64]) -> Result<Vec<Band>> 
             }
             continue;
         };
-        if !(f.is_finite() && (1e-3..1e6).contains(&f)) {
+        if !Band::plausible_frequency_ghz(f) {
             return Err(Error::input(at("freq_ghz"), format!("row {}: band {index} at {f} GHz", k + 1)));
         }
         if bands.insert(index, f).is_some_and(|earlier| earlier != f) {
