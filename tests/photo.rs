@@ -11,7 +11,7 @@ fn grey(path: &std::path::Path) -> image::GrayImage {
 }
 
 /// Fraction of pixels whose black/white differs between a drawing and OpenCV's.
-fn mismatch(mine: &hotspot::photo::board::Raster, reference: &image::GrayImage) -> f64 {
+fn mismatch(mine: &hotspot::photo::raster::Raster, reference: &image::GrayImage) -> f64 {
     assert_eq!((mine.width as u32, mine.height as u32), reference.dimensions());
     let differ = mine.pixels.iter().zip(reference.pixels()).filter(|(a, b)| (**a > 127) != (b[0] > 127)).count();
     differ as f64 / mine.pixels.len() as f64
@@ -64,7 +64,7 @@ fn the_default_board_and_targets_are_opencvs() {
             .flat_map(|y| (cell..7 * cell).map(move |x| (x, y)))
             .map(|(x, y)| drawn.pixels[y * drawn.width + x])
             .collect();
-        let inner = hotspot::photo::board::Raster { width: 6 * cell, height: 6 * cell, pixels: inner };
+        let inner = hotspot::photo::raster::Raster { width: 6 * cell, height: 6 * cell, pixels: inner };
         let reference = grey(&common::fixture(file));
         assert!(mismatch(&inner, &reference) < 0.01, "target {}", target.id);
     }
@@ -105,4 +105,118 @@ fn photo_board_writes_true_size_pngs_and_refuses_impossible_boards() {
         "ids 900 to 1049",
     );
     assert_exit(&hotspot(&["photo", "board", "--out", path_str(&out), "--dpi", "1e6"]), 2, "--dpi");
+}
+
+use hotspot_scene as scene;
+
+use hotspot::photo::calibrate::{calibrate, observe_board, ViewInput};
+use hotspot::photo::charuco::BoardGeometry;
+use hotspot::photo::detect::CodeBook;
+use hotspot::photo::dictionary::Dictionary;
+use hotspot::photo::raster::Raster;
+use nalgebra::{Rotation3, Vector2, Vector3};
+
+fn raster_of(image: &image::GrayImage) -> Raster {
+    Raster { width: image.width() as usize, height: image.height() as usize, pixels: image.as_raw().clone() }
+}
+
+#[test]
+fn every_marker_and_corner_of_opencvs_own_board_image_is_found() {
+    // OpenCV's drawing of the board (no blur, no perspective), with a white frame around it.
+    let reference = grey(&common::fixture("opencv/charuco_15x20_12mm_8.82mm_750x1000.png"));
+    let (w, h) = (reference.width() as usize + 80, reference.height() as usize + 80);
+    let mut pixels = vec![255u8; w * h];
+    for (x, y, p) in reference.enumerate_pixels() {
+        pixels[(y as usize + 40) * w + x as usize + 40] = p[0];
+    }
+    let image = Raster { width: w, height: h, pixels };
+    let book = CodeBook::new(&Dictionary::dict_4x4_1000());
+    let board = BoardGeometry::new(&BoardSpec::default());
+    let view = observe_board(&image, &book, &board);
+    assert_eq!(view.markers.len(), 150, "markers");
+    let ids: Vec<u32> = view.markers.iter().map(|m| m.id).collect();
+    assert_eq!(ids, (0..150).collect::<Vec<u32>>());
+    assert_eq!(view.corners.ids.len(), 266, "corners");
+    // 50 px squares: corner (i, j) sits at 40 + 50·(i, j) − ½ px (pixel centres at integers).
+    let worst = view
+        .corners
+        .ids
+        .iter()
+        .zip(&view.corners.image)
+        .map(|(&id, q)| {
+            let (i, j) = ((id % 14 + 1) as f64, (id / 14 + 1) as f64);
+            (q - Vector2::new(40.0 + 50.0 * i - 0.5, 40.0 + 50.0 * j - 0.5)).norm()
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 0.05, "worst corner {worst:.3} px off");
+}
+
+/// A view of the board: tilted `tilt` rad about the in-plane axis at `azimuth`, spun
+/// `spin` about its normal, its centre at `centre` (mm) in the camera frame.
+fn board_pose(azimuth: f64, tilt: f64, spin: f64, centre: Vector3<f64>) -> (Rotation3<f64>, Vector3<f64>) {
+    let axis = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
+    let rotation = Rotation3::new(axis * tilt) * Rotation3::new(Vector3::z() * spin);
+    (rotation, centre - rotation * Vector3::new(90.0, 120.0, 0.0))
+}
+
+#[test]
+fn calibration_from_rendered_photographs_recovers_the_camera() {
+    let lens = scene::Lens::phone();
+    let bits = scene::dictionary_bits();
+    let book = CodeBook::new(&Dictionary::dict_4x4_1000());
+    let board = BoardGeometry::new(&BoardSpec::default());
+    let truth_corners = scene::board_corners();
+    let views: usize = std::env::var("VIEWS").ok().and_then(|v| v.parse().ok()).unwrap_or(20);
+    use rayon::prelude::*;
+    let observed: Vec<(ViewInput, Vec<Vector2<f64>>)> = (0..views)
+        .into_par_iter()
+        .map(|k| {
+            let f = k as f64;
+            let (rotation, translation) = board_pose(
+                f * 2.39996,
+                0.35 + 0.25 * (f * 0.77).sin().abs(),
+                0.3 * (f * 1.3).sin(),
+                Vector3::new(140.0 * (f * 0.9).sin(), 70.0 * (f * 1.7).cos(), 500.0 + 40.0 * (f * 0.5).sin()),
+            );
+            let plane = scene::Plane {
+                rotation,
+                translation,
+                paint: Box::new(scene::board_paint(&bits)),
+                extent: [-10.0, -10.0, 190.0, 250.0],
+            };
+            // The raft's body hides a corner of the board in every fourth view.
+            let occluders = if k % 4 == 1 {
+                vec![(lens.pixel(rotation * Vector3::new(170.0, 235.0, 0.0) + translation), 60.0, 60.0)]
+            } else {
+                vec![]
+            };
+            let exposure = scene::Exposure { seed: k as u64 + 1, ..Default::default() };
+            let image = raster_of(&scene::render(&lens, &[plane], &occluders, &exposure));
+            let view = observe_board(&image, &book, &board);
+            let errors = view
+                .corners
+                .ids
+                .iter()
+                .zip(&view.corners.image)
+                .map(|(&id, q)| q - lens.pixel(rotation * truth_corners[id] + translation))
+                .collect();
+            (ViewInput { name: format!("view{k:02}.png"), size: (4032, 3024), view }, errors)
+        })
+        .collect();
+    let detected_error: Vec<Vector2<f64>> = observed.iter().flat_map(|(_, e)| e.iter().copied()).collect();
+    let inputs: Vec<ViewInput> = observed.into_iter().map(|(v, _)| v).collect();
+    let noise = (detected_error.iter().map(|e| e.norm_squared()).sum::<f64>() / detected_error.len() as f64).sqrt();
+    let fit = calibrate(&inputs, &board).unwrap();
+    eprintln!(
+        "views kept {} of {views}, corner noise {noise:.3} px, calibration RMS {:.3} px, fx {:.2} fy {:.2} (true {} {})",
+        fit.views.len(),
+        fit.rms_px,
+        fit.camera.fx,
+        fit.camera.fy,
+        lens.fx,
+        lens.fy
+    );
+    assert!(fit.views.len() >= 15);
+    assert!((fit.camera.fx / lens.fx - 1.0).abs() < 0.005 && (fit.camera.fy / lens.fy - 1.0).abs() < 0.005);
+    assert!((fit.rms_px / noise - 1.0).abs() < 0.10, "RMS {} vs corner noise {noise}", fit.rms_px);
 }

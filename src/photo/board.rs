@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::csvio::{parse_toml, write_atomically};
 use crate::error::{Error, Result};
 use crate::photo::dictionary::Dictionary;
+use crate::photo::raster::Raster;
 
 /// A loose single-marker target.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -128,14 +129,6 @@ impl BoardSpec {
     pub fn white(column: u32, row: u32) -> bool {
         (column + row) % 2 == 1
     }
-}
-
-/// A grey-level image, row-major from the top-left.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Raster {
-    pub width: usize,
-    pub height: usize,
-    pub pixels: Vec<u8>,
 }
 
 /// The value a marker of `bits` (size × size, with its one-cell black border) shows at

@@ -1,6 +1,15 @@
-//! Photogrammetry of the raft: the ArUco dictionary of the reference's targets and the
-//! printable calibration board and targets. (Detection, calibration and pose come next;
-//! see the closing notes of the photogrammetry issue.)
+//! Photogrammetry of the raft, as the paper measured it: the ArUco dictionary (data), the
+//! printable ChArUco board and targets, marker and corner detection with subpixel
+//! refinement, camera calibration, target poses, and raft positions from photographs.
 
 pub mod board;
+pub mod bundle;
+pub mod calibrate;
+pub mod camera;
+pub mod charuco;
+pub mod detect;
 pub mod dictionary;
+pub mod geometry;
+pub mod pose;
+pub mod raster;
+pub mod refine;
