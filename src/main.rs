@@ -113,7 +113,8 @@ enum Command {
         #[command(subcommand)]
         command: SimCommand,
     },
-    /// Photogrammetry of the raft: the printable calibration board and targets.
+    /// Photogrammetry of the raft: the printable calibration board and targets, camera
+    /// calibration, and raft positions from photographs.
     Photo {
         #[command(subcommand)]
         command: PhotoCommand,
@@ -359,6 +360,15 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         }
         Command::Photo { command: PhotoCommand::Board { board, dpi, out } } => {
             println!("{}", commands::photo::board(board.as_deref(), dpi, &out)?)
+        }
+        Command::Photo { command: PhotoCommand::Calibrate { images, board, out } } => {
+            println!("{}", commands::photo::calibrate(&images, board.as_deref(), &out, &TerminalProgress)?)
+        }
+        Command::Photo { command: PhotoCommand::Measure { images, camera, plan, board, out } } => {
+            println!(
+                "{}",
+                commands::photo::measure(&images, &camera, &plan, board.as_deref(), &out, &TerminalProgress)?
+            )
         }
         Command::Import { command: ImportCommand::HotspotLog { log, profile, setup, out } } => {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;

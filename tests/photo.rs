@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{assert_exit, hotspot, path_str, stderr};
+use common::{assert_exit, hotspot, path_str, stderr, stdout};
 use hotspot::photo::board::{render_board, render_target, BoardSpec};
 
 fn grey(path: &std::path::Path) -> image::GrayImage {
@@ -219,4 +219,175 @@ fn calibration_from_rendered_photographs_recovers_the_camera() {
     assert!(fit.views.len() >= 15);
     assert!((fit.camera.fx / lens.fx - 1.0).abs() < 0.005 && (fit.camera.fy / lens.fy - 1.0).abs() < 0.005);
     assert!((fit.rms_px / noise - 1.0).abs() < 0.10, "RMS {} vs corner noise {noise}", fit.rms_px);
+}
+
+/// The camera file for the scene's lens, as `photo calibrate` writes one.
+fn write_camera(lens: &scene::Lens, path: &std::path::Path) {
+    let k: Vec<String> = lens.k.iter().map(|v| v.to_string()).collect();
+    std::fs::write(
+        path,
+        format!(
+            "[camera]\nwidth = {}\nheight = {}\nfx = {}\nfy = {}\ncx = {}\ncy = {}\ndistortion = [{}]\n",
+            lens.width,
+            lens.height,
+            lens.fx,
+            lens.fy,
+            lens.cx,
+            lens.cy,
+            k.join(", ")
+        ),
+    )
+    .unwrap();
+}
+
+#[test]
+fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let plan = common::plan_file(
+        d,
+        "plan.csv",
+        &[
+            "snake",
+            "--geometry",
+            "breadboard24",
+            "--nx",
+            "4",
+            "--ny",
+            "4",
+            "--span",
+            "0.1,0.1",
+            "--center",
+            "0.305,0.305",
+        ],
+    );
+    let run = d.join("run");
+    let output = hotspot(&[
+        "run",
+        "--geometry",
+        "breadboard24",
+        "--plan",
+        path_str(&plan),
+        "--sim",
+        "--sim-sag",
+        "--speedup",
+        "1000",
+        "--out",
+        path_str(&run),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let truth_csv = std::fs::read_to_string(run.join("sim_truth.csv")).unwrap();
+    let mut lines = truth_csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (xc, yc) = (col("x_true_m"), col("y_true_m"));
+    let truth: Vec<(f64, f64)> = lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            (cells[xc].parse().unwrap(), cells[yc].parse().unwrap())
+        })
+        .collect();
+    // The scene in the mapper plane: the board's top-left corner at (0, 0.45) m, the origin
+    // target at (0.22, 0.24) m, the raft target at each true position; the camera 600 mm
+    // away, tilted 15° about x and 8° about y.
+    let lens = scene::Lens::phone();
+    let bits = scene::dictionary_bits();
+    let rotation = Rotation3::new(Vector3::x() * 0.26) * Rotation3::new(Vector3::y() * -0.14);
+    let board_of = |x: f64, y: f64| Vector3::new(1000.0 * x, -1000.0 * (y - 0.45), 0.0);
+    let translation = Vector3::new(0.0, 0.0, 600.0) - rotation * board_of(0.18, 0.33);
+    let images = d.join("photos");
+    std::fs::create_dir_all(&images).unwrap();
+    use rayon::prelude::*;
+    truth.par_iter().enumerate().for_each(|(k, &(x, y))| {
+        let at = |p: Vector3<f64>| rotation * p + translation;
+        let planes = [
+            scene::Plane {
+                rotation,
+                translation,
+                paint: Box::new(scene::board_paint(&bits)),
+                extent: [-10.0, -10.0, 190.0, 250.0],
+            },
+            scene::Plane {
+                rotation,
+                translation: at(board_of(0.22, 0.24)),
+                paint: Box::new(scene::target_paint(&bits, 998, 24.93)),
+                extent: [-17.0, -17.0, 17.0, 17.0],
+            },
+            scene::Plane {
+                rotation,
+                translation: at(board_of(x, y)),
+                paint: Box::new(scene::target_paint(&bits, 999, 24.93)),
+                extent: [-17.0, -17.0, 17.0, 17.0],
+            },
+        ];
+        let exposure = scene::Exposure { seed: 100 + k as u64, ..Default::default() };
+        scene::render(&lens, &planes, &[], &exposure).save(images.join(format!("IMG_{k:04}.png"))).unwrap();
+    });
+    let camera = d.join("camera.toml");
+    write_camera(&lens, &camera);
+    let out = d.join("measured");
+    let output = hotspot(&[
+        "photo",
+        "measure",
+        "--images",
+        path_str(&images),
+        "--camera",
+        path_str(&camera),
+        "--plan",
+        path_str(&plan),
+        "--out",
+        path_str(&out),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(stdout(&output).contains("16 of 16 photographs measured"), "{}", stdout(&output));
+    // Each position within 0.3 mm in-plane of the truth.
+    let measured = hotspot::accuracy::read_measured(&out.join("measured.csv"), [-0.22, -0.24, 0.0]).unwrap();
+    assert_eq!(measured.len(), truth.len());
+    let worst = measured
+        .iter()
+        .zip(&truth)
+        .map(|(m, t)| ((m.x - t.0).powi(2) + (m.y - t.1).powi(2)).sqrt())
+        .fold(0.0, f64::max);
+    eprintln!("worst in-plane error of a photographed position: {:.3} mm", 1e3 * worst);
+    assert!(worst < 0.3e-3, "worst in-plane error {:.3} mm", 1e3 * worst);
+    // And `accuracy` on the photographs reproduces the RMSE of the truth within 0.2 mm.
+    let plan_read = hotspot::plan::io::read_plan(&plan).unwrap();
+    let from_truth = hotspot::accuracy::analyse(
+        &plan_read,
+        &hotspot::accuracy::read_measured(&run.join("sim_truth.csv"), [0.0; 3]).unwrap(),
+        &plan,
+    )
+    .unwrap();
+    let accuracy = hotspot(&[
+        "accuracy",
+        "--plan",
+        path_str(&plan),
+        "--measured",
+        path_str(&out.join("measured.csv")),
+        "--origin-measured=-0.22,-0.24,0",
+        "--out",
+        path_str(&d.join("acc")),
+        "--json",
+    ]);
+    assert!(accuracy.status.success(), "{}", stderr(&accuracy));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("acc/accuracy.json")).unwrap()).unwrap();
+    let rmse = json["rmse_xy_m"].as_f64().unwrap();
+    eprintln!("RMSE from photographs {:.3} mm, from the truth {:.3} mm", 1e3 * rmse, 1e3 * from_truth.rmse_xy);
+    assert!((rmse - from_truth.rmse_xy).abs() < 0.2e-3);
+}
+
+#[test]
+fn a_file_in_the_photo_folder_that_is_not_an_image_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("photos");
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::write(images.join("IMG_0001.jpg"), b"\xFF\xD8\xFF\xE0 truncated").unwrap();
+    std::fs::write(images.join("notes.txt"), b"board at 500 mm").unwrap();
+    let output =
+        hotspot(&["photo", "calibrate", "--images", path_str(&images), "--out", path_str(&dir.path().join("c.toml"))]);
+    assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
+    let message = stderr(&output);
+    assert!(message.contains("IMG_0001.jpg") || message.contains("notes.txt"), "{message}");
+    assert!(!dir.path().join("c.toml").exists(), "nothing written");
 }

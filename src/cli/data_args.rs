@@ -386,4 +386,39 @@ pub(crate) enum PhotoCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Camera calibration from photographs of the ChArUco board (JPEG/PNG, EXIF
+    /// orientation ignored): pinhole + rational distortion, principal point held at the
+    /// image centre; a view counts when ≥ 95 % of the corners are found. Writes the camera
+    /// file and, beside it, coverage.png and residuals.png.
+    Calibrate {
+        /// Folder of photographs (every file not hidden must be a JPEG or PNG).
+        #[arg(long)]
+        images: PathBuf,
+        /// Board file (default: the reference's board).
+        #[arg(long)]
+        board: Option<PathBuf>,
+        /// Camera file to write (TOML).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Raft positions from photographs of the board and the origin and raft targets, one
+    /// photograph per dwell of the plan in order: measured.csv (what `accuracy` reads) and
+    /// images.csv (markers, corners, reprojection error, distance per photograph).
+    Measure {
+        /// Folder of photographs, one per dwell, sorted by name in the plan's order.
+        #[arg(long)]
+        images: PathBuf,
+        /// Camera file from `photo calibrate`.
+        #[arg(long)]
+        camera: PathBuf,
+        /// The plan the photographs follow.
+        #[arg(long)]
+        plan: PathBuf,
+        /// Board file (default: the reference's board and targets 998 origin, 999 raft).
+        #[arg(long)]
+        board: Option<PathBuf>,
+        /// Folder for measured.csv and images.csv (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }

@@ -1,13 +1,236 @@
-//! Photogrammetry commands: the printable board and targets (`photo board`).
+//! Photogrammetry commands: the printable board and targets (`photo board`), camera
+//! calibration from photographs of the board (`photo calibrate`), and raft positions
+//! from photographs of the board and targets (`photo measure`).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use crate::error::Result;
+use rayon::prelude::*;
+
+use crate::csvio::{fmt_f64, write_csv};
+use crate::error::{Error, Result};
 use crate::photo::board::{write_board_set, BoardSpec};
+use crate::photo::calibrate::{calibrate as solve, observe_board, ViewInput};
+use crate::photo::camera::Camera;
+use crate::photo::charuco::BoardGeometry;
+use crate::photo::detect::CodeBook;
+use crate::photo::dictionary::Dictionary;
+use crate::photo::figures::{plot_coverage, plot_residuals};
+use crate::photo::measure::{measure_image, median_position, ImageMeasurement, Scene};
+use crate::photo::raster::Raster;
+use crate::progress::Progress;
 
 /// `hotspot photo board`: the board of `board` (default: the reference's) and its targets
 /// as PNGs at `dpi`, with the board file, into `out`.
 pub fn board(board: Option<&Path>, dpi: f64, out: &Path) -> Result<String> {
     let spec = board.map(BoardSpec::read).transpose()?.unwrap_or_default();
     write_board_set(&spec, dpi, out)
+}
+
+/// Every photograph in a folder, by name: each file not hidden must be a JPEG or PNG
+/// (checked when it is read, so a stray file is named rather than skipped silently).
+fn photographs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::reading(dir, e))?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::reading(dir, e))?;
+        let path = entry.path();
+        let hidden = entry.file_name().to_string_lossy().starts_with('.');
+        if path.is_file() && !hidden {
+            files.push(path);
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::Rejected(format!("{}: no photographs in the folder", dir.display())));
+    }
+    Ok(files)
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// `hotspot photo calibrate`: intrinsics from photographs of the board, written to `out`
+/// with `coverage.png` and `residuals.png` beside it.
+pub fn calibrate(images: &Path, board: Option<&Path>, out: &Path, progress: &dyn Progress) -> Result<String> {
+    let spec = board.map(BoardSpec::read).transpose()?.unwrap_or_default();
+    let geometry = BoardGeometry::new(&spec);
+    let book = CodeBook::new(&Dictionary::dict_4x4_1000());
+    let files = photographs(images)?;
+    let stage = progress.stage("detecting", files.len() as u64);
+    let inputs: Vec<ViewInput> = files
+        .par_iter()
+        .map(|path| {
+            let image = Raster::load(path)?;
+            let view = observe_board(&image, &book, &geometry);
+            stage.advance(1);
+            Ok(ViewInput { name: file_name(path), size: (image.width as u32, image.height as u32), view })
+        })
+        .collect::<Result<_>>()?;
+    drop(stage);
+    let calibration = solve(&inputs, &geometry)?;
+    let folder = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(folder).map_err(|e| Error::writing(folder, e))?;
+    let mut extra = format!(
+        "\n[calibration]\nrms_px = {}\nviews = {}\nboard = {:?}\n",
+        fmt_f64(calibration.rms_px),
+        calibration.views.len(),
+        format!(
+            "{} × {} squares of {} mm, markers {} mm",
+            spec.squares[0], spec.squares[1], spec.square_mm, spec.marker_mm
+        )
+    );
+    for view in &calibration.views {
+        extra.push_str(&format!(
+            "\n[[view]]\nfile = {:?}\ncorners = {}\nrms_px = {}\n",
+            view.name,
+            view.corners,
+            fmt_f64(view.rms_px)
+        ));
+    }
+    for (name, reason) in &calibration.rejected {
+        extra.push_str(&format!("\n[[rejected]]\nfile = {name:?}\nreason = {reason:?}\n"));
+    }
+    calibration.camera.write(out, &extra)?;
+    let (coverage, residuals) = (folder.join("coverage.png"), folder.join("residuals.png"));
+    plot_coverage(&coverage, &calibration)?;
+    plot_residuals(&residuals, &calibration)?;
+    let c = &calibration.camera;
+    let mut text = format!(
+        "calibrated from {} of {} photographs: fx {:.2} px, fy {:.2} px, principal point ({:.1}, {:.1}) px held, RMS reprojection error {:.3} px\ndistortion k1 k2 p1 p2 k3 k4 k5 k6 = {}",
+        calibration.views.len(),
+        inputs.len(),
+        c.fx,
+        c.fy,
+        c.cx,
+        c.cy,
+        calibration.rms_px,
+        c.distortion.iter().map(|d| format!("{d:.5}")).collect::<Vec<_>>().join(" ")
+    );
+    for (name, reason) in &calibration.rejected {
+        text.push_str(&format!("\nnot used: {name}: {reason}"));
+    }
+    text.push_str(&format!("\nwrote {}, {}, {}", out.display(), coverage.display(), residuals.display()));
+    Ok(text)
+}
+
+/// `hotspot photo measure`: one photograph per dwell of the plan, in order; `measured.csv`
+/// (what `hotspot accuracy` reads) and `images.csv` (every photograph's diagnostics) in `out`.
+pub fn measure(
+    images: &Path,
+    camera: &Path,
+    plan: &Path,
+    board: Option<&Path>,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<String> {
+    let spec = board.map(BoardSpec::read).transpose()?.unwrap_or_default();
+    let camera_model = Camera::read(camera)?;
+    let plan_points = crate::plan::io::read_plan(plan)?.points;
+    let files = photographs(images)?;
+    if files.len() != plan_points.len() {
+        return Err(Error::Rejected(format!(
+            "{} photographs in {} but {} points in {}: one photograph per dwell, in the plan's order",
+            files.len(),
+            images.display(),
+            plan_points.len(),
+            plan.display()
+        )));
+    }
+    let id_named = |name: &str, default: u32| spec.targets.iter().find(|t| t.name == name).map_or(default, |t| t.id);
+    let geometry = BoardGeometry::new(&spec);
+    let book = CodeBook::new(&Dictionary::dict_4x4_1000());
+    let scene = Scene {
+        spec: &spec,
+        board: &geometry,
+        book: &book,
+        camera: &camera_model,
+        origin_id: id_named("origin", 998),
+        raft_id: id_named("raft", 999),
+    };
+    let stage = progress.stage("measuring", files.len() as u64);
+    let results: Vec<ImageMeasurement> = files
+        .par_iter()
+        .map(|path| {
+            let image = Raster::load(path)?;
+            if (image.width as u32, image.height as u32) != (camera_model.width, camera_model.height) {
+                return Err(Error::input(
+                    crate::error::Location::file(path),
+                    format!(
+                        "a {} × {} px photograph, but {} was calibrated at {} × {} px",
+                        image.width,
+                        image.height,
+                        camera.display(),
+                        camera_model.width,
+                        camera_model.height
+                    ),
+                ));
+            }
+            let result = measure_image(&image, &file_name(path), &scene);
+            stage.advance(1);
+            Ok(result)
+        })
+        .collect::<Result<_>>()?;
+    drop(stage);
+    let origins: Vec<_> = results.iter().filter_map(|r| r.origin).collect();
+    let origin = median_position(&origins).ok_or_else(|| {
+        Error::Rejected(format!(
+            "the origin target (id {}) is in none of the {} photographs",
+            scene.origin_id,
+            files.len()
+        ))
+    })?;
+    std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
+    let measured_rows: Vec<Vec<String>> = results
+        .iter()
+        .zip(&plan_points)
+        .filter_map(|(r, point)| {
+            let raft = r.raft? - origin;
+            Some(vec![
+                point.id.to_string(),
+                fmt_f64(raft.x),
+                fmt_f64(raft.y),
+                fmt_f64(raft.z),
+                r.name.clone(),
+                r.markers.to_string(),
+                fmt_f64(r.reprojection_px),
+                fmt_f64(r.distance_m),
+            ])
+        })
+        .collect();
+    let measured = out.join("measured.csv");
+    let header = ["point_id", "x_m", "y_m", "z_m", "image", "markers", "reprojection_px", "distance_m"];
+    write_csv(&measured, &header, measured_rows.iter().cloned())?;
+    let image_rows = results.iter().zip(&plan_points).map(|(r, point)| {
+        vec![
+            r.name.clone(),
+            point.id.to_string(),
+            r.markers.to_string(),
+            r.board_corners.to_string(),
+            fmt_f64(r.reprojection_px),
+            fmt_f64(r.distance_m),
+            r.origin.is_some().to_string(),
+            r.problem.clone().unwrap_or_default(),
+        ]
+    });
+    let listing = out.join("images.csv");
+    write_csv(
+        &listing,
+        &["image", "point_id", "markers", "board_corners", "reprojection_px", "distance_m", "origin_found", "problem"],
+        image_rows,
+    )?;
+    let skipped: Vec<String> =
+        results.iter().filter_map(|r| r.problem.as_ref().map(|p| format!("skipped {}: {p}", r.name))).collect();
+    let mut text = format!(
+        "{} of {} photographs measured; origin target in {} (median position subtracted)",
+        measured_rows.len(),
+        files.len(),
+        origins.len()
+    );
+    for line in &skipped {
+        text.push('\n');
+        text.push_str(line);
+    }
+    text.push_str(&format!("\nwrote {}, {}", measured.display(), listing.display()));
+    Ok(text)
 }
