@@ -391,3 +391,56 @@ fn a_file_in_the_photo_folder_that_is_not_an_image_is_named() {
     assert!(message.contains("IMG_0001.jpg") || message.contains("notes.txt"), "{message}");
     assert!(!dir.path().join("c.toml").exists(), "nothing written");
 }
+
+#[test]
+fn photo_calibrate_writes_the_camera_and_its_figures() {
+    // A half-size sensor (same field of view) keeps the command's test quick; the
+    // full-size calibration is checked through the library above.
+    let mut lens = scene::Lens::phone();
+    (lens.width, lens.height, lens.fx, lens.fy, lens.cx, lens.cy) = (2016, 1512, 1525.0, 1523.0, 1007.5, 755.5);
+    let bits = scene::dictionary_bits();
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("calibration");
+    std::fs::create_dir_all(&images).unwrap();
+    use rayon::prelude::*;
+    (0..14usize).into_par_iter().for_each(|k| {
+        let f = k as f64;
+        let (rotation, translation) = board_pose(
+            f * 2.39996,
+            0.35 + 0.25 * (f * 0.77).sin().abs(),
+            0.3 * (f * 1.3).sin(),
+            Vector3::new(140.0 * (f * 0.9).sin(), 70.0 * (f * 1.7).cos(), 500.0 + 40.0 * (f * 0.5).sin()),
+        );
+        let plane = scene::Plane {
+            rotation,
+            translation,
+            paint: Box::new(scene::board_paint(&bits)),
+            extent: [-10.0, -10.0, 190.0, 250.0],
+        };
+        // One view is badly out of focus and must be refused as blurred.
+        let blur_px = if k == 3 { 6.0 } else { 0.8 };
+        let exposure = scene::Exposure { seed: 40 + k as u64, blur_px, ..Default::default() };
+        scene::render(&lens, &[plane], &[], &exposure).save(images.join(format!("view_{k:02}.png"))).unwrap();
+    });
+    let out = dir.path().join("camera/camera.toml");
+    let output = hotspot(&["photo", "calibrate", "--images", path_str(&images), "--out", path_str(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    assert!(text.contains("not used: view_03.png"), "{text}");
+    let camera = hotspot::photo::camera::Camera::read(&out).unwrap();
+    assert!((camera.fx / lens.fx - 1.0).abs() < 0.005 && (camera.fy / lens.fy - 1.0).abs() < 0.005, "{camera:?}");
+    let written = std::fs::read_to_string(&out).unwrap();
+    assert!(written.contains("[calibration]") && written.contains("rms_px") && written.contains("[[rejected]]"));
+    for figure in ["coverage.png", "residuals.png"] {
+        let png = image::open(dir.path().join("camera").join(figure)).unwrap();
+        assert!(png.width() >= 700, "{figure}");
+    }
+    // The coverage figure shows the sensor to scale: 4 : 3 plot area.
+    let coverage = image::open(dir.path().join("camera/coverage.png")).unwrap();
+    assert!(coverage.height() > coverage.width() / 2, "coverage is drawn at the sensor's aspect");
+    if let Ok(keep) = std::env::var("HOTSPOT_KEEP_FIGURES") {
+        for figure in ["coverage.png", "residuals.png"] {
+            std::fs::copy(dir.path().join("camera").join(figure), std::path::Path::new(&keep).join(figure)).unwrap();
+        }
+    }
+}

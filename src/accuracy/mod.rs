@@ -64,6 +64,22 @@ pub fn read_measured(path: &Path, origin: [f64; 3]) -> Result<Vec<Measured>> {
         .collect()
 }
 
+/// Writes measured positions as `read_measured` reads them (`point_id,x_m,y_m,z_m`), each
+/// row followed by the caller's diagnostic columns (ignored when read back).
+pub fn write_measured(path: &Path, diagnostics: &[&str], rows: &[(Measured, Vec<String>)]) -> Result<()> {
+    let mut header = vec!["point_id", "x_m", "y_m", "z_m"];
+    header.extend_from_slice(diagnostics);
+    crate::csvio::write_csv(
+        path,
+        &header,
+        rows.iter().map(|(m, extra)| {
+            let mut row = vec![m.point_id.to_string(), fmt_f64(m.x), fmt_f64(m.y), fmt_f64(m.z)];
+            row.extend(extra.iter().cloned());
+            row
+        }),
+    )
+}
+
 /// Per-axis summary statistics (m).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct AxisStats {

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
+use crate::accuracy::{write_measured, Measured};
 use crate::csvio::{fmt_f64, write_csv};
 use crate::error::{Error, Result};
 use crate::photo::board::{write_board_set, BoardSpec};
@@ -181,26 +182,20 @@ pub fn measure(
         ))
     })?;
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
-    let measured_rows: Vec<Vec<String>> = results
+    let measured_rows: Vec<(Measured, Vec<String>)> = results
         .iter()
         .zip(&plan_points)
         .filter_map(|(r, point)| {
             let raft = r.raft? - origin;
-            Some(vec![
-                point.id.to_string(),
-                fmt_f64(raft.x),
-                fmt_f64(raft.y),
-                fmt_f64(raft.z),
-                r.name.clone(),
-                r.markers.to_string(),
-                fmt_f64(r.reprojection_px),
-                fmt_f64(r.distance_m),
-            ])
+            let position = Measured { point_id: point.id, x: raft.x, y: raft.y, z: raft.z };
+            Some((
+                position,
+                vec![r.name.clone(), r.markers.to_string(), fmt_f64(r.reprojection_px), fmt_f64(r.distance_m)],
+            ))
         })
         .collect();
     let measured = out.join("measured.csv");
-    let header = ["point_id", "x_m", "y_m", "z_m", "image", "markers", "reprojection_px", "distance_m"];
-    write_csv(&measured, &header, measured_rows.iter().cloned())?;
+    write_measured(&measured, &["image", "markers", "reprojection_px", "distance_m"], &measured_rows)?;
     let image_rows = results.iter().zip(&plan_points).map(|(r, point)| {
         vec![
             r.name.clone(),

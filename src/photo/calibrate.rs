@@ -94,7 +94,7 @@ pub fn calibrate(inputs: &[ViewInput], board: &BoardGeometry) -> Result<Calibrat
         let found = input.view.corners.ids.len();
         if found < needed {
             rejected.push((input.name.clone(), format!("{found} of {total} corners found (need {needed})")));
-        } else if !(input.view.edge_width_px <= MAX_EDGE_WIDTH_PX) {
+        } else if input.view.edge_width_px.is_nan() || input.view.edge_width_px > MAX_EDGE_WIDTH_PX {
             rejected.push((
                 input.name.clone(),
                 format!("blurred: edges {:.1} px wide (at most {MAX_EDGE_WIDTH_PX} px)", input.view.edge_width_px),

@@ -201,10 +201,7 @@ fn outer_contours(dark: &[bool], w: usize, h: usize, min_perimeter: f64) -> Vec<
         }
     }
     let n = parent.len();
-    let mut roots = vec![0u32; n];
-    for a in 1..n {
-        roots[a] = find(&mut parent, a as u32);
-    }
+    let roots: Vec<u32> = (0..n as u32).map(|a| find(&mut parent, a)).collect();
     // Bounding box and first pixel of each region.
     let mut boxes: Vec<[usize; 5]> = vec![[usize::MAX, usize::MAX, 0, 0, usize::MAX]; n];
     for y in 0..h {

@@ -13,7 +13,10 @@ use crate::plot::{drawing_error, equal_aspect, render_png, FONT};
 /// Detected corners over the sensor, one colour per view.
 pub fn plot_coverage(path: &Path, calibration: &Calibration) -> Result<()> {
     let (w, h) = (f64::from(calibration.camera.width), f64::from(calibration.camera.height));
-    let size = (1000u32, (1000.0 * h / w).round() as u32 + 90);
+    // Plotting area 930 px wide (margins and labels take 70), as tall as the sensor's aspect
+    // asks, plus the caption, margins and labels (about 80 px).
+    let plot_height = (930.0 * h / w).round() as u32;
+    let size = (1000u32, plot_height + 62);
     render_png(path, size, |root| {
         let title = format!(
             "Corner coverage: {} views, {} corners ({} × {} px sensor)",

@@ -49,7 +49,7 @@ impl Homography {
 fn normaliser(points: &[Vector2<f64>]) -> Option<(Vec<Vector2<f64>>, Matrix3<f64>)> {
     let centre = points.iter().sum::<Vector2<f64>>() / points.len() as f64;
     let spread = points.iter().map(|p| (p - centre).norm()).sum::<f64>() / points.len() as f64;
-    if !(spread > 1e-12) {
+    if spread.is_nan() || spread <= 1e-12 {
         return None;
     }
     let s = std::f64::consts::SQRT_2 / spread;
