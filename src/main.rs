@@ -364,10 +364,16 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Photo { command: PhotoCommand::Calibrate { images, board, out } } => {
             println!("{}", commands::photo::calibrate(&images, board.as_deref(), &out, &TerminalProgress)?)
         }
-        Command::Photo { command: PhotoCommand::Measure { images, camera, plan, board, out } } => {
+        Command::Photo {
+            command: PhotoCommand::Measure { images, camera, plan, run, camera_utc_offset, board, out },
+        } => {
+            let matching = match &run {
+                Some(dir) => commands::photo::Matching::Run { dir, utc_offset_hours: camera_utc_offset },
+                None => commands::photo::Matching::Order,
+            };
             println!(
                 "{}",
-                commands::photo::measure(&images, &camera, &plan, board.as_deref(), &out, &TerminalProgress)?
+                commands::photo::measure(&images, &camera, &plan, matching, board.as_deref(), &out, &TerminalProgress)?
             )
         }
         Command::Import { command: ImportCommand::HotspotLog { log, profile, setup, out } } => {

@@ -296,7 +296,10 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
     let board_of = |x: f64, y: f64| Vector3::new(1000.0 * x, -1000.0 * (y - 0.45), 0.0);
     let translation = Vector3::new(0.0, 0.0, 600.0) - rotation * board_of(0.18, 0.33);
     let images = d.join("photos");
+    let timed = d.join("timed");
     std::fs::create_dir_all(&images).unwrap();
+    std::fs::create_dir_all(&timed).unwrap();
+    let dwell_windows = dwell_windows(&run);
     use rayon::prelude::*;
     truth.par_iter().enumerate().for_each(|(k, &(x, y))| {
         let at = |p: Vector3<f64>| rotation * p + translation;
@@ -321,7 +324,17 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
             },
         ];
         let exposure = scene::Exposure { seed: 100 + k as u64, ..Default::default() };
-        scene::render(&lens, &planes, &[], &exposure).save(images.join(format!("IMG_{k:04}.png"))).unwrap();
+        let photo = scene::render(&lens, &planes, &[], &exposure);
+        photo.save(images.join(format!("IMG_{k:04}.png"))).unwrap();
+        // Every fourth photograph again, as a camera would store it with its capture time
+        // (mid-dwell), for matching by time; the first also a second time, after its dwell.
+        if k % 4 == 0 {
+            let (start, end) = dwell_windows[k];
+            write_png_with_capture_time(&photo, &timed.join(format!("DSC_{k:04}.png")), 0.5 * (start + end));
+            if k == 0 {
+                write_png_with_capture_time(&photo, &timed.join("DSC_9999.png"), end + 2.0);
+            }
+        }
     });
     let camera = d.join("camera.toml");
     write_camera(&lens, &camera);
@@ -375,6 +388,79 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
     let rmse = json["rmse_xy_m"].as_f64().unwrap();
     eprintln!("RMSE from photographs {:.3} mm, from the truth {:.3} mm", 1e3 * rmse, 1e3 * from_truth.rmse_xy);
     assert!((rmse - from_truth.rmse_xy).abs() < 0.2e-3);
+
+    // Matched by capture time instead: the four timed photographs land on their dwells'
+    // points with the same positions; the one taken after its dwell is skipped and said so.
+    let by_time = d.join("by_time");
+    let output = hotspot(&[
+        "photo",
+        "measure",
+        "--images",
+        path_str(&timed),
+        "--camera",
+        path_str(&camera),
+        "--plan",
+        path_str(&plan),
+        "--run",
+        path_str(&run),
+        "--out",
+        path_str(&by_time),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    assert!(
+        text.contains("4 of 5 photographs measured")
+            && text.contains("skipped DSC_9999.png: taken outside every dwell"),
+        "{text}"
+    );
+    let timed_points = hotspot::accuracy::read_measured(&by_time.join("measured.csv"), [0.0; 3]).unwrap();
+    let ordered = hotspot::accuracy::read_measured(&out.join("measured.csv"), [0.0; 3]).unwrap();
+    let ids: Vec<u32> = timed_points.iter().map(|m| m.point_id).collect();
+    let expected: Vec<u32> = (0..16).step_by(4).map(|k| plan_read.points[k].id).collect();
+    assert_eq!(ids, expected);
+    // The same photographs give the same positions, up to the origin's median, which is
+    // taken over five photographs here instead of sixteen (a few µm apart).
+    for m in &timed_points {
+        let same = ordered.iter().find(|o| o.point_id == m.point_id).unwrap();
+        assert!((m.x - same.x).abs() < 30e-6 && (m.y - same.y).abs() < 30e-6, "{m:?} vs {same:?}");
+    }
+}
+
+/// Each dwell's window (UNIX s) from the run's dwells.csv, in order.
+fn dwell_windows(run: &std::path::Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(run.join("dwells.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (a, b) = (col("t_start"), col("t_end"));
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            (cells[a].parse().unwrap(), cells[b].parse().unwrap())
+        })
+        .collect()
+}
+
+/// Writes a PNG carrying an EXIF capture time (`eXIf` chunk). The EXIF block is Pillow's,
+/// taken from the fixture JPEG (DateTimeOriginal at −07:00 with 250 ms); only its
+/// 19-character DateTimeOriginal is replaced, so the time is `utc` rounded down to
+/// whole seconds plus 0.25 s.
+fn write_png_with_capture_time(photo: &image::GrayImage, path: &std::path::Path, utc: f64) {
+    let jpeg = std::fs::read(common::fixture("exif/phone_offset.jpg")).unwrap();
+    let at = jpeg.windows(6).position(|w| w == b"Exif\0\0").unwrap() + 6;
+    let length = u16::from_be_bytes([jpeg[at - 8], jpeg[at - 7]]) as usize - 8;
+    let mut tiff = jpeg[at..at + length].to_vec();
+    let stamp = tiff.windows(19).position(|w| w == b"2026:03:14 09:26:53").unwrap();
+    let local = std::time::UNIX_EPOCH + std::time::Duration::from_secs((utc - 0.25).floor() as u64 - 7 * 3600);
+    let text = humantime::format_rfc3339_seconds(local).to_string(); // YYYY-MM-DDTHH:MM:SSZ
+    let exif_time = format!("{}:{}:{} {}", &text[0..4], &text[5..7], &text[8..10], &text[11..19]);
+    tiff[stamp..stamp + 19].copy_from_slice(exif_time.as_bytes());
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut encoder = png::Encoder::new(file, photo.width(), photo.height());
+    encoder.set_color(png::ColorType::Grayscale);
+    let mut writer = encoder.write_header().unwrap();
+    writer.write_chunk(png::chunk::ChunkType(*b"eXIf"), &tiff).unwrap();
+    writer.write_image_data(photo.as_raw()).unwrap();
 }
 
 #[test]
@@ -443,4 +529,150 @@ fn photo_calibrate_writes_the_camera_and_its_figures() {
             std::fs::copy(dir.path().join("camera").join(figure), std::path::Path::new(&keep).join(figure)).unwrap();
         }
     }
+}
+
+#[test]
+fn capture_times_come_from_exif_written_by_pillow() {
+    use hotspot::photo::capture_time::capture_time;
+    // 2026-03-14 09:26:53.250 at −07:00 is 16:26:53.250 UTC.
+    let utc = humantime::parse_rfc3339("2026-03-14T16:26:53Z").unwrap().duration_since(std::time::UNIX_EPOCH).unwrap();
+    let expected = utc.as_secs_f64() + 0.25;
+    let phone = common::fixture("exif/phone_offset.jpg");
+    assert!((capture_time(&phone, None).unwrap() - expected).abs() < 1e-6);
+    // The offset in the file wins over the one given.
+    assert!((capture_time(&phone, Some(3.0)).unwrap() - expected).abs() < 1e-6);
+    // A camera writing local time only: the zone must be given.
+    let local = common::fixture("exif/camera_local.jpg");
+    let message = capture_time(&local, None).unwrap_err().to_string();
+    assert!(message.contains("camera_local.jpg") && message.contains("--camera-utc-offset"), "{message}");
+    assert!((capture_time(&local, Some(0.0)).unwrap() - (expected + 0.75)).abs() < 1e-6);
+    // EXIF orientation is ignored, as OpenCV's imread in the reference ignores it here: the
+    // phone's "rotate 90°" tag leaves the 32 × 24 pixels as stored.
+    let raster = hotspot::photo::raster::Raster::load(&phone).unwrap();
+    assert_eq!((raster.width, raster.height), (32, 24));
+    // A PNG from the renderer has no EXIF at all.
+    let message = capture_time(&common::fixture("opencv/marker_998_240px.png"), Some(0.0)).unwrap_err().to_string();
+    assert!(message.contains("no readable EXIF"), "{message}");
+}
+
+/// One row of OpenCV's side of the comparison (tests/fixtures/opencv/comparison.csv).
+struct OpencvRow {
+    image: String,
+    board_markers: usize,
+    targets: usize,
+    corners: usize,
+    corner_rms_fixed_px: f64,
+    target_corner_rms_fixed_px: f64,
+    position_errors_mm: [f64; 2],
+}
+
+fn opencv_comparison() -> Vec<OpencvRow> {
+    let text = std::fs::read_to_string(common::fixture("opencv/comparison.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            let f = |name: &str| c[col(name)].parse::<f64>().unwrap();
+            OpencvRow {
+                image: c[col("image")].to_string(),
+                board_markers: c[col("board_markers")].parse().unwrap(),
+                targets: c[col("targets")].parse().unwrap(),
+                corners: c[col("corners")].parse().unwrap(),
+                corner_rms_fixed_px: f("corner_rms_fixed_px"),
+                target_corner_rms_fixed_px: f("target_corner_rms_fixed_px"),
+                position_errors_mm: [f("origin_error_mm"), f("raft_error_mm")],
+            }
+        })
+        .collect()
+}
+
+fn rms(values: &[f64]) -> f64 {
+    (values.iter().map(|v| v * v).sum::<f64>() / values.len() as f64).sqrt()
+}
+
+#[test]
+fn hotspot_finds_as_much_as_opencv_and_places_it_as_well() {
+    use hotspot::photo::pose::{planar_pose, square_corners};
+    use rayon::prelude::*;
+    let lens = scene::Lens::phone();
+    let bits = scene::dictionary_bits();
+    let book = CodeBook::new(&Dictionary::dict_4x4_1000());
+    let board = BoardGeometry::new(&BoardSpec::default());
+    let mut camera = hotspot::photo::camera::Camera::pinhole(4032, 3024, lens.fx, lens.fy);
+    (camera.cx, camera.cy, camera.distortion) = (lens.cx, lens.cy, lens.k);
+    let opencv = opencv_comparison();
+    assert_eq!(opencv.len(), scene::COMPARISON_VIEWS);
+    // Per photograph: markers on the board, targets, corners, corner errors (px), target
+    // corner errors (px), in-plane target position errors (mm).
+    type Side = (usize, usize, usize, Vec<f64>, Vec<f64>, Vec<f64>);
+    let ours: Vec<Side> = (0..scene::COMPARISON_VIEWS)
+        .into_par_iter()
+        .map(|k| {
+            let view = scene::comparison_view(k, &lens, &bits);
+            let image = raster_of(&view.image);
+            let seen = observe_board(&image, &book, &board);
+            let truth: std::collections::HashMap<usize, Vector2<f64>> = view.corners.iter().copied().collect();
+            let corner_errors: Vec<f64> = seen
+                .corners
+                .ids
+                .iter()
+                .zip(&seen.corners.image)
+                .filter_map(|(id, q)| truth.get(id).map(|t| (q - t).norm()))
+                .collect();
+            let object: Vec<Vector3<f64>> = seen.corners.ids.iter().map(|&id| board.corners[id]).collect();
+            let board_pose = planar_pose(&camera, &object, &seen.corners.image, false).unwrap().pose;
+            let (mut target_corner_errors, mut position_errors) = (vec![], vec![]);
+            for (id, centre) in &view.targets {
+                let Some(marker) = seen.markers.iter().find(|m| m.id == *id) else { continue };
+                let quad = view.target_corners.iter().find(|(t, _)| t == id).unwrap().1;
+                let corners = hotspot::photo::refine::refine_with_camera(&image, &marker.corners, &camera);
+                target_corner_errors.extend(corners.iter().zip(&quad).map(|(a, b)| (a - b).norm()));
+                let fit = planar_pose(&camera, &square_corners(24.93), &corners, true).unwrap();
+                let in_board = board_pose.rotation.inverse() * (fit.pose.translation - board_pose.translation);
+                position_errors.push((in_board - centre).xy().norm());
+            }
+            let board_markers = seen.markers.iter().filter(|m| m.id < 150).count();
+            let targets = seen.markers.iter().filter(|m| m.id >= 998).count();
+            (board_markers, targets, seen.corners.ids.len(), corner_errors, target_corner_errors, position_errors)
+        })
+        .collect();
+    let mut table = String::from("image           markers (hs/cv)  targets  corners (hs/cv)  corner RMS px (hs/cv)  target-corner RMS px  position error mm (hs/cv)\n");
+    for (row, (markers, targets, corners, ce, te, pe)) in opencv.iter().zip(&ours) {
+        table.push_str(&format!(
+            "{:<15} {markers:>4} / {:<4}      {targets} / {}   {corners:>4} / {:<4}      {:.3} / {:.3}          {:.3} / {:.3}          {} / {:.3} {:.3}\n",
+            row.image,
+            row.board_markers,
+            row.targets,
+            row.corners,
+            rms(ce),
+            row.corner_rms_fixed_px,
+            rms(te),
+            row.target_corner_rms_fixed_px,
+            pe.iter().map(|e| format!("{e:.3}")).collect::<Vec<_>>().join(" "),
+            row.position_errors_mm[0],
+            row.position_errors_mm[1],
+        ));
+    }
+    eprintln!("{table}");
+    for (row, (markers, targets, corners, ..)) in opencv.iter().zip(&ours) {
+        assert!(*markers >= row.board_markers, "{}: {markers} markers, OpenCV {}", row.image, row.board_markers);
+        assert!(*targets >= row.targets, "{}: {targets} targets, OpenCV {}", row.image, row.targets);
+        assert!(*corners >= row.corners, "{}: {corners} corners, OpenCV {}", row.image, row.corners);
+    }
+    // Errors over the whole set (a single photograph's few numbers are mostly noise).
+    let pooled =
+        |pick: &dyn Fn(&Side) -> &Vec<f64>| rms(&ours.iter().flat_map(|s| pick(s).iter().copied()).collect::<Vec<_>>());
+    let theirs = |pick: &dyn Fn(&OpencvRow) -> Vec<f64>| rms(&opencv.iter().flat_map(pick).collect::<Vec<_>>());
+    let (corner_ours, corner_theirs) = (pooled(&|s| &s.3), theirs(&|r| vec![r.corner_rms_fixed_px]));
+    let (target_ours, target_theirs) = (pooled(&|s| &s.4), theirs(&|r| vec![r.target_corner_rms_fixed_px]));
+    let (position_ours, position_theirs) = (pooled(&|s| &s.5), theirs(&|r| r.position_errors_mm.to_vec()));
+    eprintln!(
+        "pooled RMS: chessboard corners {corner_ours:.3} / {corner_theirs:.3} px, target corners {target_ours:.3} / {target_theirs:.3} px, \
+         target positions {position_ours:.3} / {position_theirs:.3} mm (hotspot / OpenCV with its half pixel removed)"
+    );
+    assert!(corner_ours <= 1.1 * corner_theirs);
+    assert!(target_ours <= 1.1 * target_theirs);
+    assert!(position_ours <= 1.1 * position_theirs);
 }

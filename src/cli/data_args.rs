@@ -414,6 +414,14 @@ pub(crate) enum PhotoCommand {
         /// The plan the photographs follow.
         #[arg(long)]
         plan: PathBuf,
+        /// Match photographs to dwells by EXIF capture time against this run directory's
+        /// dwell windows instead of by order (photographs outside every dwell are skipped).
+        #[arg(long)]
+        run: Option<PathBuf>,
+        /// The camera clock's offset from UTC (hours, e.g. -7) for photographs whose EXIF
+        /// gives local time without a zone; with --run.
+        #[arg(long, requires = "run", allow_hyphen_values = true)]
+        camera_utc_offset: Option<f64>,
         /// Board file (default: the reference's board and targets 998 origin, 999 raft).
         #[arg(long)]
         board: Option<PathBuf>,

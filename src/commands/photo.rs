@@ -12,11 +12,12 @@ use crate::error::{Error, Result};
 use crate::photo::board::{write_board_set, BoardSpec};
 use crate::photo::calibrate::{calibrate as solve, observe_board, ViewInput};
 use crate::photo::camera::Camera;
+use crate::photo::capture_time::capture_time;
 use crate::photo::charuco::BoardGeometry;
 use crate::photo::detect::CodeBook;
 use crate::photo::dictionary::Dictionary;
 use crate::photo::figures::{plot_coverage, plot_residuals};
-use crate::photo::measure::{measure_image, median_position, ImageMeasurement, Scene};
+use crate::photo::measure::{match_to_dwells, measure_image, median_position, DwellWindow, ImageMeasurement, Scene};
 use crate::photo::raster::Raster;
 use crate::progress::Progress;
 
@@ -115,12 +116,22 @@ pub fn calibrate(images: &Path, board: Option<&Path>, out: &Path, progress: &dyn
     Ok(text)
 }
 
-/// `hotspot photo measure`: one photograph per dwell of the plan, in order; `measured.csv`
+/// How photographs are matched to dwells.
+pub enum Matching<'a> {
+    /// One photograph per dwell, sorted by name, in the plan's order.
+    Order,
+    /// By EXIF capture time against the run's dwell windows; the camera's UTC offset for
+    /// photographs that do not state one.
+    Run { dir: &'a Path, utc_offset_hours: Option<f64> },
+}
+
+/// `hotspot photo measure`: photographs matched to the plan's dwells; `measured.csv`
 /// (what `hotspot accuracy` reads) and `images.csv` (every photograph's diagnostics) in `out`.
 pub fn measure(
     images: &Path,
     camera: &Path,
     plan: &Path,
+    matching: Matching<'_>,
     board: Option<&Path>,
     out: &Path,
     progress: &dyn Progress,
@@ -129,15 +140,33 @@ pub fn measure(
     let camera_model = Camera::read(camera)?;
     let plan_points = crate::plan::io::read_plan(plan)?.points;
     let files = photographs(images)?;
-    if files.len() != plan_points.len() {
-        return Err(Error::Rejected(format!(
-            "{} photographs in {} but {} points in {}: one photograph per dwell, in the plan's order",
-            files.len(),
-            images.display(),
-            plan_points.len(),
-            plan.display()
-        )));
-    }
+    // Per photograph, the plan point it shows, or why it cannot be used.
+    let assigned: Vec<Result<u32, String>> = match matching {
+        Matching::Order => {
+            if files.len() != plan_points.len() {
+                return Err(Error::Rejected(format!(
+                    "{} photographs in {} but {} points in {}: one photograph per dwell, in the plan's order \
+                     (or match them by capture time with --run)",
+                    files.len(),
+                    images.display(),
+                    plan_points.len(),
+                    plan.display()
+                )));
+            }
+            plan_points.iter().map(|p| Ok(p.id)).collect()
+        }
+        Matching::Run { dir, utc_offset_hours } => {
+            let log = crate::rundir::read_run_log(dir)?;
+            let windows: Vec<DwellWindow> = log
+                .dwells
+                .iter()
+                .map(|d| DwellWindow { point_id: d.point_id, start: d.t_start, end: d.t_end })
+                .collect();
+            let times: Vec<f64> = files.iter().map(|f| capture_time(f, utc_offset_hours)).collect::<Result<_>>()?;
+            match_to_dwells(&times, &windows)
+        }
+    };
+    let known: std::collections::BTreeSet<u32> = plan_points.iter().map(|p| p.id).collect();
     let id_named = |name: &str, default: u32| spec.targets.iter().find(|t| t.name == name).map_or(default, |t| t.id);
     let geometry = BoardGeometry::new(&spec);
     let book = CodeBook::new(&Dictionary::dict_4x4_1000());
@@ -182,12 +211,21 @@ pub fn measure(
         ))
     })?;
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
+    let mut results = results;
+    for (r, point) in results.iter_mut().zip(&assigned) {
+        match point {
+            Err(why) => r.problem = Some(why.clone()),
+            Ok(id) if !known.contains(id) => r.problem = Some(format!("point {id} of the run is not in the plan")),
+            Ok(_) => {}
+        }
+    }
     let measured_rows: Vec<(Measured, Vec<String>)> = results
         .iter()
-        .zip(&plan_points)
+        .zip(&assigned)
+        .filter(|(r, _)| r.problem.is_none())
         .filter_map(|(r, point)| {
             let raft = r.raft? - origin;
-            let position = Measured { point_id: point.id, x: raft.x, y: raft.y, z: raft.z };
+            let position = Measured { point_id: *point.as_ref().ok()?, x: raft.x, y: raft.y, z: raft.z };
             Some((
                 position,
                 vec![r.name.clone(), r.markers.to_string(), fmt_f64(r.reprojection_px), fmt_f64(r.distance_m)],
@@ -196,10 +234,10 @@ pub fn measure(
         .collect();
     let measured = out.join("measured.csv");
     write_measured(&measured, &["image", "markers", "reprojection_px", "distance_m"], &measured_rows)?;
-    let image_rows = results.iter().zip(&plan_points).map(|(r, point)| {
+    let image_rows = results.iter().zip(&assigned).map(|(r, point)| {
         vec![
             r.name.clone(),
-            point.id.to_string(),
+            point.as_ref().map(u32::to_string).unwrap_or_default(),
             r.markers.to_string(),
             r.board_corners.to_string(),
             fmt_f64(r.reprojection_px),

@@ -85,7 +85,9 @@ pub fn interpolate_corners(image: &Raster, board: &BoardGeometry, markers: &[Mar
                 to.push(*q);
             }
         }
-        if from.is_empty() {
+        // Both markers beside the corner, as OpenCV's default (`minMarkers = 2`): a corner
+        // next to an occluded marker may itself be partly hidden.
+        if from.len() < 4 * neighbours.len() {
             continue;
         }
         let Some(h) = Homography::from_points(&from, &to) else { continue };

@@ -91,7 +91,7 @@ pub fn detect_markers(image: &Raster, book: &CodeBook) -> Vec<Marker> {
             let Some(quad) = quadrilateral(&contour, min_perimeter) else { continue };
             let Some((id, turns)) = decode(image, &quad, book) else { continue };
             let ordered = [0, 1, 2, 3].map(|k| quad[(k + turns) % 4]);
-            let Some(EdgeFit { corners, edge_width_px }) = fit_quad_edges(image, &ordered) else { continue };
+            let Some(EdgeFit { corners, edge_width_px }) = fit_quad_edges(image, &ordered, None) else { continue };
             let marker = Marker { id, corners, edge_width_px };
             let duplicate =
                 found.iter().any(|m| m.id == id && (m.centre() - marker.centre()).norm() < 0.5 * m.side_px());

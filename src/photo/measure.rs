@@ -13,6 +13,7 @@ use crate::photo::charuco::BoardGeometry;
 use crate::photo::detect::CodeBook;
 use crate::photo::pose::{planar_pose, square_corners};
 use crate::photo::raster::Raster;
+use crate::photo::refine::refine_with_camera;
 
 /// Fewest board corners for a board pose.
 pub const MIN_BOARD_CORNERS: usize = 12;
@@ -82,7 +83,8 @@ pub fn measure_image(image: &Raster, name: &str, scene: &Scene<'_>) -> ImageMeas
     let mut points = object.len();
     let mut locate = |id: u32| -> Option<(Vector3<f64>, f64)> {
         let marker = view.markers.iter().find(|m| m.id == id)?;
-        let fit = planar_pose(scene.camera, &square_corners(scene.target_size(id)), &marker.corners, true)?;
+        let corners = refine_with_camera(image, &marker.corners, scene.camera);
+        let fit = planar_pose(scene.camera, &square_corners(scene.target_size(id)), &corners, true)?;
         squared += fit.rms_px.powi(2) * 4.0;
         points += 4;
         let in_board = board.pose.rotation.inverse() * (fit.pose.translation - board.pose.translation);
@@ -115,4 +117,58 @@ pub fn median_position(positions: &[Vector3<f64>]) -> Option<Vector3<f64>> {
         }
     };
     Some(Vector3::new(axis(0), axis(1), axis(2)))
+}
+
+/// A dwell's window: its point and when it began and ended (UNIX s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DwellWindow {
+    pub point_id: u32,
+    pub start: f64,
+    pub end: f64,
+}
+
+/// The dwell each photograph was taken in, by its capture time: `Ok(point_id)`, or why
+/// not (outside every dwell, or a later photograph of a dwell already photographed).
+pub fn match_to_dwells(times: &[f64], dwells: &[DwellWindow]) -> Vec<Result<u32, String>> {
+    let mut taken = std::collections::BTreeMap::new();
+    times
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| {
+            let Some(dwell) = dwells.iter().find(|d| d.start <= t && t <= d.end) else {
+                let nearest = dwells
+                    .iter()
+                    .map(|d| if t < d.start { d.start - t } else { t - d.end })
+                    .fold(f64::INFINITY, f64::min);
+                return Err(format!("taken outside every dwell ({nearest:.1} s from the nearest)"));
+            };
+            match taken.get(&dwell.point_id) {
+                Some(first) => {
+                    Err(format!("dwell of point {} already photographed (photograph {first})", dwell.point_id))
+                }
+                None => {
+                    taken.insert(dwell.point_id, k + 1);
+                    Ok(dwell.point_id)
+                }
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn photographs_match_the_dwell_they_were_taken_in() {
+        let dwells = [
+            DwellWindow { point_id: 7, start: 100.0, end: 110.0 },
+            DwellWindow { point_id: 8, start: 115.0, end: 125.0 },
+        ];
+        let matched = match_to_dwells(&[105.0, 112.0, 116.0, 124.0], &dwells);
+        assert_eq!(matched[0], Ok(7));
+        assert!(matched[1].as_ref().unwrap_err().contains("outside every dwell (2.0 s"));
+        assert_eq!(matched[2], Ok(8));
+        assert!(matched[3].as_ref().unwrap_err().contains("already photographed (photograph 3)"));
+    }
 }

@@ -6,6 +6,7 @@ pub mod board;
 pub mod bundle;
 pub mod calibrate;
 pub mod camera;
+pub mod capture_time;
 pub mod charuco;
 pub mod detect;
 pub mod dictionary;

@@ -6,6 +6,7 @@
 
 use nalgebra::{Matrix2, Vector2};
 
+use crate::photo::camera::Camera;
 use crate::photo::raster::Raster;
 
 /// Refined corners of a quad and how sharp its edges were.
@@ -13,6 +14,12 @@ pub struct EdgeFit {
     pub corners: [Vector2<f64>; 4],
     /// Mean edge rise width (contrast ÷ steepest gradient, px): 2.5 σ for a Gaussian blur.
     pub edge_width_px: f64,
+}
+
+/// A marker's corners refitted with the lens known (`fit_quad_edges` with the camera), or
+/// as detected when the refit fails.
+pub fn refine_with_camera(image: &Raster, corners: &[Vector2<f64>; 4], camera: &Camera) -> [Vector2<f64>; 4] {
+    fit_quad_edges(image, corners, Some(camera)).map_or(*corners, |fit| fit.corners)
 }
 
 /// A straight line through `point` along unit `direction`.
@@ -31,8 +38,11 @@ impl Line {
 }
 
 /// Refits the four sides of a dark quad (clockwise, dark inside) to the image's edges.
-/// None when a side shows no edge (the candidate was not a marker's outline).
-pub fn fit_quad_edges(image: &Raster, quad: &[Vector2<f64>; 4]) -> Option<EdgeFit> {
+/// With a camera, the edge points are undistorted before the lines are fitted, so a
+/// marker's sides are straight where they really are (in the image, lens distortion bows
+/// them by a fraction of a pixel near the frame's corners). None when a side shows no
+/// edge (the candidate was not a marker's outline).
+pub fn fit_quad_edges(image: &Raster, quad: &[Vector2<f64>; 4], camera: Option<&Camera>) -> Option<EdgeFit> {
     let mut corners = *quad;
     let mut width_sum = 0.0;
     for pass in 0..2 {
@@ -45,13 +55,17 @@ pub fn fit_quad_edges(image: &Raster, quad: &[Vector2<f64>; 4]) -> Option<EdgeFi
         width_sum = 0.0;
         for k in 0..4 {
             let (a, b) = (corners[k], corners[(k + 1) % 4]);
-            let (line, width) = fit_edge(image, a, b, reach)?;
+            let (line, width) = fit_edge(image, a, b, reach, camera)?;
             lines.push(line);
             width_sum += width;
         }
         let mut refined = corners;
         for k in 0..4 {
-            refined[k] = lines[(k + 3) % 4].intersect(&lines[k])?;
+            let meet = lines[(k + 3) % 4].intersect(&lines[k])?;
+            refined[k] = match camera {
+                Some(c) => c.project(&nalgebra::Vector3::new(meet.x, meet.y, 1.0))?,
+                None => meet,
+            };
             if (refined[k] - corners[k]).norm() > 2.0 * reach + 2.0 {
                 return None;
             }
@@ -63,7 +77,14 @@ pub fn fit_quad_edges(image: &Raster, quad: &[Vector2<f64>; 4]) -> Option<EdgeFi
 
 /// The edge along side a→b (dark on its right, i.e. inside a clockwise quad with y down):
 /// samples along the side, the steepest rise along the outward normal within ±`reach`.
-fn fit_edge(image: &Raster, a: Vector2<f64>, b: Vector2<f64>, reach: f64) -> Option<(Line, f64)> {
+/// With a camera the line is fitted to the undistorted (normalised) edge points.
+fn fit_edge(
+    image: &Raster,
+    a: Vector2<f64>,
+    b: Vector2<f64>,
+    reach: f64,
+    camera: Option<&Camera>,
+) -> Option<(Line, f64)> {
     let along = b - a;
     let length = along.norm();
     if length < 4.0 {
@@ -115,7 +136,8 @@ fn fit_edge(image: &Raster, a: Vector2<f64>, b: Vector2<f64>, reach: f64) -> Opt
         let Some(k) = crossing else { continue };
         let fraction = (mid - profile[k]) / (profile[k + 1] - profile[k]);
         let d = -reach + (k as f64 - 1.0 + fraction) * STEP;
-        points.push((base + outward * d, best));
+        let edge = base + outward * d;
+        points.push((camera.map_or(edge, |c| c.undistort(&edge)), best));
         widths.push(contrast / best);
     }
     if points.len() < 4 {
@@ -210,7 +232,7 @@ mod tests {
             Vector2::new(x0 + side + 1.0, y0 + side - 1.0),
             Vector2::new(x0 - 1.0, y0 + side + 1.0),
         ];
-        let fit = fit_quad_edges(&image, &rough).unwrap();
+        let fit = fit_quad_edges(&image, &rough, None).unwrap();
         let truth = [(x0, y0), (x0 + side, y0), (x0 + side, y0 + side), (x0, y0 + side)];
         for (c, t) in fit.corners.iter().zip(truth) {
             assert!((c - Vector2::new(t.0, t.1)).norm() < 0.05, "{c:?} vs {t:?}");

@@ -1,7 +1,7 @@
 //! Photographs rendered independently of hotspot's photogrammetry: a camera with OpenCV's
 //! rational distortion written out again here (not hotspot's `Camera`), the ChArUco board
 //! and loose targets drawn from the dictionary file by their printed geometry, each pixel
-//! the mean of 2 × 2 rays traced through the lens onto the planes, then Gaussian lens blur,
+//! the mean of four rays (one jittered in each quarter) traced through the lens onto the planes, then Gaussian lens blur,
 //! sensor noise and 8-bit quantisation. Occluders (the raft's body) hide part of a view.
 
 use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
@@ -84,7 +84,10 @@ pub struct Plane<'a> {
 
 /// The dictionary's bits, read from the data file directly (not through hotspot).
 pub fn dictionary_bits() -> Vec<[bool; 16]> {
-    let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/aruco/DICT_4X4_1000.csv")).unwrap();
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/aruco/DICT_4X4_1000.csv"),
+    )
+    .unwrap();
     text.lines()
         .filter(|l| !l.starts_with('#') && !l.starts_with("id"))
         .map(|l| {
@@ -177,8 +180,16 @@ impl Default for Exposure {
     }
 }
 
+/// A plane in the camera frame: normal n, offset d (n·p = d), inverse rotation, translation.
+type PreparedPlane = (Vector3<f64>, f64, Matrix3<f64>, Vector3<f64>);
+
 /// Renders the planes (nearest wins) and disk occluders (image centre, radius px, grey).
-pub fn render(lens: &Lens, planes: &[Plane<'_>], occluders: &[(Vector2<f64>, f64, f64)], exposure: &Exposure) -> image::GrayImage {
+pub fn render(
+    lens: &Lens,
+    planes: &[Plane<'_>],
+    occluders: &[(Vector2<f64>, f64, f64)],
+    exposure: &Exposure,
+) -> image::GrayImage {
     let (w, h) = (lens.width, lens.height);
     // Rays on a coarse grid, interpolated between (the distortion is smooth).
     const STEP: usize = 8;
@@ -196,7 +207,7 @@ pub fn render(lens: &Lens, planes: &[Plane<'_>], occluders: &[(Vector2<f64>, f64
         lerp(top, bottom, fy)
     };
     // Each plane in the camera frame: normal n, offset d (n·p = d), and the inverse pose.
-    let prepared: Vec<(Vector3<f64>, f64, Matrix3<f64>, Vector3<f64>)> = planes
+    let prepared: Vec<PreparedPlane> = planes
         .iter()
         .map(|p| {
             let n = p.rotation * Vector3::z();
@@ -241,7 +252,9 @@ pub fn render(lens: &Lens, planes: &[Plane<'_>], occluders: &[(Vector2<f64>, f64
         let [x0, y0, x1, y1] = plane.extent;
         for k in 0..=40 {
             let f = f64::from(k) / 40.0;
-            for (x, y) in [(x0 + (x1 - x0) * f, y0), (x0 + (x1 - x0) * f, y1), (x0, y0 + (y1 - y0) * f), (x1, y0 + (y1 - y0) * f)] {
+            for (x, y) in
+                [(x0 + (x1 - x0) * f, y0), (x0 + (x1 - x0) * f, y1), (x0, y0 + (y1 - y0) * f), (x1, y0 + (y1 - y0) * f)]
+            {
                 let p = plane.rotation * Vector3::new(x, y, 0.0) + plane.translation;
                 if p.z > 1.0 {
                     grow(lens.pixel(p));
@@ -267,7 +280,16 @@ pub fn render(lens: &Lens, planes: &[Plane<'_>], occluders: &[(Vector2<f64>, f64
         let mut value = vec![0f32; rw * rh];
         value.par_iter_mut().enumerate().for_each(|(k, out)| {
             let (u, v) = ((rx0 + k % rw) as f64, (ry0 + k / rw) as f64);
-            let sum = shade(u - 0.25, v - 0.25) + shade(u + 0.25, v - 0.25) + shade(u - 0.25, v + 0.25) + shade(u + 0.25, v + 0.25);
+            // Stratified jitter: one ray at a random place in each quarter of the pixel, so
+            // the mean over rays is the pixel's true coverage (a fixed 2 × 2 grid would bias
+            // edges that run along the pixel grid by up to an eighth of a pixel).
+            let mut sum = 0.0;
+            for q in 0..4u64 {
+                let h = splitmix(exposure.seed ^ (((k as u64) << 2) | q));
+                let (jx, jy) = ((h >> 40) as f64 / (1u64 << 24) as f64, (h & 0xFF_FFFF) as f64 / (1u64 << 24) as f64);
+                let (sx, sy) = ((q % 2) as f64, (q / 2) as f64);
+                sum += shade(u - 0.5 + (sx + jx) / 2.0, v - 0.5 + (sy + jy) / 2.0);
+            }
             *out = (sum / 4.0) as f32;
         });
         let blurred = gaussian_blur(&value, rw, rh, exposure.blur_px);
@@ -284,6 +306,14 @@ pub fn render(lens: &Lens, planes: &[Plane<'_>], occluders: &[(Vector2<f64>, f64
         }
     }
     image::GrayImage::from_raw(w as u32, h as u32, pixels).unwrap()
+}
+
+/// SplitMix64: a well-mixed 64-bit hash, so each ray's jitter depends only on its pixel.
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
@@ -317,4 +347,67 @@ fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
         }
     }
     out
+}
+
+/// One photograph of the comparison set (hotspot against OpenCV's own pipeline): the board
+/// with the origin (998) and raft (999) targets beside it in its plane, about 500 mm
+/// from the camera, oblique, noisy, blurred, sometimes partly hidden by the raft's body.
+pub struct ComparisonView {
+    pub name: String,
+    pub image: image::GrayImage,
+    /// Board corner id → true pixel position.
+    pub corners: Vec<(usize, Vector2<f64>)>,
+    /// Target id → true centre in the board frame (mm; x right, y down the print, z = 0).
+    pub targets: Vec<(u32, Vector3<f64>)>,
+    /// Target id → true pixel positions of its corners (printed top-left, top-right,
+    /// bottom-right, bottom-left).
+    pub target_corners: Vec<(u32, [Vector2<f64>; 4])>,
+}
+
+/// Target centres of the comparison set in the board frame (mm).
+pub const COMPARISON_TARGETS: [(u32, [f64; 2]); 2] = [(998, [-40.0, 60.0]), (999, [225.0, 190.0])];
+
+/// Photographs in the comparison set.
+pub const COMPARISON_VIEWS: usize = 8;
+
+/// Renders photograph `k` of the comparison set (deterministic).
+pub fn comparison_view(k: usize, lens: &Lens, bits: &[[bool; 16]]) -> ComparisonView {
+    let f = k as f64;
+    let azimuth = f * 2.39996;
+    let tilt = 0.30 + 0.35 * ((f * 0.61).sin()).abs();
+    let axis = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
+    let rotation = Rotation3::new(axis * tilt) * Rotation3::new(Vector3::z() * (0.25 * (f * 1.7).sin()));
+    let centre = Vector3::new(30.0 * (f * 1.1).sin(), 20.0 * (f * 0.8).cos(), 500.0 + 25.0 * (f * 0.9).sin());
+    let translation = centre - rotation * Vector3::new(92.0, 125.0, 0.0);
+    let at = |x: f64, y: f64| rotation * Vector3::new(x, y, 0.0) + translation;
+    let mut planes =
+        vec![Plane { rotation, translation, paint: Box::new(board_paint(bits)), extent: [-10.0, -10.0, 190.0, 250.0] }];
+    for (id, [x, y]) in COMPARISON_TARGETS {
+        planes.push(Plane {
+            rotation,
+            translation: at(x, y),
+            paint: Box::new(target_paint(bits, id as usize, 24.93)),
+            extent: [-17.0, -17.0, 17.0, 17.0],
+        });
+    }
+    // In every other view the raft's body (beside its target) hides part of the board's
+    // lower-right corner.
+    let occluders = if k % 2 == 1 { vec![(lens.pixel(at(185.0, 225.0)), 150.0, 45.0)] } else { vec![] };
+    let exposure =
+        Exposure { seed: 500 + k as u64, blur_px: 0.9 + 0.3 * (k % 3) as f64, noise: 2.5, ..Exposure::default() };
+    let image = render(lens, &planes, &occluders, &exposure);
+    let hidden = |q: Vector2<f64>| occluders.iter().any(|(c, r, _)| (q - c).norm() < *r);
+    let corners = board_corners()
+        .iter()
+        .enumerate()
+        .map(|(id, c)| (id, lens.pixel(rotation * c + translation)))
+        .filter(|(_, q)| !hidden(*q))
+        .collect();
+    let targets = COMPARISON_TARGETS.iter().map(|&(id, [x, y])| (id, Vector3::new(x, y, 0.0))).collect();
+    let h = 24.93 / 2.0;
+    let target_corners = COMPARISON_TARGETS
+        .iter()
+        .map(|&(id, [x, y])| (id, [(-h, -h), (h, -h), (h, h), (-h, h)].map(|(dx, dy)| lens.pixel(at(x + dx, y + dy)))))
+        .collect();
+    ComparisonView { name: format!("view_{k:02}.png"), image, corners, targets, target_corners }
 }
