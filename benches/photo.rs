@@ -70,7 +70,7 @@ fn main() {
             let view = observe_board(&image, &book, &board);
             observe.push(t.elapsed().as_secs_f64());
             let t = Instant::now();
-            let result = measure_image(&image, "bench", &scene);
+            let (result, _) = measure_image(&image, "bench", &scene);
             full.push(t.elapsed().as_secs_f64());
             last = Some((markers.len(), view.corners.ids.len(), result));
         }

@@ -365,16 +365,22 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
             println!("{}", commands::photo::calibrate(&images, board.as_deref(), &out, &TerminalProgress)?)
         }
         Command::Photo {
-            command: PhotoCommand::Measure { images, camera, plan, run, camera_utc_offset, board, out },
+            command: PhotoCommand::Measure { images, camera, plan, run, camera_utc_offset, board, out, overlays },
         } => {
             let matching = match &run {
                 Some(dir) => commands::photo::Matching::Run { dir, utc_offset_hours: camera_utc_offset },
                 None => commands::photo::Matching::Order,
             };
-            println!(
-                "{}",
-                commands::photo::measure(&images, &camera, &plan, matching, board.as_deref(), &out, &TerminalProgress)?
-            )
+            let request = commands::photo::MeasureRequest {
+                images: &images,
+                camera: &camera,
+                plan: &plan,
+                matching,
+                board: board.as_deref(),
+                out: &out,
+                overlays,
+            };
+            println!("{}", commands::photo::measure(request, &TerminalProgress)?)
         }
         Command::Import { command: ImportCommand::HotspotLog { log, profile, setup, out } } => {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;

@@ -405,6 +405,7 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
         path_str(&run),
         "--out",
         path_str(&by_time),
+        "--overlays",
     ]);
     assert!(output.status.success(), "{}", stderr(&output));
     let text = stdout(&output);
@@ -413,6 +414,14 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
             && text.contains("skipped DSC_9999.png: taken outside every dwell"),
         "{text}"
     );
+    // What was seen, drawn over each photograph (halved: 2016 × 1512).
+    let overlay = image::open(by_time.join("overlays/DSC_0000.png")).unwrap();
+    assert_eq!((overlay.width(), overlay.height()), (2016, 1512));
+    if let Ok(keep) = std::env::var("HOTSPOT_KEEP_FIGURES") {
+        std::fs::copy(by_time.join("overlays/DSC_0000.png"), std::path::Path::new(&keep).join("overlay.png")).unwrap();
+    }
+    let listing = std::fs::read_to_string(by_time.join("images.csv")).unwrap();
+    assert!(listing.lines().any(|l| l.starts_with("DSC_9999.png") && l.contains("outside every dwell")), "{listing}");
     let timed_points = hotspot::accuracy::read_measured(&by_time.join("measured.csv"), [0.0; 3]).unwrap();
     let ordered = hotspot::accuracy::read_measured(&out.join("measured.csv"), [0.0; 3]).unwrap();
     let ids: Vec<u32> = timed_points.iter().map(|m| m.point_id).collect();
@@ -675,4 +684,7 @@ fn hotspot_finds_as_much_as_opencv_and_places_it_as_well() {
     assert!(corner_ours <= 1.1 * corner_theirs);
     assert!(target_ours <= 1.1 * target_theirs);
     assert!(position_ours <= 1.1 * position_theirs);
+    // At 500 mm every target lands within 0.3 mm of the truth in the board's plane.
+    let worst = ours.iter().flat_map(|s| s.5.iter().copied()).fold(0.0, f64::max);
+    assert!(worst < 0.3, "worst target position error {worst:.3} mm");
 }

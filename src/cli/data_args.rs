@@ -428,5 +428,8 @@ pub(crate) enum PhotoCommand {
         /// Folder for measured.csv and images.csv (created if missing).
         #[arg(long)]
         out: PathBuf,
+        /// Also draw what was found over each photograph: OUT/overlays/<photo>.png.
+        #[arg(long)]
+        overlays: bool,
     },
 }

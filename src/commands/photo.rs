@@ -18,6 +18,7 @@ use crate::photo::detect::CodeBook;
 use crate::photo::dictionary::Dictionary;
 use crate::photo::figures::{plot_coverage, plot_residuals};
 use crate::photo::measure::{match_to_dwells, measure_image, median_position, DwellWindow, ImageMeasurement, Scene};
+use crate::photo::overlay::write_overlay;
 use crate::photo::raster::Raster;
 use crate::progress::Progress;
 
@@ -125,17 +126,22 @@ pub enum Matching<'a> {
     Run { dir: &'a Path, utc_offset_hours: Option<f64> },
 }
 
+/// What `hotspot photo measure` is asked to do.
+pub struct MeasureRequest<'a> {
+    pub images: &'a Path,
+    pub camera: &'a Path,
+    pub plan: &'a Path,
+    pub matching: Matching<'a>,
+    pub board: Option<&'a Path>,
+    pub out: &'a Path,
+    /// Also write OUT/overlays/<photo>.png.
+    pub overlays: bool,
+}
+
 /// `hotspot photo measure`: photographs matched to the plan's dwells; `measured.csv`
 /// (what `hotspot accuracy` reads) and `images.csv` (every photograph's diagnostics) in `out`.
-pub fn measure(
-    images: &Path,
-    camera: &Path,
-    plan: &Path,
-    matching: Matching<'_>,
-    board: Option<&Path>,
-    out: &Path,
-    progress: &dyn Progress,
-) -> Result<String> {
+pub fn measure(request: MeasureRequest<'_>, progress: &dyn Progress) -> Result<String> {
+    let MeasureRequest { images, camera, plan, matching, board, out, overlays } = request;
     let spec = board.map(BoardSpec::read).transpose()?.unwrap_or_default();
     let camera_model = Camera::read(camera)?;
     let plan_points = crate::plan::io::read_plan(plan)?.points;
@@ -178,6 +184,10 @@ pub fn measure(
         origin_id: id_named("origin", 998),
         raft_id: id_named("raft", 999),
     };
+    if overlays {
+        let folder = out.join("overlays");
+        std::fs::create_dir_all(&folder).map_err(|e| Error::writing(&folder, e))?;
+    }
     let stage = progress.stage("measuring", files.len() as u64);
     let results: Vec<ImageMeasurement> = files
         .par_iter()
@@ -196,7 +206,16 @@ pub fn measure(
                     ),
                 ));
             }
-            let result = measure_image(&image, &file_name(path), &scene);
+            let (result, view) = measure_image(&image, &file_name(path), &scene);
+            if overlays {
+                let stem = path.file_stem().map_or_else(|| "photo".into(), |s| s.to_string_lossy().into_owned());
+                write_overlay(
+                    &out.join("overlays").join(format!("{stem}.png")),
+                    &image,
+                    &view,
+                    &[scene.origin_id, scene.raft_id],
+                )?;
+            }
             stage.advance(1);
             Ok(result)
         })
@@ -252,6 +271,12 @@ pub fn measure(
         &["image", "point_id", "markers", "board_corners", "reprojection_px", "distance_m", "origin_found", "problem"],
         image_rows,
     )?;
+    if measured_rows.is_empty() {
+        return Err(Error::Rejected(format!(
+            "no photograph gave a raft position (each one's reason is in {}); measured.csv is empty",
+            listing.display()
+        )));
+    }
     let skipped: Vec<String> =
         results.iter().filter_map(|r| r.problem.as_ref().map(|p| format!("skipped {}: {p}", r.name))).collect();
     let mut text = format!(

@@ -7,7 +7,7 @@
 use nalgebra::Vector3;
 
 use crate::photo::board::BoardSpec;
-use crate::photo::calibrate::observe_board;
+use crate::photo::calibrate::{observe_board, BoardView};
 use crate::photo::camera::Camera;
 use crate::photo::charuco::BoardGeometry;
 use crate::photo::detect::CodeBook;
@@ -56,8 +56,8 @@ fn to_mapper(p: Vector3<f64>) -> Vector3<f64> {
     Vector3::new(p.x, -p.y, -p.z) / 1000.0
 }
 
-/// Measures one photograph.
-pub fn measure_image(image: &Raster, name: &str, scene: &Scene<'_>) -> ImageMeasurement {
+/// Measures one photograph; also returns what was found in it (for overlays).
+pub fn measure_image(image: &Raster, name: &str, scene: &Scene<'_>) -> (ImageMeasurement, BoardView) {
     let view = observe_board(image, scene.book, scene.board);
     let mut result = ImageMeasurement {
         name: name.to_string(),
@@ -72,12 +72,12 @@ pub fn measure_image(image: &Raster, name: &str, scene: &Scene<'_>) -> ImageMeas
     if view.corners.ids.len() < MIN_BOARD_CORNERS {
         result.problem =
             Some(format!("board not found ({} corners, need {MIN_BOARD_CORNERS})", view.corners.ids.len()));
-        return result;
+        return (result, view);
     }
     let object: Vec<Vector3<f64>> = view.corners.ids.iter().map(|&id| scene.board.corners[id]).collect();
     let Some(board) = planar_pose(scene.camera, &object, &view.corners.image, false) else {
         result.problem = Some("the board's pose could not be solved".into());
-        return result;
+        return (result, view);
     };
     let mut squared = board.rms_px.powi(2) * object.len() as f64;
     let mut points = object.len();
@@ -98,7 +98,7 @@ pub fn measure_image(image: &Raster, name: &str, scene: &Scene<'_>) -> ImageMeas
         result.problem = Some(format!("raft target (id {}) not found", scene.raft_id));
     }
     result.reprojection_px = (squared / points as f64).sqrt();
-    result
+    (result, view)
 }
 
 /// Component-wise median of positions.

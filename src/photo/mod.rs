@@ -13,6 +13,7 @@ pub mod dictionary;
 pub mod figures;
 pub mod geometry;
 pub mod measure;
+pub mod overlay;
 pub mod pose;
 pub mod raster;
 pub mod refine;
