@@ -164,7 +164,7 @@ fn fit_edge(
 pub fn corner_subpix(image: &Raster, start: Vector2<f64>, half: usize) -> Option<Vector2<f64>> {
     let h = half as f64;
     let mut q = start;
-    let sigma2 = (0.5 * h).max(1.0).powi(2);
+    let sigma2 = (h / std::f64::consts::SQRT_2).max(1.0).powi(2);
     for _ in 0..40 {
         if !image.inside(q.x, q.y, h + 2.0) {
             return None;
