@@ -194,13 +194,8 @@ fn within_recorded_limit(chosen: &[String]) -> Result<()> {
 
 /// Timestreams for the recording, decimated: the `chosen` channels (each once), or by
 /// default one channel of each distinct feed with a converged fit.
-fn recorded_timestreams(
-    timestreams: &[PathBuf],
-    archive_t0: Option<f64>,
-    channel_map: Option<&Path>,
-    results: &[FeedResult],
-    chosen: &[String],
-) -> Result<Vec<Series>> {
+fn recorded_timestreams(streams: &StreamSource<'_>, results: &[FeedResult]) -> Result<Vec<Series>> {
+    let &StreamSource { files: timestreams, archive_t0, channel_map, chosen, opened } = streams;
     within_recorded_limit(chosen)?;
     let (false, Some(map_path)) = (timestreams.is_empty(), channel_map) else {
         if chosen.is_empty() {
@@ -209,7 +204,14 @@ fn recorded_timestreams(
         return Err(Error::Rejected("the reduction records no timestream files or channel map to choose from".into()));
     };
     let map = ChannelMap::read(map_path)?;
-    let set = StreamSet::open_for_samples(timestreams, archive_t0)?;
+    let reopened;
+    let set = match opened {
+        Some(set) => set,
+        None => {
+            reopened = StreamSet::open_for_samples(timestreams, archive_t0)?;
+            &reopened
+        }
+    };
     let columns: Vec<(u32, usize)> = if chosen.is_empty() {
         let mut feeds: Vec<u32> = Vec::new();
         for r in results.iter().filter(|r| r.fit.status == crate::beam::fit::FitStatus::Converged) {
@@ -269,6 +271,8 @@ struct StreamSource<'a> {
     channel_map: Option<&'a Path>,
     /// Empty: the default choice.
     chosen: &'a [String],
+    /// The files already opened (by the reduction just run), if they were.
+    opened: Option<&'a StreamSet>,
 }
 
 /// The recording of a reduction (and its run).
@@ -280,7 +284,7 @@ fn record(
     streams: &StreamSource<'_>,
     target: &RerunTarget,
 ) -> Result<String> {
-    let series = recorded_timestreams(streams.files, streams.archive_t0, streams.channel_map, results, streams.chosen)?;
+    let series = recorded_timestreams(streams, results)?;
     publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: images, results, timestreams: &series }, target)
 }
 
@@ -334,7 +338,7 @@ pub fn reduce_report_publish_logging(
     let set = OutputSet::lock(&inputs.out)?;
     // The prediction is read before anything is reduced, so a bad file costs nothing.
     let (beams, given) = prediction(&paths, predicted)?;
-    let reduction = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
+    let (reduction, opened) = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
     set.finish(Stage::Reduce, &paths.reduction_files())?;
     let mut timings = reduction.outcome.timings.clone();
     let fits = timings.time("fit", || fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits()))?;
@@ -353,6 +357,7 @@ pub fn reduce_report_publish_logging(
             archive_t0: inputs.archive_t0,
             channel_map: Some(&inputs.channels),
             chosen: channels_to_log,
+            opened: Some(&opened),
         };
         record(&paths, Some(&inputs.run), &images, &fits.results, &streams, &target)
     })?;
@@ -426,8 +431,13 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
         set.begin(Stage::Publish)?;
     }
     let images = maps.images();
-    let streams =
-        StreamSource { files: &timestreams, archive_t0: t0, channel_map: channel_map.as_deref(), chosen: channels };
+    let streams = StreamSource {
+        files: &timestreams,
+        archive_t0: t0,
+        channel_map: channel_map.as_deref(),
+        chosen: channels,
+        opened: None,
+    };
     let recording = record(&paths, run.as_deref(), &images, &results, &streams, target)?;
     finish_publish(&set, &paths, target)?;
     Ok(recording)

@@ -538,18 +538,20 @@ fn provenance(
 
 /// Runs the whole reduction, writes its outputs, and returns the maps for the next stages.
 pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig, progress: &dyn Progress) -> Result<Reduction> {
-    reduce_with(inputs, config, progress, &|| Ok(()))
+    reduce_with(inputs, config, progress, &|| Ok(())).map(|(reduction, _)| reduction)
 }
 
 /// [`reduce`], calling `before_writing` once everything is computed and just before the
 /// first output is written — where a caller withdraws the directory's old completion
-/// record, so input that is refused leaves an earlier reduction as it was.
+/// record, so input that is refused leaves an earlier reduction as it was. The opened
+/// timestreams come back too, so a later stage that reads samples again (the recording)
+/// does not open, scan and hash the files a second time.
 pub fn reduce_with(
     inputs: &ReduceInputs,
     config: &ReduceConfig,
     progress: &dyn Progress,
     before_writing: &dyn Fn() -> Result<()>,
-) -> Result<Reduction> {
+) -> Result<(Reduction, StreamSet)> {
     config.validate()?;
     // Wall time per stage; QA is streamed with the lock-in, so its time is in that stage.
     let mut timings = Timings::default();
@@ -618,5 +620,5 @@ pub fn reduce_with(
     };
     let provenance = provenance(inputs, &set.hashes(), config, &outcome)?;
     provenance.write(&paths.provenance())?;
-    Ok(Reduction { outcome, maps, provenance })
+    Ok((Reduction { outcome, maps, provenance }, selection.set))
 }
