@@ -15,7 +15,6 @@ use hotspot::photo::dictionary::Dictionary;
 use hotspot::photo::measure::{measure_image, Scene};
 use hotspot::photo::raster::Raster;
 use hotspot_scene as scene;
-use nalgebra::{Rotation3, Vector3};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -25,30 +24,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() {
     let lens = scene::Lens::phone();
     let bits = scene::dictionary_bits();
-    let rotation = Rotation3::new(Vector3::x() * 0.26) * Rotation3::new(Vector3::y() * -0.14);
-    let board_of = |x: f64, y: f64| Vector3::new(1000.0 * x, -1000.0 * (y - 0.45), 0.0);
-    let translation = Vector3::new(0.0, 0.0, 600.0) - rotation * board_of(0.18, 0.33);
-    let at = |p: Vector3<f64>| rotation * p + translation;
-    let planes = [
-        scene::Plane {
-            rotation,
-            translation,
-            paint: Box::new(scene::board_paint(&bits)),
-            extent: [-10.0, -10.0, 190.0, 250.0],
-        },
-        scene::Plane {
-            rotation,
-            translation: at(board_of(0.22, 0.24)),
-            paint: Box::new(scene::target_paint(&bits, 998, 24.93)),
-            extent: [-17.0, -17.0, 17.0, 17.0],
-        },
-        scene::Plane {
-            rotation,
-            translation: at(board_of(0.31, 0.32)),
-            paint: Box::new(scene::target_paint(&bits, 999, 24.93)),
-            extent: [-17.0, -17.0, 17.0, 17.0],
-        },
-    ];
+    let planes = scene::mapper_scene(&bits, (0.31, 0.32));
     let photo = scene::render(&lens, &planes, &[], &scene::Exposure::default());
     let image = Raster { width: photo.width() as usize, height: photo.height() as usize, pixels: photo.into_raw() };
     let spec = BoardSpec::default();

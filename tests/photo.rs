@@ -114,7 +114,7 @@ use hotspot::photo::charuco::BoardGeometry;
 use hotspot::photo::detect::CodeBook;
 use hotspot::photo::dictionary::Dictionary;
 use hotspot::photo::raster::Raster;
-use nalgebra::{Rotation3, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 
 fn raster_of(image: &image::GrayImage) -> Raster {
     Raster { width: image.width() as usize, height: image.height() as usize, pixels: image.as_raw().clone() }
@@ -151,14 +151,6 @@ fn every_marker_and_corner_of_opencvs_own_board_image_is_found() {
     assert!(worst < 0.05, "worst corner {worst:.3} px off");
 }
 
-/// A view of the board: tilted `tilt` rad about the in-plane axis at `azimuth`, spun
-/// `spin` about its normal, its centre at `centre` (mm) in the camera frame.
-fn board_pose(azimuth: f64, tilt: f64, spin: f64, centre: Vector3<f64>) -> (Rotation3<f64>, Vector3<f64>) {
-    let axis = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
-    let rotation = Rotation3::new(axis * tilt) * Rotation3::new(Vector3::z() * spin);
-    (rotation, centre - rotation * Vector3::new(90.0, 120.0, 0.0))
-}
-
 #[test]
 fn calibration_from_rendered_photographs_recovers_the_camera() {
     let lens = scene::Lens::phone();
@@ -171,19 +163,8 @@ fn calibration_from_rendered_photographs_recovers_the_camera() {
     let observed: Vec<(ViewInput, Vec<Vector2<f64>>)> = (0..views)
         .into_par_iter()
         .map(|k| {
-            let f = k as f64;
-            let (rotation, translation) = board_pose(
-                f * 2.39996,
-                0.35 + 0.25 * (f * 0.77).sin().abs(),
-                0.3 * (f * 1.3).sin(),
-                Vector3::new(140.0 * (f * 0.9).sin(), 70.0 * (f * 1.7).cos(), 500.0 + 40.0 * (f * 0.5).sin()),
-            );
-            let plane = scene::Plane {
-                rotation,
-                translation,
-                paint: Box::new(scene::board_paint(&bits)),
-                extent: [-10.0, -10.0, 190.0, 250.0],
-            };
+            let (rotation, translation) = scene::calibration_pose(k);
+            let plane = scene::board_plane(&bits, (rotation, translation));
             // The raft's body hides a corner of the board in every fourth view.
             let occluders = if k % 4 == 1 {
                 vec![(lens.pixel(rotation * Vector3::new(170.0, 235.0, 0.0) + translation), 60.0, 60.0)]
@@ -287,14 +268,10 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
             (cells[xc].parse().unwrap(), cells[yc].parse().unwrap())
         })
         .collect();
-    // The scene in the mapper plane: the board's top-left corner at (0, 0.45) m, the origin
-    // target at (0.22, 0.24) m, the raft target at each true position; the camera 600 mm
-    // away, tilted 15° about x and 8° about y.
+    // The scene in the mapper plane (`scene::mapper_scene`): the board, the origin target at
+    // (0.22, 0.24) m, the raft target at each true position.
     let lens = scene::Lens::phone();
     let bits = scene::dictionary_bits();
-    let rotation = Rotation3::new(Vector3::x() * 0.26) * Rotation3::new(Vector3::y() * -0.14);
-    let board_of = |x: f64, y: f64| Vector3::new(1000.0 * x, -1000.0 * (y - 0.45), 0.0);
-    let translation = Vector3::new(0.0, 0.0, 600.0) - rotation * board_of(0.18, 0.33);
     let images = d.join("photos");
     let timed = d.join("timed");
     std::fs::create_dir_all(&images).unwrap();
@@ -302,27 +279,7 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
     let dwell_windows = dwell_windows(&run);
     use rayon::prelude::*;
     truth.par_iter().enumerate().for_each(|(k, &(x, y))| {
-        let at = |p: Vector3<f64>| rotation * p + translation;
-        let planes = [
-            scene::Plane {
-                rotation,
-                translation,
-                paint: Box::new(scene::board_paint(&bits)),
-                extent: [-10.0, -10.0, 190.0, 250.0],
-            },
-            scene::Plane {
-                rotation,
-                translation: at(board_of(0.22, 0.24)),
-                paint: Box::new(scene::target_paint(&bits, 998, 24.93)),
-                extent: [-17.0, -17.0, 17.0, 17.0],
-            },
-            scene::Plane {
-                rotation,
-                translation: at(board_of(x, y)),
-                paint: Box::new(scene::target_paint(&bits, 999, 24.93)),
-                extent: [-17.0, -17.0, 17.0, 17.0],
-            },
-        ];
+        let planes = scene::mapper_scene(&bits, (x, y));
         let exposure = scene::Exposure { seed: 100 + k as u64, ..Default::default() };
         let photo = scene::render(&lens, &planes, &[], &exposure);
         photo.save(images.join(format!("IMG_{k:04}.png"))).unwrap();
@@ -451,19 +408,22 @@ fn dwell_windows(run: &std::path::Path) -> Vec<(f64, f64)> {
 }
 
 /// Writes a PNG carrying an EXIF capture time (`eXIf` chunk). The EXIF block is Pillow's,
-/// taken from the fixture JPEG (DateTimeOriginal at −07:00 with 250 ms); only its
-/// 19-character DateTimeOriginal is replaced, so the time is `utc` rounded down to
-/// whole seconds plus 0.25 s.
+/// taken from the fixture JPEG (DateTimeOriginal at −07:00 with sub-seconds); only its
+/// 19-character DateTimeOriginal and 3-digit SubSecTimeOriginal are replaced, so the
+/// capture time is `utc` to the millisecond.
 fn write_png_with_capture_time(photo: &image::GrayImage, path: &std::path::Path, utc: f64) {
     let jpeg = std::fs::read(common::fixture("exif/phone_offset.jpg")).unwrap();
     let at = jpeg.windows(6).position(|w| w == b"Exif\0\0").unwrap() + 6;
     let length = u16::from_be_bytes([jpeg[at - 8], jpeg[at - 7]]) as usize - 8;
     let mut tiff = jpeg[at..at + length].to_vec();
     let stamp = tiff.windows(19).position(|w| w == b"2026:03:14 09:26:53").unwrap();
-    let local = std::time::UNIX_EPOCH + std::time::Duration::from_secs((utc - 0.25).floor() as u64 - 7 * 3600);
+    let millis = (utc * 1000.0).round() as u64;
+    let local = std::time::UNIX_EPOCH + std::time::Duration::from_secs(millis / 1000 - 7 * 3600);
     let text = humantime::format_rfc3339_seconds(local).to_string(); // YYYY-MM-DDTHH:MM:SSZ
     let exif_time = format!("{}:{}:{} {}", &text[0..4], &text[5..7], &text[8..10], &text[11..19]);
     tiff[stamp..stamp + 19].copy_from_slice(exif_time.as_bytes());
+    let sub = tiff.windows(4).position(|w| w == b"250\0").unwrap();
+    tiff[sub..sub + 3].copy_from_slice(format!("{:03}", millis % 1000).as_bytes());
     let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     let mut encoder = png::Encoder::new(file, photo.width(), photo.height());
     encoder.set_color(png::ColorType::Grayscale);
@@ -499,19 +459,7 @@ fn photo_calibrate_writes_the_camera_and_its_figures() {
     std::fs::create_dir_all(&images).unwrap();
     use rayon::prelude::*;
     (0..14usize).into_par_iter().for_each(|k| {
-        let f = k as f64;
-        let (rotation, translation) = board_pose(
-            f * 2.39996,
-            0.35 + 0.25 * (f * 0.77).sin().abs(),
-            0.3 * (f * 1.3).sin(),
-            Vector3::new(140.0 * (f * 0.9).sin(), 70.0 * (f * 1.7).cos(), 500.0 + 40.0 * (f * 0.5).sin()),
-        );
-        let plane = scene::Plane {
-            rotation,
-            translation,
-            paint: Box::new(scene::board_paint(&bits)),
-            extent: [-10.0, -10.0, 190.0, 250.0],
-        };
+        let plane = scene::board_plane(&bits, scene::calibration_pose(k));
         // One view is badly out of focus and must be refused as blurred.
         let blur_px = if k == 3 { 6.0 } else { 0.8 };
         let exposure = scene::Exposure { seed: 40 + k as u64, blur_px, ..Default::default() };

@@ -373,22 +373,16 @@ pub const COMPARISON_VIEWS: usize = 8;
 /// Renders photograph `k` of the comparison set (deterministic).
 pub fn comparison_view(k: usize, lens: &Lens, bits: &[[bool; 16]]) -> ComparisonView {
     let f = k as f64;
-    let azimuth = f * 2.39996;
-    let tilt = 0.30 + 0.35 * ((f * 0.61).sin()).abs();
-    let axis = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
-    let rotation = Rotation3::new(axis * tilt) * Rotation3::new(Vector3::z() * (0.25 * (f * 1.7).sin()));
-    let centre = Vector3::new(30.0 * (f * 1.1).sin(), 20.0 * (f * 0.8).cos(), 500.0 + 25.0 * (f * 0.9).sin());
-    let translation = centre - rotation * Vector3::new(92.0, 125.0, 0.0);
+    let (rotation, translation) = board_facing(
+        f * 2.39996,
+        0.30 + 0.35 * ((f * 0.61).sin()).abs(),
+        0.25 * (f * 1.7).sin(),
+        Vector3::new(30.0 * (f * 1.1).sin() - 2.0, 20.0 * (f * 0.8).cos() - 5.0, 500.0 + 25.0 * (f * 0.9).sin()),
+    );
     let at = |x: f64, y: f64| rotation * Vector3::new(x, y, 0.0) + translation;
-    let mut planes =
-        vec![Plane { rotation, translation, paint: Box::new(board_paint(bits)), extent: [-10.0, -10.0, 190.0, 250.0] }];
+    let mut planes = vec![board_plane(bits, (rotation, translation))];
     for (id, [x, y]) in COMPARISON_TARGETS {
-        planes.push(Plane {
-            rotation,
-            translation: at(x, y),
-            paint: Box::new(target_paint(bits, id as usize, 24.93)),
-            extent: [-17.0, -17.0, 17.0, 17.0],
-        });
+        planes.push(target_plane(bits, id as usize, (rotation, translation), Vector3::new(x, y, 0.0)));
     }
     // In every other view the raft's body (beside its target) hides part of the board's
     // lower-right corner.
@@ -411,3 +405,60 @@ pub fn comparison_view(k: usize, lens: &Lens, bits: &[[bool; 16]]) -> Comparison
         .collect();
     ComparisonView { name: format!("view_{k:02}.png"), image, corners, targets, target_corners }
 }
+
+/// The board tilted `tilt` rad about the in-plane axis at `azimuth`, spun `spin` about its
+/// normal, its centre (90, 120) mm at `centre` (mm) in the camera frame.
+pub fn board_facing(azimuth: f64, tilt: f64, spin: f64, centre: Vector3<f64>) -> (Rotation3<f64>, Vector3<f64>) {
+    let axis = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
+    let rotation = Rotation3::new(axis * tilt) * Rotation3::new(Vector3::z() * spin);
+    (rotation, centre - rotation * Vector3::new(90.0, 120.0, 0.0))
+}
+
+/// View `k` of a calibration series: the board at 460–540 mm, tilted 20–34° in turning
+/// directions, spread over the frame.
+pub fn calibration_pose(k: usize) -> (Rotation3<f64>, Vector3<f64>) {
+    let f = k as f64;
+    board_facing(
+        f * 2.39996,
+        0.35 + 0.25 * (f * 0.77).sin().abs(),
+        0.3 * (f * 1.3).sin(),
+        Vector3::new(140.0 * (f * 0.9).sin(), 70.0 * (f * 1.7).cos(), 500.0 + 40.0 * (f * 0.5).sin()),
+    )
+}
+
+/// The board as a plane of the scene at a pose.
+pub fn board_plane(bits: &[[bool; 16]], (rotation, translation): (Rotation3<f64>, Vector3<f64>)) -> Plane<'_> {
+    Plane { rotation, translation, paint: Box::new(board_paint(bits)), extent: [-10.0, -10.0, 190.0, 250.0] }
+}
+
+/// A 24.93 mm target in the board's plane, its centre at `centre` (mm, board frame).
+pub fn target_plane(
+    bits: &[[bool; 16]],
+    id: usize,
+    (rotation, translation): (Rotation3<f64>, Vector3<f64>),
+    centre: Vector3<f64>,
+) -> Plane<'_> {
+    Plane {
+        rotation,
+        translation: rotation * centre + translation,
+        paint: Box::new(target_paint(bits, id, 24.93)),
+        extent: [-17.0, -17.0, 17.0, 17.0],
+    }
+}
+
+/// The mapper seen by the measuring camera: the board in the mapper plane with its
+/// top-left corner at (0, 0.45) m, the origin target at [`ORIGIN_AT`], the raft target at
+/// `raft` (m, mapper frame); the camera 600 mm away, tilted 15° about x and 8° about y.
+pub fn mapper_scene(bits: &[[bool; 16]], raft: (f64, f64)) -> [Plane<'_>; 3] {
+    let rotation = Rotation3::new(Vector3::x() * 0.26) * Rotation3::new(Vector3::y() * -0.14);
+    let board_of = |x: f64, y: f64| Vector3::new(1000.0 * x, -1000.0 * (y - 0.45), 0.0);
+    let pose = (rotation, Vector3::new(0.0, 0.0, 600.0) - rotation * board_of(0.18, 0.33));
+    [
+        board_plane(bits, pose),
+        target_plane(bits, 998, pose, board_of(ORIGIN_AT.0, ORIGIN_AT.1)),
+        target_plane(bits, 999, pose, board_of(raft.0, raft.1)),
+    ]
+}
+
+/// Where the origin target sits in [`mapper_scene`] (m, mapper frame).
+pub const ORIGIN_AT: (f64, f64) = (0.22, 0.24);
