@@ -1,5 +1,6 @@
-//! Levenberg–Marquardt on reprojection error, for calibration (intrinsics and every
-//! view's pose free) and for pose alone (intrinsics held). The normal equations are built
+//! Levenberg–Marquardt on reprojection error for calibration: intrinsics and every view's
+//! pose free (a single pose alone is solved with the levenberg-marquardt crate in `pose`,
+//! from the same derivatives, `PoseSteps`). The normal equations are built
 //! from each point's 16 non-zero derivatives (10 intrinsics, 6 of its view's pose) and
 //! solved densely: with 46 views that is a 286 × 286 system per step, where a solver on
 //! the full 24 000 × 286 Jacobian (the levenberg-marquardt crate's QR) would spend seconds.
@@ -72,6 +73,45 @@ fn step(value: f64) -> f64 {
     1e-6 * value.abs().max(1e-2)
 }
 
+/// Central-difference derivative of a projection, zero where a side falls behind the camera.
+fn derivative(plus: Option<Vector2<f64>>, minus: Option<Vector2<f64>>, h: f64) -> [f64; 2] {
+    match (plus, minus) {
+        (Some(p), Some(m)) => [(p.x - m.x) / (2.0 * h), (p.y - m.y) / (2.0 * h)],
+        _ => [0.0, 0.0],
+    }
+}
+
+/// A pose nudged ± a step in each of its six parameters, built once and shared by every
+/// point seen from it.
+pub struct PoseSteps {
+    steps: Vec<(Pose, Pose, f64)>,
+}
+
+impl PoseSteps {
+    pub fn new(pose: &Pose) -> PoseSteps {
+        let params = pose.to_params();
+        let steps = (0..6)
+            .map(|k| {
+                let h = step(params[k]);
+                let (mut plus, mut minus) = (params, params);
+                plus[k] += h;
+                minus[k] -= h;
+                (Pose::from_params(&plus), Pose::from_params(&minus), h)
+            })
+            .collect();
+        PoseSteps { steps }
+    }
+
+    /// d(pixel)/d(pose parameter) of `object` (target frame), one [du, dv] per parameter.
+    pub fn derivatives(&self, camera: &Camera, object: &Vector3<f64>) -> [[f64; 2]; 6] {
+        let mut out = [[0.0; 2]; 6];
+        for (d, (plus, minus, h)) in out.iter_mut().zip(&self.steps) {
+            *d = derivative(camera.project(&plus.apply(object)), camera.project(&minus.apply(object)), *h);
+        }
+        out
+    }
+}
+
 /// Minimises the squared reprojection error over the poses (and, when `free_intrinsics`,
 /// fx, fy and the distortion), from the given start. None when the start already puts a
 /// point behind the camera or the system is singular.
@@ -99,30 +139,15 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints], free_intrin
             })
             .collect();
         for (v, (view, pose)) in views.iter().zip(&poses).enumerate() {
-            let params = pose.to_params();
-            let moved: Vec<(Pose, Pose, f64)> = (0..6)
-                .map(|k| {
-                    let h = step(params[k]);
-                    let (mut plus, mut minus) = (params, params);
-                    plus[k] += h;
-                    minus[k] -= h;
-                    (Pose::from_params(&plus), Pose::from_params(&minus), h)
-                })
-                .collect();
+            let moved = PoseSteps::new(pose);
             let offset = n_intr + 6 * v;
             for (k, o) in view.object.iter().enumerate() {
                 let p_cam = pose.apply(o);
                 let mut jac = [[0.0f64; 2]; INTRINSICS + 6];
-                let derivative = |plus: Option<Vector2<f64>>, minus: Option<Vector2<f64>>, h: f64| match (plus, minus) {
-                    (Some(p), Some(m)) => [(p.x - m.x) / (2.0 * h), (p.y - m.y) / (2.0 * h)],
-                    _ => [0.0, 0.0],
-                };
                 for (j, (plus, minus, h)) in shifted.iter().enumerate() {
                     jac[j] = derivative(plus.project(&p_cam), minus.project(&p_cam), *h);
                 }
-                for (j, (plus, minus, h)) in moved.iter().enumerate() {
-                    jac[n_intr + j] = derivative(camera.project(&plus.apply(o)), camera.project(&minus.apply(o)), *h);
-                }
+                jac[n_intr..n_intr + 6].copy_from_slice(&moved.derivatives(&camera, o));
                 let index = |j: usize| if j < n_intr { j } else { offset + j - n_intr };
                 let res = r[v][k];
                 let used = n_intr + 6;

@@ -1,13 +1,79 @@
 //! Pose of a planar target from its points: the homography to undistorted image
-//! coordinates gives a start, Levenberg–Marquardt (`bundle`) the answer. A lone square
+//! coordinates gives a start, Levenberg–Marquardt (the levenberg-marquardt crate, with the
+//! derivatives of `bundle::PoseSteps`) the answer. A lone square
 //! marker can look nearly the same from two poses (its normal mirrored about the line of
 //! sight); both are refined and the one that reprojects better is kept.
 
-use nalgebra::{Vector2, Vector3};
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+use nalgebra::{Dyn, OMatrix, OVector, Vector2, Vector3, U6};
 
-use crate::photo::bundle::{refine, ViewPoints};
+use crate::photo::bundle::PoseSteps;
 use crate::photo::camera::Camera;
 use crate::photo::geometry::{Homography, Pose};
+
+/// Reprojection error of a pose, for the crate's solver: residuals are observed − projected
+/// pixels, parameters the rotation vector and translation.
+struct PoseProblem<'a> {
+    camera: &'a Camera,
+    object: &'a [Vector3<f64>],
+    image: &'a [Vector2<f64>],
+    params: OVector<f64, U6>,
+}
+
+impl PoseProblem<'_> {
+    fn pose(&self) -> Pose {
+        Pose::from_params(self.params.as_slice())
+    }
+
+    fn rms(&self) -> Option<f64> {
+        self.residuals().map(|r| (r.norm_squared() / self.object.len() as f64).sqrt())
+    }
+}
+
+impl LeastSquaresProblem<f64, Dyn, U6> for PoseProblem<'_> {
+    type ResidualStorage = nalgebra::VecStorage<f64, Dyn, nalgebra::U1>;
+    type JacobianStorage = nalgebra::VecStorage<f64, Dyn, U6>;
+    type ParameterStorage = nalgebra::ArrayStorage<f64, 6, 1>;
+
+    fn set_params(&mut self, x: &OVector<f64, U6>) {
+        self.params = *x;
+    }
+
+    fn params(&self) -> OVector<f64, U6> {
+        self.params
+    }
+
+    fn residuals(&self) -> Option<OVector<f64, Dyn>> {
+        let pose = self.pose();
+        let mut r = OVector::<f64, Dyn>::zeros(2 * self.object.len());
+        for (k, (o, i)) in self.object.iter().zip(self.image).enumerate() {
+            let p = self.camera.project(&pose.apply(o))?;
+            r[2 * k] = i.x - p.x;
+            r[2 * k + 1] = i.y - p.y;
+        }
+        Some(r)
+    }
+
+    fn jacobian(&self) -> Option<OMatrix<f64, Dyn, U6>> {
+        // Of the residuals: minus the projection's derivatives.
+        let steps = PoseSteps::new(&self.pose());
+        let mut j = OMatrix::<f64, Dyn, U6>::zeros(2 * self.object.len());
+        for (k, o) in self.object.iter().enumerate() {
+            for (col, [du, dv]) in steps.derivatives(self.camera, o).iter().enumerate() {
+                j[(2 * k, col)] = -du;
+                j[(2 * k + 1, col)] = -dv;
+            }
+        }
+        Some(j)
+    }
+}
+
+/// Refines a pose from `start`; None when a point falls behind the camera.
+fn refine_pose(camera: &Camera, object: &[Vector3<f64>], image: &[Vector2<f64>], start: &Pose) -> Option<(Pose, f64)> {
+    let problem = PoseProblem { camera, object, image, params: OVector::<f64, U6>::from(start.to_params()) };
+    let (solved, _) = LevenbergMarquardt::new().with_patience(100).minimize(problem);
+    Some((solved.pose(), solved.rms()?))
+}
 
 /// A fitted pose and how well it reprojects.
 #[derive(Debug, Clone, Copy)]
@@ -30,15 +96,14 @@ pub fn initial_pose(camera: &Camera, object: &[Vector3<f64>], image: &[Vector2<f
 /// The pose of a planar target (z = 0 in its own frame) from at least four points.
 pub fn planar_pose(camera: &Camera, object: &[Vector3<f64>], image: &[Vector2<f64>], square: bool) -> Option<PoseFit> {
     let start = initial_pose(camera, object, image)?;
-    let views = [ViewPoints { object: object.to_vec(), image: image.to_vec() }];
-    let first = refine(camera, &[start], &views, false)?;
-    let mut best = PoseFit { pose: first.poses[0], rms_px: first.rms, ambiguity: f64::INFINITY };
+    let (pose, rms) = refine_pose(camera, object, image, &start)?;
+    let mut best = PoseFit { pose, rms_px: rms, ambiguity: f64::INFINITY };
     if square {
-        let other = first.poses[0].mirrored_about_line_of_sight();
-        if let Some(second) = refine(camera, &[other], &views, false) {
-            let (a, b) = (first.rms.max(1e-12), second.rms.max(1e-12));
+        let other = pose.mirrored_about_line_of_sight();
+        if let Some((second, second_rms)) = refine_pose(camera, object, image, &other) {
+            let (a, b) = (rms.max(1e-12), second_rms.max(1e-12));
             if b < a {
-                best = PoseFit { pose: second.poses[0], rms_px: second.rms, ambiguity: a / b };
+                best = PoseFit { pose: second, rms_px: second_rms, ambiguity: a / b };
             } else {
                 best.ambiguity = b / a;
             }

@@ -85,7 +85,7 @@ pub struct Plane<'a> {
 /// The dictionary's bits, read from the data file directly (not through hotspot).
 pub fn dictionary_bits() -> Vec<[bool; 16]> {
     let text = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/aruco/DICT_4X4_1000.csv"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../data/aruco/DICT_4X4_1000.csv"),
     )
     .unwrap();
     text.lines()
