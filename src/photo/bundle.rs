@@ -112,12 +112,12 @@ impl PoseSteps {
     }
 }
 
-/// Minimises the squared reprojection error over the poses (and, when `free_intrinsics`,
-/// fx, fy and the distortion), from the given start. None when the start already puts a
-/// point behind the camera or the system is singular.
-pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints], free_intrinsics: bool) -> Option<Refined> {
+/// Minimises the squared reprojection error over fx, fy, the distortion and every view's
+/// pose, from the given start. None when the start already puts a point behind the camera
+/// or the system is singular.
+pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints]) -> Option<Refined> {
     let n_views = views.len();
-    let n_intr = if free_intrinsics { INTRINSICS } else { 0 };
+    let n_intr = INTRINSICS;
     let n = n_intr + 6 * n_views;
     let mut camera = camera.clone();
     let mut poses = poses.to_vec();
@@ -182,7 +182,7 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints], free_intrin
             for j in 0..n_intr {
                 intr_new[j] += delta[j];
             }
-            let trial_camera = if free_intrinsics { with_intrinsics(&camera, &intr_new) } else { camera.clone() };
+            let trial_camera = with_intrinsics(&camera, &intr_new);
             let trial_poses: Vec<Pose> = poses
                 .iter()
                 .enumerate()
@@ -217,30 +217,4 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints], free_intrin
     let view_rms =
         r.iter().map(|v| (v.iter().map(|e| e.norm_squared()).sum::<f64>() / v.len().max(1) as f64).sqrt()).collect();
     Some(Refined { camera, poses, view_rms, rms: (current / points.max(1) as f64).sqrt(), residuals: r })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Rotation3;
-
-    #[test]
-    fn a_pose_is_recovered_from_a_perturbed_start() {
-        let camera = Camera::pinhole(2000, 1500, 1800.0, 1800.0);
-        let truth = Pose {
-            rotation: Rotation3::new(Vector3::new(0.2, -0.3, 0.05)),
-            translation: Vector3::new(-20.0, 10.0, 500.0),
-        };
-        let object: Vec<Vector3<f64>> =
-            (0..16).map(|k| Vector3::new(f64::from(k % 4) * 30.0, f64::from(k / 4) * 30.0, 0.0)).collect();
-        let image = object.iter().map(|o| camera.project(&truth.apply(o)).unwrap()).collect();
-        let views = vec![ViewPoints { object, image }];
-        let start = Pose {
-            rotation: Rotation3::new(Vector3::new(0.25, -0.25, 0.0)),
-            translation: Vector3::new(-10.0, 0.0, 450.0),
-        };
-        let fit = refine(&camera, &[start], &views, false).unwrap();
-        assert!(fit.rms < 1e-6, "rms {}", fit.rms);
-        assert!((fit.poses[0].translation - truth.translation).norm() < 1e-5);
-    }
 }

@@ -140,7 +140,7 @@ pub fn calibrate(inputs: &[ViewInput], board: &BoardGeometry) -> Result<Calibrat
             degenerate()
         )));
     }
-    let fit = refine(&camera, &poses, &views, true).ok_or_else(degenerate)?;
+    let fit = refine(&camera, &poses, &views).ok_or_else(degenerate)?;
     let c = &fit.camera;
     if !(c.fx.is_finite() && c.fy.is_finite() && c.fx > 0.0 && c.fy > 0.0) {
         return Err(degenerate());

@@ -125,6 +125,25 @@ mod tests {
     use nalgebra::Rotation3;
 
     #[test]
+    fn a_pose_is_recovered_from_a_perturbed_start() {
+        let camera = Camera::pinhole(2000, 1500, 1800.0, 1800.0);
+        let truth = Pose {
+            rotation: Rotation3::new(Vector3::new(0.2, -0.3, 0.05)),
+            translation: Vector3::new(-20.0, 10.0, 500.0),
+        };
+        let object: Vec<Vector3<f64>> =
+            (0..16).map(|k| Vector3::new(f64::from(k % 4) * 30.0, f64::from(k / 4) * 30.0, 0.0)).collect();
+        let image: Vec<Vector2<f64>> = object.iter().map(|o| camera.project(&truth.apply(o)).unwrap()).collect();
+        let start = Pose {
+            rotation: Rotation3::new(Vector3::new(0.25, -0.25, 0.0)),
+            translation: Vector3::new(-10.0, 0.0, 450.0),
+        };
+        let (pose, rms) = refine_pose(&camera, &object, &image, &start).unwrap();
+        assert!(rms < 1e-6, "rms {rms}");
+        assert!((pose.translation - truth.translation).norm() < 1e-5);
+    }
+
+    #[test]
     fn a_tilted_marker_is_posed_and_its_mirror_pose_refused() {
         let camera = Camera::pinhole(4032, 3024, 3000.0, 3000.0);
         let truth = Pose {
