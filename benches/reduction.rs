@@ -198,6 +198,8 @@ fn measure(source: &str, phase: &str, run: &Path, data: &Path, beams: &Path) {
                 checksum += f64::from(frames.sum());
             }
             std::hint::black_box(checksum);
+            // The provenance hashes run beside the decoding; the read is done when both are.
+            std::hint::black_box(set.hashes().unwrap());
             (start.elapsed().as_secs_f64(), set.frames() * columns.len())
         }
         "fixed" | "auto" => {
@@ -212,7 +214,7 @@ fn measure(source: &str, phase: &str, run: &Path, data: &Path, beams: &Path) {
             // Where the time went, for the parent to show (standard output carries numbers).
             eprintln!("stages: {}", outcome.timings.line());
             assert!(outcome.maps >= 32, "{outcome:?}");
-            let set = StreamSet::open(&inputs.timestreams, None).unwrap();
+            let set = StreamSet::open_for_samples(&inputs.timestreams, None).unwrap();
             (seconds, set.frames() * (outcome.channels_used + outcome.channels_flagged.values().sum::<usize>()))
         }
         "pipeline" => {
@@ -230,7 +232,7 @@ fn measure(source: &str, phase: &str, run: &Path, data: &Path, beams: &Path) {
                 outcome.fits.summary.map(|s| s.mean_offset)
             );
             let reduced = &outcome.reduction.outcome;
-            let set = StreamSet::open(&inputs.timestreams, None).unwrap();
+            let set = StreamSet::open_for_samples(&inputs.timestreams, None).unwrap();
             (seconds, set.frames() * (reduced.channels_used + reduced.channels_flagged.values().sum::<usize>()))
         }
         other => panic!("unknown phase {other}"),

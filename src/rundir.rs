@@ -424,8 +424,53 @@ fn repair(path: &Path, fields: usize, keep: Option<&BTreeSet<u32>>) -> Result<BT
 /// SHA-256 of a file, hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
     use sha2::{Digest, Sha256};
-    let bytes = fs::read(path).map_err(|e| Error::reading(path, e))?;
-    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+    use std::io::Read;
+    // Streamed through one reused buffer: a whole-file read of a GB-sized input would cost
+    // its size in fresh pages (faulted in and zeroed) for a hash that needs 64 bytes at a time.
+    let mut file = fs::File::open(path).map_err(|e| Error::reading(path, e))?;
+    let mut hasher = Sha256::new();
+    let mut buffer = vec![0u8; 1 << 20];
+    loop {
+        match file.read(&mut buffer) {
+            Ok(0) => break,
+            Ok(n) => hasher.update(&buffer[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(Error::reading(path, e)),
+        }
+    }
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// SHA-256 of files computed one after another on a thread of its own, so that hashing an
+/// input (~1 GB/s) overlaps with reading and reducing it instead of preceding it.
+pub struct BackgroundHashes {
+    paths: Vec<PathBuf>,
+    running: std::sync::Mutex<Option<std::thread::JoinHandle<Result<Vec<String>>>>>,
+    done: std::sync::OnceLock<Vec<String>>,
+}
+
+impl BackgroundHashes {
+    pub fn start(paths: Vec<PathBuf>) -> BackgroundHashes {
+        let list = paths.clone();
+        let handle = std::thread::spawn(move || list.iter().map(|p| sha256_file(p)).collect());
+        BackgroundHashes { paths, running: std::sync::Mutex::new(Some(handle)), done: std::sync::OnceLock::new() }
+    }
+
+    /// Each file with its SHA-256 (hex), in the order given; waits for the thread.
+    pub fn wait(&self) -> Result<Vec<(PathBuf, String)>> {
+        // The lock is held through the join: a second caller waits for the first's result.
+        let mut running = self.running.lock().map_err(|_| Error::Runtime("hashing thread poisoned".into()))?;
+        if self.done.get().is_none() {
+            let hashes = match running.take() {
+                Some(handle) => handle.join().map_err(|_| Error::Runtime("the hashing thread panicked".into()))??,
+                None => return Err(Error::Runtime("hashing the inputs failed (reported earlier)".into())),
+            };
+            let _ = self.done.set(hashes);
+        }
+        drop(running);
+        let hashes = self.done.get().expect("set above");
+        Ok(self.paths.iter().cloned().zip(hashes.iter().cloned()).collect())
+    }
 }
 
 /// What `reduce` and `synth` need from a run directory: the dwells and every emitter edge.
@@ -551,4 +596,30 @@ pub fn read_truth(dir: &Path) -> Result<Vec<(u32, Point)>> {
     let table = CsvTable::read(&RunFiles::new(dir).truth())?;
     let (id, x, y) = (table.column("point_id")?, table.column("x_true_m")?, table.column("y_true_m")?);
     table.rows().map(|r| Ok((r.parse(id, "a point id")?, Point::new(r.f64(x)?, r.f64(y)?)))).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_hashes_match_the_nist_vectors_and_the_whole_buffer_digest_across_read_boundaries() {
+        use sha2::{Digest, Sha256};
+        let dir = std::env::temp_dir().join(format!("hotspot-sha-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let abc = dir.join("abc");
+        fs::write(&abc, b"abc").unwrap();
+        assert_eq!(sha256_file(&abc).unwrap(), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        let million = dir.join("million");
+        fs::write(&million, vec![b'a'; 1_000_000]).unwrap();
+        assert_eq!(sha256_file(&million).unwrap(), "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+        // Longer than the read buffer, and not a multiple of it or of the 64-byte block.
+        let bytes: Vec<u8> = (0..3_000_017u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 24) as u8).collect();
+        let long = dir.join("long");
+        fs::write(&long, &bytes).unwrap();
+        let whole: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(sha256_file(&long).unwrap(), whole);
+        assert!(matches!(sha256_file(&dir.join("absent")), Err(Error::Io { input: true, .. })));
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -235,3 +235,83 @@ fn convert_writes_the_parquet_contract_and_checks_the_channel_map() {
     let inspect = hotspot(&["inspect", path_str(&out)]);
     assert!(stdout(&inspect).contains("30 samples"), "{}", stdout(&inspect));
 }
+
+/// What `tests/independent/make_parquet_variants.py` wrote into column `k`, row `i`.
+fn variant_value(k: usize, i: usize) -> f32 {
+    ((i * 37 + k * 11) % 1000) as f32 / 8.0 - 60.0
+}
+
+const VARIANT_CHANNELS: [&str; 3] = ["m0r00c00", "m0r00c01", "m0r01c00"];
+
+/// Every layout pyarrow writes (codecs, dictionary, BYTE_STREAM_SPLIT, nulls, page v2,
+/// integers, and the columns left to polars) reads back to the values the writer was given,
+/// in slices that start and end inside pages and row groups; and the page decoder agrees with
+/// polars' general reader value for value.
+#[test]
+fn parquet_files_from_pyarrow_read_back_their_values_in_any_slice() {
+    use hotspot::instrument::parquet::{read_parquet_columns, ParquetFile};
+    let dir = fixture("parquet");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 15, "{files:?}");
+    for path in &files {
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        let nullable = name.starts_with("nullable");
+        let scale = if name.contains("int") { 8.0 } else { 1.0 };
+        let file = ParquetFile::open(path).unwrap();
+        assert_eq!((file.rows(), file.channels()), (3000, VARIANT_CHANNELS.map(String::from).to_vec()), "{name}");
+        let times = file.times().unwrap();
+        assert!(times.iter().enumerate().all(|(i, &t)| t == 1_780_000_000.0 + i as f64 / 100.0), "{name}");
+        // Row groups hold 1100 rows and pages ~250: these cross both, or lie inside one page.
+        for rows in [0..3000, 1..2999, 1099..1101, 2200..3000, 517..523, 2999..3000] {
+            let (names, n) = (&VARIANT_CHANNELS[1..], rows.len());
+            let mut out = vec![0f32; 2 * n];
+            file.read_into(rows.clone(), names, &mut out).unwrap();
+            for (j, column) in out.chunks(n).enumerate() {
+                let k = j + 1;
+                for (i, &v) in rows.clone().zip(column) {
+                    if nullable && (i + k) % 17 == 3 {
+                        assert!(v.is_nan(), "{name} column {k} row {i}: {v}");
+                    } else {
+                        assert_eq!(v, scale * variant_value(k, i), "{name} column {k} row {i}");
+                    }
+                }
+            }
+            let owned: Vec<String> = names.iter().map(|s| s.to_string()).collect();
+            // polars as built here has no 16-bit integer type: that file is the page decoder's alone.
+            if name == "int16.parquet" {
+                assert!(read_parquet_columns(path, &owned, rows.start, n).is_err());
+                continue;
+            }
+            let (polars_times, polars) = read_parquet_columns(path, &owned, rows.start, n).unwrap();
+            assert_eq!(polars_times, times[rows.clone()], "{name}");
+            let same = polars.iter().zip(&out).all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
+            assert!(same, "{name} rows {rows:?}: the page decoder and polars disagree");
+        }
+    }
+}
+
+/// A page header overwritten in the middle of a file is refused naming the file, the column
+/// and the row group, not read as zeros; other columns still read.
+#[test]
+fn a_damaged_parquet_page_is_refused_with_its_column_and_row_group() {
+    use hotspot::instrument::parquet::ParquetFile;
+    let file = ParquetFile::open(&fixture("parquet/damaged_page_header.parquet.bad")).unwrap();
+    let mut out = vec![0f32; 3 * 3000];
+    let error = file.read_into(0..3000, &VARIANT_CHANNELS, &mut out).unwrap_err().to_string();
+    assert!(error.contains("damaged_page_header.parquet.bad"), "{error}");
+    assert!(error.contains("m0r00c01") && error.contains("row group 1"), "{error}");
+    // Row group 0 of the same column, and the other columns, are intact.
+    let mut first = vec![0f32; 1100];
+    file.read_into(0..1100, &["m0r00c01"], &mut first).unwrap();
+    assert!(first.iter().enumerate().all(|(i, &v)| v == variant_value(1, i)));
+    let mut other = vec![0f32; 3000];
+    file.read_into(0..3000, &["m0r01c00"], &mut other).unwrap();
+    assert!(other.iter().enumerate().all(|(i, &v)| v == variant_value(2, i)));
+    // Rows beyond the file are a caller's error, said as such.
+    assert!(file.read_into(0..3001, &VARIANT_CHANNELS[..1], &mut vec![0f32; 3001]).is_err());
+}

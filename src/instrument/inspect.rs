@@ -30,7 +30,7 @@ fn describe_archive(path: &Path, archive: &Archive) -> String {
     let mut text = format!(
         "{}: TIME netCDF archive, {} file(s), MCEs {:?}, {} frames\n",
         path.display(),
-        archive.hashes().len(),
+        archive.files().len(),
         archive.mces,
         archive.times.len()
     );

@@ -18,7 +18,6 @@ use netcdf_reader::{NcFile, NcOpenOptions, NcSliceInfo, NcSliceInfoElem};
 use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
-use crate::rundir::sha256_file;
 
 /// Rows, columns and frames per record of `mce{m}_raw_data_all`.
 pub const RAW_ROWS: usize = 33;
@@ -71,7 +70,6 @@ pub struct Gap {
 struct ArchiveFile {
     path: PathBuf,
     nc: NcFile,
-    sha256: String,
     records: usize,
     time_source: TimeSource,
     other_variables: Vec<String>,
@@ -313,7 +311,6 @@ fn scan(path: &Path) -> Result<Scanned> {
     }
     let file = ArchiveFile {
         path: path.to_path_buf(),
-        sha256: sha256_file(path)?,
         records,
         time_source: time_source.unwrap_or(TimeSource::Given),
         other_variables,
@@ -415,9 +412,9 @@ impl Archive {
         Ok(Archive { files, times, channels, frames, places, gaps, mces })
     }
 
-    /// Each file with its SHA-256, in time order.
-    pub fn hashes(&self) -> Vec<(PathBuf, String)> {
-        self.files.iter().map(|f| (f.path.clone(), f.sha256.clone())).collect()
+    /// Each file, in time order (a stream set hashes them while they are read).
+    pub fn files(&self) -> Vec<PathBuf> {
+        self.files.iter().map(|f| f.path.clone()).collect()
     }
 
     /// Per file: path, records, time source, other variables and the character variables.

@@ -11,16 +11,14 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
 use crate::instrument::netcdf::{is_archive, Archive};
-use crate::instrument::parquet::{parquet_shape, read_parquet_chunk, read_parquet_columns};
+use crate::instrument::parquet::ParquetFile;
 use crate::instrument::runfile::Runfile;
 use crate::instrument::{check_sample_times, open_mce, FrameTiming, OpenedMce, Timestreams};
-use crate::rundir::sha256_file;
+use crate::rundir::BackgroundHashes;
 
 enum Backing {
     Mce(Box<OpenedMce>),
-    Parquet {
-        path: PathBuf,
-    },
+    Parquet(Box<ParquetFile>),
     /// A whole archive file set is one member.
     Archive(Box<Archive>),
 }
@@ -31,8 +29,9 @@ struct Member {
     backing: Backing,
     first_column: usize,
     channels: Vec<String>,
-    /// Its files with their SHA-256.
-    files: Vec<(PathBuf, String)>,
+    /// Its files, each with its SHA-256 where opening it computed one (an MCE file's is
+    /// taken while its frames are scanned); the others are hashed in the background.
+    files: Vec<(PathBuf, Option<String>)>,
 }
 
 impl Member {
@@ -41,10 +40,9 @@ impl Member {
     fn read_into(&self, rows: Range<usize>, columns: &[usize], out: &mut [f32]) -> Result<()> {
         match &self.backing {
             Backing::Mce(opened) => opened.decode_into(rows, columns, out),
-            Backing::Parquet { path } => {
-                let names: Vec<String> = columns.iter().map(|&c| self.channels[c].clone()).collect();
-                let (_, data) = read_parquet_columns(path, &names, rows.start, rows.len())?;
-                out.copy_from_slice(data.as_slice().expect("standard layout"));
+            Backing::Parquet(file) => {
+                let names: Vec<&str> = columns.iter().map(|&c| self.channels[c].as_str()).collect();
+                file.read_into(rows, &names, out)?;
             }
             Backing::Archive(archive) => archive.read_into(rows, columns, out)?,
         }
@@ -52,14 +50,17 @@ impl Member {
     }
 }
 
-/// A file just opened: how to read it, its times, channel names and SHA-256.
-type Opened = (Backing, Vec<f64>, Vec<String>, String);
+/// A file just opened: how to read it, its times, channel names and SHA-256 if opening took it.
+type Opened = (Backing, Vec<f64>, Vec<String>, Option<String>);
 
 /// Timestream files sharing one time axis.
 pub struct StreamSet {
     pub times: Vec<f64>,
     pub channels: Vec<String>,
     members: Vec<Member>,
+    /// The SHA-256 of the files opening did not hash, computed while the set is read; None
+    /// for a set opened for its samples only.
+    background: Option<BackgroundHashes>,
 }
 
 /// MCE index of a flat file: the digits after "mce" in its name, else its position.
@@ -85,7 +86,8 @@ impl StreamSet {
     }
 
     /// [`StreamSet::open_with_start`] for reading samples only, as a recording does: Parquet
-    /// files are not hashed (their `hashes` are empty), which would read every byte of them.
+    /// files and archives are not hashed (their `hashes` are empty), which would read every
+    /// byte of them.
     pub fn open_for_samples(paths: &[PathBuf], archive_t0: Option<f64>) -> Result<StreamSet> {
         StreamSet::open_files(paths, None, archive_t0, false)
     }
@@ -96,28 +98,23 @@ impl StreamSet {
         if !archives.is_empty() {
             set = Some(StreamSet::from_archive(Archive::open(&archives, archive_t0)?));
         }
-        // Files are opened (scanned and hashed) in parallel; they are joined in order.
+        // Files are opened (scanned) in parallel; they are joined in order.
         let opened: Vec<Result<Opened>> = paths
             .par_iter()
             .enumerate()
             .map(|(k, path)| {
                 crate::instrument::refuse_non_timestream(path)?;
                 if path.extension().is_some_and(|e| e == "parquet") {
-                    let (rows, names) = parquet_shape(path)?;
-                    if !names.iter().any(|n| n == "t") {
-                        return Err(Error::input(Location::file(path).at_column("t"), "no time column 't'"));
-                    }
-                    let times = read_parquet_chunk(path, &[], 0, rows)?.times;
-                    let channels: Vec<String> = names.into_iter().filter(|n| n != "t").collect();
-                    let sha256 = if hash { sha256_file(path)? } else { String::new() };
-                    Ok((Backing::Parquet { path: path.clone() }, times, channels, sha256))
+                    let file = ParquetFile::open(path)?;
+                    let (times, channels) = (file.times()?, file.channels());
+                    Ok((Backing::Parquet(Box::new(file)), times, channels, None))
                 } else {
                     let runfile_path =
                         runfile.map_or_else(|| PathBuf::from(format!("{}.run", path.display())), Path::to_path_buf);
                     let runfile = Runfile::read(&runfile_path)?;
                     let opened = open_mce(path, &runfile, &FrameTiming::Ctime, mce_index(path, k))?;
                     let (times, channels, sha256) =
-                        (opened.times.clone(), opened.channels.clone(), opened.sha256.clone());
+                        (opened.times.clone(), opened.channels.clone(), Some(opened.sha256.clone()));
                     Ok((Backing::Mce(Box::new(opened)), times, channels, sha256))
                 }
             })
@@ -129,7 +126,7 @@ impl StreamSet {
             match &mut set {
                 None => {
                     let member = Member { backing, first_column: 0, channels: channels.clone(), files };
-                    set = Some(StreamSet { times, channels, members: vec![member] });
+                    set = Some(StreamSet { times, channels, members: vec![member], background: None });
                 }
                 Some(set) => {
                     if set.times != times {
@@ -144,15 +141,29 @@ impl StreamSet {
                 }
             }
         }
-        set.ok_or_else(|| Error::Rejected("no timestream files given".into()))
+        let mut set = set.ok_or_else(|| Error::Rejected("no timestream files given".into()))?;
+        if hash {
+            set.hash_in_background();
+        }
+        Ok(set)
+    }
+
+    /// Starts hashing the files whose SHA-256 opening did not compute.
+    fn hash_in_background(&mut self) {
+        let pending: Vec<PathBuf> =
+            self.members.iter().flat_map(|m| m.files.iter()).filter(|f| f.1.is_none()).map(|f| f.0.clone()).collect();
+        if !pending.is_empty() {
+            self.background = Some(BackgroundHashes::start(pending));
+        }
     }
 
     /// An opened archive file set as a stream set of its own.
     pub fn from_archive(archive: Archive) -> StreamSet {
-        let (times, channels, files) = (archive.times.clone(), archive.channels.clone(), archive.hashes());
+        let files = archive.files().into_iter().map(|p| (p, None)).collect();
+        let (times, channels) = (archive.times.clone(), archive.channels.clone());
         let member =
             Member { backing: Backing::Archive(Box::new(archive)), first_column: 0, channels: channels.clone(), files };
-        StreamSet { times, channels, members: vec![member] }
+        StreamSet { times, channels, members: vec![member], background: None }
     }
 
     /// Breaks in the frames that the files themselves record (archive records of all zeros,
@@ -170,9 +181,20 @@ impl StreamSet {
         lines
     }
 
-    /// Each file with its SHA-256 (hex), in the order given.
-    pub fn hashes(&self) -> Vec<(PathBuf, String)> {
-        self.members.iter().flat_map(|m| m.files.iter().cloned()).collect()
+    /// Each file with its SHA-256 (hex), in the order given; waits for the background
+    /// hashing to finish. A set opened for samples only gives empty hashes.
+    pub fn hashes(&self) -> Result<Vec<(PathBuf, String)>> {
+        let mut computed = match &self.background {
+            Some(background) => background.wait()?.into_iter(),
+            None => Vec::new().into_iter(),
+        };
+        let files = self.members.iter().flat_map(|m| m.files.iter());
+        Ok(files
+            .map(|(path, known)| {
+                let sha256 = known.clone().or_else(|| computed.next().map(|(_, h)| h)).unwrap_or_default();
+                (path.clone(), sha256)
+            })
+            .collect())
     }
 
     pub fn frames(&self) -> usize {
@@ -190,7 +212,13 @@ impl StreamSet {
     /// channels occupy consecutive requested columns is decoded straight into its rows.
     pub fn read_into(&self, rows: Range<usize>, columns: &[usize], buffer: &mut Vec<f32>) -> Result<()> {
         let n = rows.len();
-        buffer.resize(columns.len() * n, 0.0);
+        if buffer.capacity() < columns.len() * n {
+            // A fresh zeroed allocation comes as untouched pages (no memset of a buffer
+            // every sample of which is about to be written).
+            *buffer = vec![0.0; columns.len() * n];
+        } else {
+            buffer.resize(columns.len() * n, 0.0);
+        }
         for member in &self.members {
             let span = member.first_column..member.first_column + member.channels.len();
             let (wanted, local): (Vec<usize>, Vec<usize>) = columns

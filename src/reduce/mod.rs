@@ -593,10 +593,17 @@ pub fn reduce_with(
     let names: Vec<&str> = channels.iter().map(|c| c.channel.as_str()).collect();
     timings.time("write", || -> Result<()> {
         std::fs::create_dir_all(&inputs.out).map_err(|e| Error::writing(&inputs.out, e))?;
-        products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins))?;
-        maps.write(&paths.maps())?;
-        products::write_qa(&paths.qa(), &names, &quality)?;
-        products::write_phases(&paths.phases(), &names, &calibrated.phases)
+        // The lock-in table (a row per channel and dwell) is most of the bytes: it is
+        // written beside the smaller products rather than before them.
+        let (lockin, rest) = rayon::join(
+            || products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins)),
+            || -> Result<()> {
+                maps.write(&paths.maps())?;
+                products::write_qa(&paths.qa(), &names, &quality)?;
+                products::write_phases(&paths.phases(), &names, &calibrated.phases)
+            },
+        );
+        lockin.and(rest)
     })?;
     let mut flagged: BTreeMap<String, usize> = BTreeMap::new();
     for q in &quality {
@@ -618,7 +625,7 @@ pub fn reduce_with(
         timestream_gaps: set.gaps(),
         timings,
     };
-    let provenance = provenance(inputs, &set.hashes(), config, &outcome)?;
+    let provenance = provenance(inputs, &set.hashes()?, config, &outcome)?;
     provenance.write(&paths.provenance())?;
     Ok((Reduction { outcome, maps, provenance }, selection.set))
 }
