@@ -190,14 +190,19 @@ pub(crate) fn clock_pass(
         let block = pass.read(segment, &mine, 0.0, std::mem::take(&mut buffers))?;
         let (rows, core) = (segments.extended(segment), segments.core_range(segment));
         accumulate_qa(&mut quality, &block, segments, segment);
-        for &k in assigned {
-            let score: f64 = block
-                .lockin(&widened[k], 0.0, 1, rate)
-                .iter()
-                .flatten()
-                .filter(|l| l.sigma > 0.0)
-                .map(|l| (l.amplitude() / l.sigma).powi(2))
-                .sum();
+        // Every dwell is scored (in parallel); only those that can still be among the
+        // brightest have their samples copied.
+        let mut scores: Vec<(f64, usize)> = assigned
+            .par_iter()
+            .map(|&k| {
+                let lockins = block.lockin(&widened[k], 0.0, 1, rate);
+                let score = lockins.iter().flatten().filter(|l| l.sigma > 0.0).map(|l| (l.amplitude() / l.sigma).powi(2));
+                (score.sum(), k)
+            })
+            .collect();
+        scores.sort_by(|a, b| b.0.total_cmp(&a.0));
+        scores.truncate(CLOCK_DWELLS);
+        for (score, k) in scores {
             let span = block.span(widened[k].start, widened[k].end);
             let samples = ChannelBlock {
                 times: block.times[span.clone()].to_vec(),
