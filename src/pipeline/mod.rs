@@ -175,8 +175,11 @@ fn write_report_files(
     })
 }
 
-/// How many samples of a timestream the recording keeps at most.
-const RECORDED_SAMPLES: usize = 100_000;
+/// How many samples of a timestream the recording keeps at most (every k-th frame): a
+/// 40-minute map at 100 Hz is kept at 25 Hz, five samples per period of a 5 Hz chop —
+/// enough to see the chop, spikes and drifts; the encoding of the recording costs in
+/// proportion (it is most of the publish stage).
+const RECORDED_SAMPLES: usize = 50_000;
 
 /// Most channels a recording carries as timestreams (each up to [`RECORDED_SAMPLES`]).
 const MOST_RECORDED_CHANNELS: usize = 64;

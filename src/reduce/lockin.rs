@@ -21,7 +21,7 @@
 //! and its normal matrix are built once per dwell; the channels' projections onto it are one
 //! matrix product, and a channel with masked samples only downdates the normal matrix.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 use ndarray::{Array2, ArrayView2};
 
 /// One dwell's result for one channel.
@@ -203,6 +203,7 @@ pub fn demodulate_block(
     }
     let projections = centred.dot(&x);
     let factor = square_wave_factor(spec.duty);
+    let mut coefficients = vec![0.0; p];
     (0..channels)
         .map(|c| {
             let masked = &masked_lists[c];
@@ -210,23 +211,29 @@ pub fn demodulate_block(
             if used <= p + 2 {
                 return None;
             }
+            // The shared inverse serves every channel without masked samples (no copy).
+            let downdated;
             let inverse = if masked.is_empty() {
-                full_inverse.clone()
+                &full_inverse
             } else {
-                let mut downdated = normal.clone();
+                let mut normal = normal.clone();
                 for &i in masked {
                     let row = x.row(i);
                     for a in 0..p {
                         for b in 0..p {
-                            downdated[(a, b)] -= row[a] * row[b];
+                            normal[(a, b)] -= row[a] * row[b];
                         }
                     }
                 }
-                downdated.cholesky()?.inverse()
+                downdated = normal.cholesky()?.inverse();
+                &downdated
             };
-            let b = DVector::from_iterator(p, projections.row(c).iter().copied());
-            let coefficients = &inverse * &b;
-            let rss = (sum_squares[c] - b.dot(&coefficients)).max(0.0);
+            let b = projections.row(c);
+            coefficients.iter_mut().enumerate().for_each(|(a, slot)| {
+                *slot = (0..p).map(|j| inverse[(a, j)] * b[j]).sum();
+            });
+            let fitted: f64 = b.iter().zip(&coefficients).map(|(b, c)| b * c).sum();
+            let rss = (sum_squares[c] - fitted).max(0.0);
             let variance = rss / (used - p) as f64;
             let sigma = (variance * (inverse[(0, 0)] + inverse[(1, 1)]) / 2.0).sqrt() * factor;
             let third = third_column

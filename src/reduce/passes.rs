@@ -196,7 +196,8 @@ pub(crate) fn clock_pass(
             .par_iter()
             .map(|&k| {
                 let lockins = block.lockin(&widened[k], 0.0, 1, rate);
-                let score = lockins.iter().flatten().filter(|l| l.sigma > 0.0).map(|l| (l.amplitude() / l.sigma).powi(2));
+                let score =
+                    lockins.iter().flatten().filter(|l| l.sigma > 0.0).map(|l| (l.amplitude() / l.sigma).powi(2));
                 (score.sum(), k)
             })
             .collect();
