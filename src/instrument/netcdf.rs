@@ -456,26 +456,29 @@ impl Archive {
             runs.push(start..start + len);
             start += len;
         }
-        let decoded: Vec<Vec<f32>> = runs
-            .par_iter()
-            .map(|run| {
-                let frames = &frames[run.clone()];
-                let path = &self.files[frames[0].file as usize].path;
-                crate::error::guard_decoder(path, "netCDF", || self.decode_run(frames, columns))
-            })
-            .collect::<Result<_>>()?;
-        for (run, values) in runs.iter().zip(decoded) {
-            for j in 0..columns.len() {
-                out[j * n + run.start..j * n + run.end].copy_from_slice(&values[j * run.len()..(j + 1) * run.len()]);
+        if n == 0 {
+            return Ok(());
+        }
+        // Each run decodes straight into its stretch of every column of `out`.
+        let mut targets: Vec<Vec<&mut [f32]>> = runs.iter().map(|_| Vec::with_capacity(columns.len())).collect();
+        for column in out.chunks_mut(n) {
+            let mut rest = column;
+            for (run, target) in runs.iter().zip(&mut targets) {
+                let (piece, tail) = std::mem::take(&mut rest).split_at_mut(run.len());
+                target.push(piece);
+                rest = tail;
             }
         }
-        Ok(())
+        runs.par_iter().zip(targets).try_for_each(|(run, mut target)| {
+            let frames = &frames[run.clone()];
+            let path = &self.files[frames[0].file as usize].path;
+            crate::error::guard_decoder(path, "netCDF", || self.decode_run(frames, columns, &mut target))
+        })
     }
 
-    /// One run of frames of one file (whole records), channel-major.
-    fn decode_run(&self, frames: &[FrameAt], columns: &[usize]) -> Result<Vec<f32>> {
+    /// One run of frames of one file (whole records) into `target`, one slice per column.
+    fn decode_run(&self, frames: &[FrameAt], columns: &[usize], target: &mut [&mut [f32]]) -> Result<()> {
         let m = frames.len();
-        let mut out = vec![0f32; columns.len() * m];
         let (r0, r1) = (frames[0].record as usize, frames[m - 1].record as usize + 1);
         let archive_file = &self.files[frames[0].file as usize];
         for &mce in &self.mces {
@@ -502,13 +505,13 @@ impl Archive {
             let data = block.as_slice().expect("standard layout");
             let record_size = RAW_ROWS * RAW_COLS * FRAMES_PER_RECORD;
             for (j, place) in &wanted {
-                let row = &mut out[j * m..(j + 1) * m];
+                let row = &mut *target[*j];
                 let channel = (place.row * RAW_COLS + place.col) * FRAMES_PER_RECORD;
                 for (i, f) in frames.iter().enumerate() {
                     row[i] = data[(f.record as usize - r0) * record_size + channel + f.k as usize] as f32;
                 }
             }
         }
-        Ok(out)
+        Ok(())
     }
 }
