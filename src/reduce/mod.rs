@@ -470,8 +470,8 @@ fn lockin_rows(windows: &[DwellWindow], channels: &[ChannelInfo], lockins: &[Vec
     rows
 }
 
-/// The provenance record: inputs with their SHA-256 (`hashes` were taken while the
-/// timestream files were opened), every setting, and the outcome.
+/// The provenance record: inputs with their SHA-256 (`hashes` were computed while the
+/// timestream files were read), every setting, and the outcome.
 fn provenance(
     inputs: &ReduceInputs,
     hashes: &[(PathBuf, String)],
