@@ -115,6 +115,10 @@ fn the_same_measurement_as_an_mce_flat_file_gives_identical_lockins() {
     assert!(a.status.success(), "{}", stderr(&a));
     let b = reduce(&[&generated.join("mce0.dat")], &from_flat, &["--clock-offset", "0.37"]);
     assert!(b.status.success(), "{}", stderr(&b));
+    // The provenance hashes (taken in the background while the files were read) are the files'.
+    let test = "the_same_measurement_as_an_mce_flat_file_gives_identical_lockins";
+    common::assert_provenance_hashes(&from_archive.join("provenance.json"), test);
+    common::assert_provenance_hashes(&from_flat.join("provenance.json"), test);
     let (a, b) = (
         keyed(read_lockin(&from_archive.join("lockin.parquet")).unwrap()),
         keyed(read_lockin(&from_flat.join("lockin.parquet")).unwrap()),

@@ -153,6 +153,7 @@ fn maps_follow_the_true_beams_through_every_nuisance() {
     // The 20 % drift is measured at the tie points and taken out.
     let provenance = std::fs::read_to_string(out.join("provenance.json")).unwrap();
     assert!(provenance.contains("\"tie_point_gain_scatter\"") && provenance.contains("sha256"));
+    common::assert_provenance_hashes(&out.join("provenance.json"), "maps_follow_the_true_beams_through_every_nuisance");
     let gains: serde_json::Value = serde_json::from_str(&provenance).unwrap();
     let scatter = gains["results"]["tie_point_gain_scatter"].as_f64().unwrap();
     assert!(scatter > 0.04, "a 20 % drift shows at the tie points ({scatter})");

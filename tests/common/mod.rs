@@ -89,3 +89,22 @@ pub fn record_reduced(dir: &Path, files: &[PathBuf]) {
     use hotspot::reduce::output_set::{OutputSet, Stage};
     OutputSet::lock(dir).unwrap().finish(Stage::Reduce, files).unwrap();
 }
+
+/// Checks every input's `sha256` in a reduction's `provenance.json` against Python's
+/// `hashlib` (an independent implementation); skips, saying so, where python3 is missing.
+pub fn assert_provenance_hashes(provenance: &Path, test: &str) {
+    let text = std::fs::read_to_string(provenance).unwrap();
+    let record: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let inputs = record["inputs"].as_array().expect("an inputs list");
+    assert!(!inputs.is_empty());
+    let Some(mut python) = python3(test) else { return };
+    let paths: Vec<&str> = inputs.iter().map(|i| i["absolute"].as_str().expect("absolute path")).collect();
+    let script = "import hashlib, sys\nfor p in sys.argv[1:]:\n    print(hashlib.sha256(open(p, 'rb').read()).hexdigest())";
+    let output = python.args(["-c", script]).args(&paths).output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let expected: Vec<String> = String::from_utf8_lossy(&output.stdout).lines().map(String::from).collect();
+    for (input, expected) in inputs.iter().zip(&expected) {
+        assert_eq!(input["sha256"].as_str(), Some(expected.as_str()), "{}", input["absolute"]);
+    }
+    assert_eq!(expected.len(), inputs.len());
+}
