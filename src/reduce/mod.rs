@@ -562,19 +562,28 @@ pub fn reduce_with(
     let present: Vec<u32> = channels.iter().map(|c| c.spec).collect();
     let bands = config.spec_bands.as_ref().map(|b| b.resolve(&present)).transpose()?.unwrap_or_default();
 
-    // Clock offset: a light first pass over a few channels.
+    // Clock offset: a light first pass over a few channels. The first block is read once
+    // for both passes (its time counts in the clock stage): a run that fits one block is
+    // then read once in all.
+    let pass = Pass { set, segments: &segments, columns, config };
+    let mut first_samples = None;
     let estimate = match config.clock_offset {
         ClockOffset::Fixed(s) => clock::OffsetEstimate { offset: s, interval: None },
         ClockOffset::Auto { range } => {
             let chosen: Vec<&ChannelInfo> = channels.iter().collect();
             let candidates = clock_candidates(&chosen, columns);
-            timings.time("clock", || clock_pass(set, &segments, windows, &candidates, range, config, progress))?
+            timings.time("clock", || -> Result<_> {
+                let mut first = Vec::new();
+                pass.read_samples(0, &mut first)?;
+                let estimate = clock_pass(&pass, windows, &candidates, &first, range, progress)?;
+                first_samples = Some(first);
+                Ok(estimate)
+            })?
         }
     };
     let offset = estimate.offset;
 
-    let pass = Pass { set, segments: &segments, columns, config };
-    let streamed = timings.time("lock-in", || main_pass(&pass, windows, offset, progress))?;
+    let streamed = timings.time("lock-in", || main_pass(&pass, windows, offset, first_samples, progress))?;
     let (quality, good) = timings.time("QA", || finish_qa(&streamed.accumulators, channels))?;
     let lockins = &streamed.lockins;
     let dwells_flagged = (0..windows.len())

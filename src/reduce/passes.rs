@@ -75,9 +75,28 @@ impl Pass<'_> {
         offset: f64,
         buffers: (Vec<f32>, Vec<bool>),
     ) -> Result<ChannelBlock> {
+        let (mut samples, masks) = buffers;
+        self.read_samples(segment, &mut samples)?;
+        self.masked(segment, windows, offset, (samples, masks))
+    }
+
+    /// Block `segment`'s samples of the pass's channels (channel-major), unmasked.
+    pub(crate) fn read_samples(&self, segment: usize, samples: &mut Vec<f32>) -> Result<()> {
+        self.set.read_into(self.segments.extended(segment), self.columns, samples)
+    }
+
+    /// Block `segment` from its samples already read, its spikes masked in the spans of
+    /// `windows` placed at `offset`.
+    fn masked(
+        &self,
+        segment: usize,
+        windows: &[&DwellWindow],
+        offset: f64,
+        (samples, masks): (Vec<f32>, Vec<bool>),
+    ) -> Result<ChannelBlock> {
         let Pass { set, segments, columns, config } = *self;
         let rows = segments.extended(segment);
-        let times = &set.times[rows.clone()];
+        let times = &set.times[rows];
         let mut spans: Vec<std::ops::Range<usize>> = windows
             .iter()
             .map(|w| times.partition_point(|&t| t < w.start + offset)..times.partition_point(|&t| t < w.end + offset))
@@ -91,8 +110,6 @@ impl Pass<'_> {
                 _ => merged.push(span),
             }
         }
-        let (mut samples, masks) = buffers;
-        set.read_into(rows, columns, &mut samples)?;
         let data = ndarray::Array2::from_shape_vec((columns.len(), times.len()), samples)
             .map_err(|e| Error::Runtime(e.to_string()))?;
         Ok(ChannelBlock::from_channels(
@@ -166,15 +183,21 @@ const CLOCK_CHANNELS: usize = 48;
 /// feeds are streamed, QA'd, and the samples around the brightest 60 dwells (widened by
 /// the search range) are kept — bounded memory whatever the run length — for the search
 /// over the 48 quietest good channels.
+///
+/// `main` is the main pass (its files, blocks, channels and settings); `first` its first
+/// block's samples, already read: the candidates' rows are copied out of it
+/// rather than read again. Holding it beside this pass's own smaller block stays within the
+/// memory budget (4 of the main pass's 16 bytes per sample), and the main pass then keeps it
+/// as its block, so a run that fits one block is read once in all.
 pub(crate) fn clock_pass(
-    set: &StreamSet,
-    segments: &Segments,
+    main: &Pass<'_>,
     windows: &[DwellWindow],
     candidates: &[usize],
+    first: &[f32],
     range: f64,
-    config: &ReduceConfig,
     progress: &dyn Progress,
 ) -> Result<clock::OffsetEstimate> {
+    let Pass { set, segments, config, .. } = *main;
     let widened: Vec<DwellWindow> =
         windows.iter().map(|w| DwellWindow { start: w.start - range, end: w.end + range, ..w.clone() }).collect();
     let assigned = assign_windows(&set.times, segments, &widened, 0.0, 0.0);
@@ -187,8 +210,19 @@ pub(crate) fn clock_pass(
     let mut buffers = (Vec::new(), Vec::new());
     for (segment, assigned) in assigned.iter().enumerate() {
         let mine: Vec<&DwellWindow> = assigned.iter().map(|&k| &widened[k]).collect();
-        let block = pass.read(segment, &mine, 0.0, std::mem::take(&mut buffers))?;
         let (rows, core) = (segments.extended(segment), segments.core_range(segment));
+        let block = if segment == 0 {
+            let (mut samples, masks) = std::mem::take(&mut buffers);
+            let n = rows.len();
+            samples.clear();
+            for c in candidates {
+                let p = main.columns.iter().position(|m| m == c).expect("candidates are mapped columns");
+                samples.extend_from_slice(&first[p * n..(p + 1) * n]);
+            }
+            pass.masked(segment, &mine, 0.0, (samples, masks))?
+        } else {
+            pass.read(segment, &mine, 0.0, std::mem::take(&mut buffers))?
+        };
         accumulate_qa(&mut quality, &block, segments, segment);
         // Every dwell is scored (in parallel); only those that can still be among the
         // brightest have their samples copied.
@@ -266,6 +300,7 @@ pub(crate) fn main_pass(
     pass: &Pass<'_>,
     windows: &[DwellWindow],
     offset: f64,
+    mut first: Option<Vec<f32>>,
     progress: &dyn Progress,
 ) -> Result<MainPass> {
     let (set, segments, columns, config) = (pass.set, pass.segments, pass.columns, pass.config);
@@ -278,7 +313,10 @@ pub(crate) fn main_pass(
     let mut buffers = (Vec::new(), Vec::new());
     for (segment, assigned) in assigned.iter().enumerate() {
         let mine: Vec<&DwellWindow> = assigned.iter().map(|&k| &windows[k]).collect();
-        let block = pass.read(segment, &mine, offset, std::mem::take(&mut buffers))?;
+        let block = match first.take().filter(|_| segment == 0) {
+            Some(samples) => pass.masked(segment, &mine, offset, (samples, std::mem::take(&mut buffers).1))?,
+            None => pass.read(segment, &mine, offset, std::mem::take(&mut buffers))?,
+        };
         let core = segments.core_range(segment);
         accumulate_qa(&mut accumulators, &block, segments, segment);
         let results: Vec<(usize, Vec<Option<LockIn>>)> =

@@ -99,7 +99,8 @@ pub fn assert_provenance_hashes(provenance: &Path, test: &str) {
     assert!(!inputs.is_empty());
     let Some(mut python) = python3(test) else { return };
     let paths: Vec<&str> = inputs.iter().map(|i| i["absolute"].as_str().expect("absolute path")).collect();
-    let script = "import hashlib, sys\nfor p in sys.argv[1:]:\n    print(hashlib.sha256(open(p, 'rb').read()).hexdigest())";
+    let script =
+        "import hashlib, sys\nfor p in sys.argv[1:]:\n    print(hashlib.sha256(open(p, 'rb').read()).hexdigest())";
     let output = python.args(["-c", script]).args(&paths).output().unwrap();
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     let expected: Vec<String> = String::from_utf8_lossy(&output.stdout).lines().map(String::from).collect();
