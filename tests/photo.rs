@@ -203,22 +203,12 @@ fn calibration_from_rendered_photographs_recovers_the_camera() {
 }
 
 /// The camera file for the scene's lens, as `photo calibrate` writes one.
-fn write_camera(lens: &scene::Lens, path: &std::path::Path) {
-    let k: Vec<String> = lens.k.iter().map(|v| v.to_string()).collect();
-    std::fs::write(
-        path,
-        format!(
-            "[camera]\nwidth = {}\nheight = {}\nfx = {}\nfy = {}\ncx = {}\ncy = {}\ndistortion = [{}]\n",
-            lens.width,
-            lens.height,
-            lens.fx,
-            lens.fy,
-            lens.cx,
-            lens.cy,
-            k.join(", ")
-        ),
-    )
-    .unwrap();
+/// The renderer's true lens as a hotspot camera (the same pinhole and OpenCV-ordered
+/// distortion terms).
+fn camera_of(lens: &scene::Lens) -> hotspot::photo::camera::Camera {
+    let mut camera = hotspot::photo::camera::Camera::pinhole(lens.width as u32, lens.height as u32, lens.fx, lens.fy);
+    (camera.cx, camera.cy, camera.distortion) = (lens.cx, lens.cy, lens.k);
+    camera
 }
 
 #[test]
@@ -294,7 +284,7 @@ fn photographs_of_a_simulated_run_reproduce_its_accuracy() {
         }
     });
     let camera = d.join("camera.toml");
-    write_camera(&lens, &camera);
+    camera_of(&lens).write(&camera, "").unwrap();
     let out = d.join("measured");
     let output = hotspot(&[
         "photo",
@@ -557,8 +547,7 @@ fn hotspot_finds_as_much_as_opencv_and_places_it_as_well() {
     let bits = scene::dictionary_bits();
     let book = CodeBook::new(&Dictionary::dict_4x4_1000());
     let board = BoardGeometry::new(&BoardSpec::default());
-    let mut camera = hotspot::photo::camera::Camera::pinhole(4032, 3024, lens.fx, lens.fy);
-    (camera.cx, camera.cy, camera.distortion) = (lens.cx, lens.cy, lens.k);
+    let camera = camera_of(&lens);
     let opencv = opencv_comparison();
     assert_eq!(opencv.len(), scene::COMPARISON_VIEWS);
     // Per photograph: markers on the board, targets, corners, corner errors (px), target
