@@ -190,12 +190,6 @@ impl ParquetFile {
 /// The page decoder declined: polars' general reader takes over.
 struct Fallback;
 
-/// Rows and column names of a Parquet timestream file.
-pub fn parquet_shape(path: &Path) -> Result<(usize, Vec<String>)> {
-    let file = ParquetFile::open(path)?;
-    Ok((file.rows, file.names))
-}
-
 /// Reads rows `[offset, offset + len)` of the given channels through polars' general
 /// reader: their times and the samples as `[channels, rows]` (channel-major, as Parquet
 /// stores them).
@@ -248,25 +242,25 @@ fn columns_of(path: &Path, channels: &[String], offset: usize, len: usize) -> Re
     Ok((times, data))
 }
 
-/// Reads rows `[offset, offset + len)` of the given channels as timestreams.
-pub fn read_parquet_chunk(path: &Path, channels: &[String], offset: usize, len: usize) -> Result<Timestreams> {
-    chunk_of(&ParquetFile::open(path)?, channels, offset, len)
-}
-
-fn chunk_of(file: &ParquetFile, channels: &[String], offset: usize, len: usize) -> Result<Timestreams> {
-    let times = file.times()?;
-    let rows = offset..offset.saturating_add(len).min(file.rows);
-    let names: Vec<&str> = channels.iter().map(String::as_str).collect();
-    let mut data = vec![0f32; names.len() * rows.len()];
-    file.read_into(rows.clone(), &names, &mut data)?;
-    let data = Array2::from_shape_vec((names.len(), rows.len()), data).expect("one value per row and channel");
-    Ok(Timestreams { times: times[rows].to_vec(), channels: channels.to_vec(), data: data.reversed_axes() })
-}
+/// Largest file read whole: beyond it a file belongs to the streamed reduction.
+const MAX_WHOLE_SAMPLES: usize = 2_000_000_000;
 
 /// Reads a whole Parquet timestream file (every channel column).
 pub fn read_parquet(path: &Path) -> Result<Timestreams> {
     let file = ParquetFile::open(path)?;
-    let streams = chunk_of(&file, &file.channels(), 0, file.rows)?;
+    let times = file.times()?;
+    let channels = file.channels();
+    let names: Vec<&str> = channels.iter().map(String::as_str).collect();
+    let samples = names.len().checked_mul(file.rows).filter(|&n| n <= MAX_WHOLE_SAMPLES).ok_or_else(|| {
+        Error::input(
+            Location::file(path),
+            format!("{} rows × {} channels is too large to read whole", file.rows, names.len()),
+        )
+    })?;
+    let mut data = vec![0f32; samples];
+    file.read_into(0..file.rows, &names, &mut data)?;
+    let data = Array2::from_shape_vec((names.len(), file.rows), data).expect("one value per row and channel");
+    let streams = Timestreams { times, channels, data: data.reversed_axes() };
     streams.check_times(path)?;
     Ok(streams)
 }
