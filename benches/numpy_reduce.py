@@ -43,7 +43,20 @@ def gaussian(xy, x0, y0, sa, sb, theta, amp, offset):
     return amp * np.exp(-0.5 * ((u / sa) ** 2 + (v / sb) ** 2)) + offset
 
 
+def bare_read(path, channels_csv):
+    """The bare pyarrow read of the columns the reduction reads, alone in a fresh process
+    (the baseline hotspot's core reduction is compared with)."""
+    names = [c["channel"] for c in read_csv(channels_csv) if c["good"] == "1"]
+    clock = time.perf_counter()
+    table = pq.read_table(path, columns=["t"] + names)
+    seconds = time.perf_counter() - clock
+    del table
+    print(json.dumps({"bare_read_s": seconds}))
+
+
 def main():
+    if sys.argv[1] == "--bare-read":
+        return bare_read(*sys.argv[2:4])
     path, channels_csv, run, out = sys.argv[1:5]
     os.makedirs(out, exist_ok=True)
     stages = {}
@@ -155,14 +168,8 @@ def main():
     stages["write"] = time.perf_counter() - clock
     total = time.perf_counter() - started
 
-    # The bare read of the same columns, once more (the file is in the page cache now, as
-    # it is for hotspot's repeated runs).
-    clock = time.perf_counter()
-    bare = pq.read_table(path, columns=["t"] + names)
-    bare_s = time.perf_counter() - clock
-    del bare
     converged = sum(1 for p, _ in fits.values() if np.all(np.isfinite(p)))
-    print(json.dumps({"total_s": total, "bare_read_s": bare_s, "stages": stages, "maps": len(maps), "converged": converged}))
+    print(json.dumps({"total_s": total, "stages": stages, "maps": len(maps), "converged": converged}))
 
 
 if __name__ == "__main__":

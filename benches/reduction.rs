@@ -14,7 +14,7 @@
 //! fits, the report with its FITS and figures, and `beammap.rrd`). Each prints samples per
 //! second and peak RSS (and of it the heap); `pipeline` prints its per-stage table. Ratios:
 //! reduction ÷ read per source, and for Parquet the core reduction ÷ a bare pyarrow read of
-//! the same columns and the end-to-end time against `benches/numpy_reduce.py`, a vectorised
+//! the same columns (alone in fresh processes) and the end-to-end time against `benches/numpy_reduce.py`, a vectorised
 //! numpy/scipy reduction of the same file doing the same stages (where python3 has numpy,
 //! scipy and pyarrow).
 //!
@@ -359,26 +359,29 @@ fn compare_with_numpy(dir: &Path, side: usize, hotspot: &PhaseTimes) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/numpy_reduce.py");
     let out = std::env::temp_dir().join(format!("hotspot-bench-numpy-{}", std::process::id()));
     let repeats = env_usize("HOTSPOT_BENCH_REPEATS", 3);
-    let runs: Vec<serde_json::Value> = (0..repeats)
-        .map(|_| {
-            let output = Command::new("python3")
-                .arg(&script)
-                .args([&data.join("timestreams.parquet"), &data.join("channels.csv"), &run, &out])
-                .output()
-                .unwrap();
-            assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-            serde_json::from_slice(&output.stdout).unwrap()
-        })
-        .collect();
+    let python = |args: &[&Path]| -> serde_json::Value {
+        let output = Command::new("python3").arg(&script).args(args).output().unwrap();
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        serde_json::from_slice(&output.stdout).unwrap()
+    };
+    let (file, channels) = (data.join("timestreams.parquet"), data.join("channels.csv"));
+    let runs: Vec<serde_json::Value> = (0..repeats).map(|_| python(&[&file, &channels, &run, &out])).collect();
     let _ = std::fs::remove_dir_all(&out);
+    // The baseline read alone, each in a fresh process (file in the page cache, as for
+    // hotspot's repeated runs).
+    let bare_runs: Vec<f64> = (0..repeats.max(5))
+        .map(|_| python(&[Path::new("--bare-read"), &file, &channels])["bare_read_s"].as_f64().unwrap())
+        .collect();
     let total = median(runs.iter().map(|r| r["total_s"].as_f64().unwrap()).collect());
-    let bare = median(runs.iter().map(|r| r["bare_read_s"].as_f64().unwrap()).collect());
+    let bare = median(bare_runs.clone());
     let last = runs.last().unwrap();
     println!(
         "numpy peer: {total:.2} s (median of {repeats}; {} of {} maps fitted), stages of the last run: {}",
         last["converged"], last["maps"], last["stages"]
     );
-    println!("pyarrow bare read of the same columns: {bare:.2} s (median)");
+    println!(
+        "pyarrow bare read of the same columns, alone in a fresh process: {bare:.2} s (median; all {bare_runs:.2?})"
+    );
     println!(
         "parquet: core reduction / bare pyarrow read = {:.2}; hotspot read / bare pyarrow read = {:.2}; everything `reduce` does is {:.1}x faster than the numpy peer",
         hotspot.fixed / bare,
