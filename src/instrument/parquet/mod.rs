@@ -72,10 +72,8 @@ impl ChunkedParquetWriter {
 /// A Parquet timestream file opened for reading blocks of its columns.
 pub struct ParquetFile {
     path: PathBuf,
-    rows: usize,
-    /// Top-level column names, in file order.
-    names: Vec<String>,
-    /// The footer and, per column, its leaf when the page decoder reads it.
+    /// The footer and, per top-level column, its name and its leaf when the page decoder
+    /// reads it.
     pages: pages::PageFile,
     /// Cleared once a column turned out to need polars' reader (an encoding the page
     /// decoder leaves to it), so later blocks go there directly.
@@ -88,37 +86,21 @@ impl ParquetFile {
         crate::error::guard_decoder(path, "Parquet", || {
             let pages =
                 pages::PageFile::open(path).map_err(|e| Error::input(Location::file(path), format!("Parquet: {e}")))?;
-            let names = pages.fields.iter().map(|(name, _)| name.clone()).collect();
-            Ok(ParquetFile {
-                path: path.to_path_buf(),
-                rows: pages.rows(),
-                names,
-                pages,
-                direct: AtomicBool::new(true),
-            })
+            Ok(ParquetFile { path: path.to_path_buf(), pages, direct: AtomicBool::new(true) })
         })
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
     pub fn rows(&self) -> usize {
-        self.rows
-    }
-
-    /// Every column name, `t` included.
-    pub fn names(&self) -> &[String] {
-        &self.names
+        self.pages.rows()
     }
 
     /// The channel columns: every column but `t`.
     pub fn channels(&self) -> Vec<String> {
-        self.names.iter().filter(|n| *n != "t").cloned().collect()
+        self.pages.fields.iter().map(|(name, _)| name).filter(|n| *n != "t").cloned().collect()
     }
 
     fn column(&self, name: &str) -> Result<usize> {
-        self.names.iter().position(|n| n == name).ok_or_else(|| {
+        self.pages.fields.iter().position(|(n, _)| n == name).ok_or_else(|| {
             let message = if name == "t" { "no time column 't'" } else { "missing channel column" };
             Error::input(Location::file(&self.path).at_column(name), message)
         })
@@ -129,8 +111,8 @@ impl ParquetFile {
         let t = self.column("t")?;
         let times = match self.pages.fields[t].1 {
             Some(leaf) => {
-                let mut times = vec![0f64; self.rows];
-                match self.decode(0..self.rows, &[(leaf, "t")], &mut times)? {
+                let mut times = vec![0f64; self.rows()];
+                match self.decode(0..self.rows(), &[(leaf, "t")], &mut times)? {
                     Ok(()) => Some(times),
                     Err(Fallback) => None,
                 }
@@ -139,7 +121,7 @@ impl ParquetFile {
         };
         let times = match times {
             Some(times) => times,
-            None => read_parquet_columns(&self.path, &[], 0, self.rows)?.0,
+            None => read_parquet_columns(&self.path, &[], 0, self.rows())?.0,
         };
         if times.iter().any(|v| v.is_nan()) {
             return Err(Error::input(
@@ -152,8 +134,8 @@ impl ParquetFile {
 
     /// Rows `rows` of the named columns, channel-major (`[names, rows]`), into `out`.
     pub fn read_into(&self, rows: std::ops::Range<usize>, names: &[&str], out: &mut [f32]) -> Result<()> {
-        if rows.end > self.rows {
-            return Err(Error::Runtime(format!("rows {rows:?} of a {}-row Parquet file", self.rows)));
+        if rows.end > self.rows() {
+            return Err(Error::Runtime(format!("rows {rows:?} of a {}-row Parquet file", self.rows())));
         }
         let columns: Vec<usize> = names.iter().map(|n| self.column(n)).collect::<Result<_>>()?;
         let leaves: Option<Vec<(pages::Leaf, &str)>> =
@@ -251,15 +233,15 @@ pub fn read_parquet(path: &Path) -> Result<Timestreams> {
     let times = file.times()?;
     let channels = file.channels();
     let names: Vec<&str> = channels.iter().map(String::as_str).collect();
-    let samples = names.len().checked_mul(file.rows).filter(|&n| n <= MAX_WHOLE_SAMPLES).ok_or_else(|| {
+    let samples = names.len().checked_mul(file.rows()).filter(|&n| n <= MAX_WHOLE_SAMPLES).ok_or_else(|| {
         Error::input(
             Location::file(path),
-            format!("{} rows × {} channels is too large to read whole", file.rows, names.len()),
+            format!("{} rows × {} channels is too large to read whole", file.rows(), names.len()),
         )
     })?;
     let mut data = vec![0f32; samples];
-    file.read_into(0..file.rows, &names, &mut data)?;
-    let data = Array2::from_shape_vec((names.len(), file.rows), data).expect("one value per row and channel");
+    file.read_into(0..file.rows(), &names, &mut data)?;
+    let data = Array2::from_shape_vec((names.len(), file.rows()), data).expect("one value per row and channel");
     let streams = Timestreams { times, channels, data: data.reversed_axes() };
     streams.check_times(path)?;
     Ok(streams)

@@ -129,21 +129,6 @@ impl ValueKind {
             ValueKind::F64 | ValueKind::I64 | ValueKind::U64 => 8,
         }
     }
-
-    /// The value in `bytes` (little-endian, [`ValueKind::size`] of them).
-    #[inline]
-    fn value<T: Sample>(self, bytes: &[u8]) -> T {
-        let four = || <[u8; 4]>::try_from(&bytes[..4]).expect("four bytes");
-        let eight = || <[u8; 8]>::try_from(&bytes[..8]).expect("eight bytes");
-        match self {
-            ValueKind::F32 => T::of_f32(f32::from_le_bytes(four())),
-            ValueKind::F64 => T::of_f64(f64::from_le_bytes(eight())),
-            ValueKind::I32 => T::of_f64(f64::from(i32::from_le_bytes(four()))),
-            ValueKind::U32 => T::of_f64(f64::from(u32::from_le_bytes(four()))),
-            ValueKind::I64 => T::of_f64(i64::from_le_bytes(eight()) as f64),
-            ValueKind::U64 => T::of_f64(u64::from_le_bytes(eight()) as f64),
-        }
-    }
 }
 
 impl PageFile {
@@ -289,8 +274,9 @@ impl PageFile {
                     if dict.buffer.len() < dict.num_values.saturating_mul(size) {
                         return Err(corrupt("its dictionary page is shorter than its values".into()));
                     }
-                    dictionary =
-                        Some(dict.buffer.chunks_exact(size).take(dict.num_values).map(|b| kind.value(b)).collect());
+                    let mut values = Vec::with_capacity(dict.num_values);
+                    extend_plain(kind, &dict.buffer[..dict.num_values * size], &mut values);
+                    dictionary = Some(values);
                 }
                 Page::Data(mut data) => {
                     debug_assert!(!is_dictionary);
@@ -401,13 +387,15 @@ fn decode_page<T: Sample>(
             if values.len() < count * size {
                 return Err(corrupt("its values are shorter than the page's count"));
             }
-            let mut bytes = [0u8; 8];
-            target.extend((0..count).map(|i| {
-                for (b, slot) in bytes[..size].iter_mut().enumerate() {
-                    *slot = values[b * count + i];
+            // The k-th bytes of every value are stored together: gathered back into
+            // little-endian values, they decode as PLAIN.
+            let mut plain = vec![0u8; count * size];
+            for (i, value) in plain.chunks_exact_mut(size).enumerate() {
+                for (b, byte) in value.iter_mut().enumerate() {
+                    *byte = values[b * count + i];
                 }
-                kind.value::<T>(&bytes[..size])
-            }));
+            }
+            extend_plain(kind, &plain, target);
         }
         Encoding::PlainDictionary | Encoding::RleDictionary => {
             let dictionary = dictionary.ok_or_else(|| corrupt("a dictionary-encoded page without a dictionary"))?;
