@@ -117,8 +117,7 @@ impl PoseSteps {
 /// or the system is singular.
 pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints]) -> Option<Refined> {
     let n_views = views.len();
-    let n_intr = INTRINSICS;
-    let n = n_intr + 6 * n_views;
+    let n = INTRINSICS + 6 * n_views;
     let mut camera = camera.clone();
     let mut poses = poses.to_vec();
     let mut r = residuals(&camera, &poses, views)?;
@@ -129,7 +128,7 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints]) -> Option<R
         let mut g = DVector::<f64>::zeros(n);
         let intr = intrinsics_of(&camera);
         // Perturbed cameras (±h per intrinsic) shared by every point.
-        let shifted: Vec<(Camera, Camera, f64)> = (0..n_intr)
+        let shifted: Vec<(Camera, Camera, f64)> = (0..INTRINSICS)
             .map(|k| {
                 let h = step(intr[k]);
                 let (mut plus, mut minus) = (intr, intr);
@@ -140,17 +139,17 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints]) -> Option<R
             .collect();
         for (v, (view, pose)) in views.iter().zip(&poses).enumerate() {
             let moved = PoseSteps::new(pose);
-            let offset = n_intr + 6 * v;
+            let offset = INTRINSICS + 6 * v;
             for (k, o) in view.object.iter().enumerate() {
                 let p_cam = pose.apply(o);
                 let mut jac = [[0.0f64; 2]; INTRINSICS + 6];
                 for (j, (plus, minus, h)) in shifted.iter().enumerate() {
                     jac[j] = derivative(plus.project(&p_cam), minus.project(&p_cam), *h);
                 }
-                jac[n_intr..n_intr + 6].copy_from_slice(&moved.derivatives(&camera, o));
-                let index = |j: usize| if j < n_intr { j } else { offset + j - n_intr };
+                jac[INTRINSICS..INTRINSICS + 6].copy_from_slice(&moved.derivatives(&camera, o));
+                let index = |j: usize| if j < INTRINSICS { j } else { offset + j - INTRINSICS };
                 let res = r[v][k];
-                let used = n_intr + 6;
+                let used = INTRINSICS + 6;
                 for j in 0..used {
                     let (jx, jy) = (jac[j][0], jac[j][1]);
                     g[index(j)] += jx * res.x + jy * res.y;
@@ -179,7 +178,7 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints]) -> Option<R
             };
             let delta = chol.solve(&g);
             let mut intr_new = intr;
-            for j in 0..n_intr {
+            for j in 0..INTRINSICS {
                 intr_new[j] += delta[j];
             }
             let trial_camera = with_intrinsics(&camera, &intr_new);
@@ -189,7 +188,7 @@ pub fn refine(camera: &Camera, poses: &[Pose], views: &[ViewPoints]) -> Option<R
                 .map(|(v, pose)| {
                     let mut p = pose.to_params();
                     for (j, value) in p.iter_mut().enumerate() {
-                        *value += delta[n_intr + 6 * v + j];
+                        *value += delta[INTRINSICS + 6 * v + j];
                     }
                     Pose::from_params(&p)
                 })
