@@ -67,7 +67,30 @@ fn trapezoid_corner(points: &[(f64, f64)], width: f64, step: f64) -> f64 {
 
 fn wrap(angle: f64) -> f64 {
     let two_pi = 2.0 * std::f64::consts::PI;
-    angle - two_pi * (angle / two_pi).round()
+    angle - two_pi * round_half_away(angle / two_pi)
+}
+
+/// `x.round()` (halves away from zero) through integer truncation: on baseline x86-64
+/// `f64::round` is a libm call, and the offset grid rounds twice in each of its ~200 000
+/// evaluations per channel. Exact: a double's fractional part is representable, so
+/// `x − trunc(x)` has no rounding error.
+fn round_half_away(x: f64) -> f64 {
+    // Beyond 2⁵² every double is a whole number (and the cast would saturate past 2⁶³).
+    if x.is_nan() || x.abs() >= 4.5e15 {
+        return x.round();
+    }
+    let whole = x as i64 as f64;
+    let fraction = x - whole;
+    let rounded = whole
+        + if fraction >= 0.5 {
+            1.0
+        } else if fraction <= -0.5 {
+            -1.0
+        } else {
+            0.0
+        };
+    // −0.3 rounds to −0, as `round` has it.
+    rounded.copysign(x)
 }
 
 /// The estimated offset (detector − mapper, s) and its 68 % interval (16th–84th
@@ -201,4 +224,27 @@ pub fn estimate_offset(block: &ChannelBlock, windows: &[DwellWindow], range: f64
     // so refine twice: the second pass starts within a fraction of a sample.
     let once = refine(block, windows, coarse);
     refine(block, windows, once.offset)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rounding_by_truncation_agrees_with_the_standard_library() {
+        let mut values = vec![0.5, -0.5, 1.5, -1.5, 2.5, -2.5, 0.499_999_999_999_999_94, -0.499_999_999_999_999_94];
+        values.extend([0.0, -0.0, 4.5e15 + 0.5, 4.5e15 - 0.5, 1e300, -1e300, f64::INFINITY, f64::MIN_POSITIVE]);
+        // A deterministic sweep across the angles the grid produces, and past them.
+        let mut x = 0x9e37_79b9_7f4a_7c15_u64;
+        for _ in 0..100_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            values.push((x as f64 / u64::MAX as f64 - 0.5) * 40.0);
+        }
+        for v in values {
+            assert_eq!(round_half_away(v).to_bits(), v.round().to_bits(), "{v:e}");
+        }
+        assert!(round_half_away(f64::NAN).is_nan());
+    }
 }

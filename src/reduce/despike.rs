@@ -5,6 +5,8 @@
 
 /// Half width of the running median (5 samples).
 const HALF: usize = 2;
+// The inner loop of `residual` and `median5` are written for five samples.
+const _: () = assert!(HALF == 2);
 /// MAD → σ for a Gaussian.
 const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
 
@@ -20,7 +22,7 @@ fn median3(x: f32, y: f32, z: f32) -> f32 {
 
 /// Median of five by min/max alone (branch-free, so the loop vectorises): the median of
 /// e and the two middle candidates left after discarding each pair's extremes.
-fn median5(w: &[f32]) -> f32 {
+fn median5(w: &[f32; 5]) -> f32 {
     let (a, b, c, d, e) = (w[0], w[1], w[2], w[3], w[4]);
     median3(e, a.min(b).max(c.min(d)), a.max(b).min(c.max(d)))
 }
@@ -40,8 +42,13 @@ pub fn residual(series: &[f32]) -> Vec<f32> {
         out[i] = edge(i);
     }
     if n > 2 * HALF {
-        for (slot, (w, &v)) in out[HALF..n - HALF].iter_mut().zip(series.windows(2 * HALF + 1).zip(&series[HALF..])) {
-            *slot = v - median5(w);
+        // Five shifted views rather than `windows(5)`, so the loop body has no bounds
+        // checks and vectorises.
+        let m = n - 2 * HALF;
+        let (a, b, c, d, e) = (&series[..m], &series[1..m + 1], &series[2..m + 2], &series[3..m + 3], &series[4..]);
+        let inner = a.iter().zip(b).zip(c).zip(d).zip(e);
+        for (slot, ((((&a, &b), &c), &d), &e)) in out[HALF..n - HALF].iter_mut().zip(inner) {
+            *slot = c - median5(&[a, b, c, d, e]);
         }
     }
     out
@@ -57,13 +64,24 @@ pub fn per_sample_sigma(series: &[f32]) -> f64 {
 /// As [`per_sample_sigma`] from every `stride`-th difference: a long block's σ to a
 /// fraction of a per cent at a fraction of the cost.
 fn sigma_of_differences(series: &[f32], stride: usize) -> f64 {
-    let mut absolute: Vec<f32> =
-        series.windows(2).step_by(stride).map(|w| (w[1] - w[0]).abs()).filter(|d| d.is_finite()).collect();
+    // The absolute differences as bit patterns: for non-negative floats those order as
+    // the values do (and every finite one lies below the pattern of +∞), so the median is
+    // found by integer selection, cheaper than comparing floats.
+    let stride = stride.max(1);
+    let mut absolute: Vec<u32> = Vec::with_capacity(series.len() / stride + 1);
+    let mut i = 0;
+    while i + 1 < series.len() {
+        let bits = (series[i + 1] - series[i]).abs().to_bits();
+        if bits < f32::INFINITY.to_bits() {
+            absolute.push(bits);
+        }
+        i += stride;
+    }
     if absolute.is_empty() {
         return f64::NAN;
     }
     let middle = absolute.len() / 2;
-    let median = *absolute.select_nth_unstable_by(middle, f32::total_cmp).1;
+    let median = f32::from_bits(*absolute.select_nth_unstable(middle).1);
     f64::from(median) * MAD_TO_SIGMA / std::f64::consts::SQRT_2
 }
 
@@ -115,8 +133,8 @@ mod tests {
     fn the_branch_free_median_of_five_is_the_sorted_median_for_every_ordering() {
         let values = [1.0f32, 2.0, 3.0, 4.0, 5.0];
         for p in 0..3125usize {
-            let w: Vec<f32> = (0..5).map(|k| values[(p / 5usize.pow(k)) % 5]).collect();
-            let mut sorted = w.clone();
+            let w: [f32; 5] = std::array::from_fn(|k| values[(p / 5usize.pow(k as u32)) % 5]);
+            let mut sorted = w;
             sorted.sort_by(f32::total_cmp);
             assert_eq!(median5(&w), sorted[2], "{w:?}");
         }

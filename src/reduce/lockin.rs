@@ -129,27 +129,48 @@ fn to_nalgebra(a: &Array2<f64>) -> DMatrix<f64> {
 }
 
 fn usable(value: f32, masked: bool) -> bool {
-    value.is_finite() && !masked
+    // `&`, not `&&`: both sides are cheap, and without the branch the loops vectorise.
+    value.is_finite() & !masked
 }
 
 /// Writes each usable sample of `row` minus their mean into `out` (0 for the others) and
 /// returns how many were usable and the sum of squares. Sums run in four independent
-/// lanes without branches: one running sum would chain every sample to the last.
+/// lanes (sample i in lane i mod 4) without branches: one running sum would chain every
+/// sample to the last. The lanes are walked a chunk at a time so they stay in registers
+/// and the loop vectorises; indexing them by i mod 4 kept them in memory.
 fn centre_usable(row: &[f32], masked: &[bool], out: &mut [f64]) -> (usize, f64) {
     const LANES: usize = 4;
+    let value = |v: f32, m: bool| if usable(v, m) { f64::from(v) } else { 0.0 };
     let (mut sums, mut counts) = ([0f64; LANES], [0usize; LANES]);
-    for (i, (&v, &m)) in row.iter().zip(masked).enumerate() {
-        let ok = usable(v, m);
-        sums[i % LANES] += if ok { f64::from(v) } else { 0.0 };
-        counts[i % LANES] += usize::from(ok);
+    let (rows, masks) = (row.chunks_exact(LANES), masked.chunks_exact(LANES));
+    let (row_tail, mask_tail) = (rows.remainder(), masks.remainder());
+    for (r, m) in rows.zip(masks) {
+        for k in 0..LANES {
+            sums[k] += value(r[k], m[k]);
+            counts[k] += usize::from(usable(r[k], m[k]));
+        }
+    }
+    for (k, (&v, &m)) in row_tail.iter().zip(mask_tail).enumerate() {
+        sums[k] += value(v, m);
+        counts[k] += usize::from(usable(v, m));
     }
     let used: usize = counts.iter().sum();
     let mean = if used > 0 { sums.iter().sum::<f64>() / used as f64 } else { 0.0 };
+    let centre = |v: f32, m: bool| if usable(v, m) { f64::from(v) - mean } else { 0.0 };
     let mut squares = [0f64; LANES];
-    for (i, ((slot, &v), &m)) in out.iter_mut().zip(row).zip(masked).enumerate() {
-        let y = if usable(v, m) { f64::from(v) - mean } else { 0.0 };
-        *slot = y;
-        squares[i % LANES] += y * y;
+    let split = row.len() - row_tail.len();
+    let (body, tail) = out[..row.len()].split_at_mut(split);
+    for ((o, r), m) in body.chunks_exact_mut(LANES).zip(row.chunks_exact(LANES)).zip(masked.chunks_exact(LANES)) {
+        for k in 0..LANES {
+            let y = centre(r[k], m[k]);
+            o[k] = y;
+            squares[k] += y * y;
+        }
+    }
+    for (k, ((o, &v), &m)) in tail.iter_mut().zip(row_tail).zip(mask_tail).enumerate() {
+        let y = centre(v, m);
+        *o = y;
+        squares[k] += y * y;
     }
     (used, squares.iter().sum())
 }
