@@ -150,12 +150,15 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> OffsetE
     let costs: Vec<Vec<f64>> = phases
         .par_iter()
         .map(|[(p1, s1), (p3, s3)]| {
+            let (s1, s3) = (s1.max(1e-6), s3.max(1e-6));
             grid.iter()
                 .map(|d| {
+                    // The lag-free parts, once per offset (the same sums, in the same order).
+                    let (a1, a3) = (p1 + omega * d, p3 + 3.0 * omega * d);
                     lags.iter()
                         .map(|(lag1, lag3)| {
-                            let r1 = wrap(p1 + omega * d + lag1) / s1.max(1e-6);
-                            let r3 = wrap(p3 + 3.0 * omega * d + lag3) / s3.max(1e-6);
+                            let r1 = wrap(a1 + lag1) / s1;
+                            let r3 = wrap(a3 + lag3) / s3;
                             r1 * r1 + r3 * r3
                         })
                         .fold(f64::INFINITY, f64::min)
