@@ -34,7 +34,9 @@ use bands::{SpecBinning, SpectralBand};
 use block::median_rate;
 use lockin::LockIn;
 use passes::{clock_candidates, clock_pass, main_pass, Pass, Segments};
-use products::{InputFile, LockinRow, MapRow, Maps, Parameters, Provenance, ReductionPaths, ResultsRecord, Software};
+use products::{
+    InputFile, LockinColumns, MapRow, Maps, Parameters, Provenance, ReductionPaths, ResultsRecord, Software,
+};
 use qa::{flag_noisy, ChannelQa, Flag, QaAccumulator};
 
 /// Where the clock offset comes from.
@@ -442,32 +444,34 @@ fn coadd_maps(
     (maps, groups.len())
 }
 
-/// Every lock-in as the rows of `lockin.parquet`, channel by channel.
-fn lockin_rows(windows: &[DwellWindow], channels: &[ChannelInfo], lockins: &[Vec<Option<LockIn>>]) -> Vec<LockinRow> {
-    let mut rows = Vec::new();
+/// Every lock-in as the columns of `lockin.parquet`, channel by channel.
+fn lockin_columns<'a>(
+    windows: &[DwellWindow],
+    channels: &'a [ChannelInfo],
+    lockins: &[Vec<Option<LockIn>>],
+) -> LockinColumns<'a> {
+    let mut table = LockinColumns::default();
     for (c, results) in channels.iter().zip(lockins) {
         for (w, l) in windows.iter().zip(results) {
             if let Some(l) = l {
-                rows.push(LockinRow {
-                    point_id: w.point_id,
-                    channel: c.channel.clone(),
-                    feed: c.feed,
-                    pol: c.pol,
-                    spec: c.spec,
-                    x_m: w.position.x,
-                    y_m: w.position.y,
-                    i: l.i,
-                    q: l.q,
-                    amp: l.amplitude(),
-                    phase: l.phase(),
-                    sigma: l.sigma,
-                    n_used: l.n_used as u32,
-                    n_masked: l.n_masked as u32,
-                });
+                table.point_id.push(w.point_id);
+                table.channel.push(&c.channel);
+                table.feed.push(c.feed);
+                table.pol.push(c.pol);
+                table.spec.push(c.spec);
+                table.x_m.push(w.position.x);
+                table.y_m.push(w.position.y);
+                table.i.push(l.i);
+                table.q.push(l.q);
+                table.amp.push(l.amplitude());
+                table.phase.push(l.phase());
+                table.sigma.push(l.sigma);
+                table.n_used.push(l.n_used as u32);
+                table.n_masked.push(l.n_masked as u32);
             }
         }
     }
-    rows
+    table
 }
 
 /// The provenance record: inputs with their SHA-256 (`hashes` were computed while the
@@ -605,7 +609,7 @@ pub fn reduce_with(
         // The lock-in table (a row per channel and dwell) is most of the bytes: it is
         // written beside the smaller products rather than before them.
         let (lockin, rest) = rayon::join(
-            || products::write_lockin(&paths.lockin(), &lockin_rows(windows, channels, lockins)),
+            || products::write_lockin(&paths.lockin(), lockin_columns(windows, channels, lockins)),
             || -> Result<()> {
                 maps.write(&paths.maps())?;
                 products::write_qa(&paths.qa(), &names, &quality)?;

@@ -182,26 +182,46 @@ pub struct LockinRow {
     pub n_masked: u32,
 }
 
-/// Writes `lockin.parquet`.
-pub fn write_lockin(path: &Path, rows: &[LockinRow]) -> Result<()> {
-    let f = |get: fn(&LockinRow) -> f64| rows.iter().map(get).collect::<Vec<f64>>();
+/// `lockin.parquet` as its columns, a row per channel and dwell: built straight from the
+/// lock-ins (a row struct with its own copy of the channel name, then the columns copied
+/// out of those rows, cost a quarter of a second on a 1920-channel mirror).
+#[derive(Debug, Default)]
+pub struct LockinColumns<'a> {
+    pub point_id: Vec<u32>,
+    pub channel: Vec<&'a str>,
+    pub feed: Vec<u32>,
+    pub pol: Vec<u32>,
+    pub spec: Vec<u32>,
+    pub x_m: Vec<f64>,
+    pub y_m: Vec<f64>,
+    pub i: Vec<f64>,
+    pub q: Vec<f64>,
+    pub amp: Vec<f64>,
+    pub phase: Vec<f64>,
+    pub sigma: Vec<f64>,
+    pub n_used: Vec<u32>,
+    pub n_masked: Vec<u32>,
+}
+
+/// Writes `lockin.parquet` (its rows read back as [`LockinRow`]s with [`read_lockin`]).
+pub fn write_lockin(path: &Path, table: LockinColumns<'_>) -> Result<()> {
     polars_write(
         path,
         vec![
-            Column::new("point_id".into(), rows.iter().map(|r| r.point_id).collect::<Vec<_>>()),
-            Column::new("channel".into(), rows.iter().map(|r| r.channel.clone()).collect::<Vec<_>>()),
-            Column::new("feed".into(), rows.iter().map(|r| r.feed).collect::<Vec<_>>()),
-            Column::new("pol".into(), rows.iter().map(|r| r.pol).collect::<Vec<_>>()),
-            Column::new("spec".into(), rows.iter().map(|r| r.spec).collect::<Vec<_>>()),
-            Column::new("x_m".into(), f(|r| r.x_m)),
-            Column::new("y_m".into(), f(|r| r.y_m)),
-            Column::new("i".into(), f(|r| r.i)),
-            Column::new("q".into(), f(|r| r.q)),
-            Column::new("amp".into(), f(|r| r.amp)),
-            Column::new("phase".into(), f(|r| r.phase)),
-            Column::new("sigma".into(), f(|r| r.sigma)),
-            Column::new("n_used".into(), rows.iter().map(|r| r.n_used).collect::<Vec<_>>()),
-            Column::new("n_masked".into(), rows.iter().map(|r| r.n_masked).collect::<Vec<_>>()),
+            Column::new("point_id".into(), table.point_id),
+            Column::new("channel".into(), table.channel),
+            Column::new("feed".into(), table.feed),
+            Column::new("pol".into(), table.pol),
+            Column::new("spec".into(), table.spec),
+            Column::new("x_m".into(), table.x_m),
+            Column::new("y_m".into(), table.y_m),
+            Column::new("i".into(), table.i),
+            Column::new("q".into(), table.q),
+            Column::new("amp".into(), table.amp),
+            Column::new("phase".into(), table.phase),
+            Column::new("sigma".into(), table.sigma),
+            Column::new("n_used".into(), table.n_used),
+            Column::new("n_masked".into(), table.n_masked),
         ],
     )
 }
