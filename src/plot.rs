@@ -43,11 +43,17 @@ pub fn render_png(
         draw(&root).map_err(|e| Error::Runtime(format!("drawing {}: {e}", path.display())))?;
         root.present().map_err(|e| Error::Runtime(format!("drawing {}: {e}", path.display())))?;
     }
+    write_rgb_png(path, &pixels, (width, height))
+}
+
+/// Writes 8-bit RGB `pixels` (row-major, top row first) as a PNG, atomically.
+pub fn write_rgb_png(path: &Path, pixels: &[u8], (width, height): (u32, u32)) -> Result<()> {
     write_atomically(path, |out| {
         // One filter for every row: the default (adaptive) tries all five on each row,
-        // which was a fifth of the report's time; on figures Paeth alone compresses as well.
+        // which was a fifth of the report's time; on figures Paeth alone compresses
+        // nearly as well (the report's maps 3 % larger).
         image::codecs::png::PngEncoder::new_with_quality(out, CompressionType::Fast, FilterType::Paeth)
-            .write_image(&pixels, width, height, image::ColorType::Rgb8)
+            .write_image(pixels, width, height, image::ColorType::Rgb8)
             .map_err(std::io::Error::other)
     })
 }

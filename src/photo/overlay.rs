@@ -4,13 +4,13 @@
 
 use std::path::Path;
 
-use image::{ImageEncoder as _, Rgb, RgbImage};
+use image::{Rgb, RgbImage};
 use nalgebra::Vector2;
 
-use crate::csvio::write_atomically;
 use crate::error::Result;
 use crate::photo::calibrate::BoardView;
 use crate::photo::raster::Raster;
+use crate::plot::write_rgb_png;
 
 /// Writes the overlay of `view` (found in `image`) as PNG; `targets` are drawn in red.
 pub fn write_overlay(path: &Path, image: &Raster, view: &BoardView, targets: &[u32]) -> Result<()> {
@@ -38,11 +38,7 @@ pub fn write_overlay(path: &Path, image: &Raster, view: &BoardView, targets: &[u
         line(&mut canvas, c - Vector2::new(4.0, 0.0), c + Vector2::new(4.0, 0.0), Rgb([40, 90, 255]));
         line(&mut canvas, c - Vector2::new(0.0, 4.0), c + Vector2::new(0.0, 4.0), Rgb([40, 90, 255]));
     }
-    write_atomically(path, |out| {
-        image::codecs::png::PngEncoder::new(out)
-            .write_image(canvas.as_raw(), w as u32, h as u32, image::ColorType::Rgb8)
-            .map_err(std::io::Error::other)
-    })
+    write_rgb_png(path, canvas.as_raw(), (w as u32, h as u32))
 }
 
 fn put(canvas: &mut RgbImage, x: i64, y: i64, colour: Rgb<u8>) {

@@ -5,7 +5,7 @@
 
 /// Half width of the running median (5 samples).
 const HALF: usize = 2;
-// The inner loop of `residual` and `median5` are written for five samples.
+// `median5` and the inner loop of `residual` are written for five samples.
 const _: () = assert!(HALF == 2);
 /// MAD → σ for a Gaussian.
 const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
