@@ -216,6 +216,41 @@ fn an_archive_without_times_needs_a_start_time() {
     assert!((archive.times[199] - (1_780_000_100.0 + 1.99)).abs() < 1e-6);
 }
 
+/// The value `time_netcdf.py two-storages` wrote at a place (exact in f32).
+fn place_value(mce: usize, record: usize, row: usize, col: usize, k: usize) -> f32 {
+    (mce as f64 * 100000.0 + record as f64 * 20000.0 + ((row * 32 + col) * 8) as f64 + k as f64 / 16.0) as f32
+}
+
+#[test]
+fn plainly_stored_and_compressed_records_both_read_the_values_the_writer_stored() {
+    // mce0's records are plain chunks, read where each channel lies; mce1's are compressed,
+    // decoded whole: every sample must come back as written, in whole and partial records.
+    let archive = Archive::open(&[fixture("netcdf/two_storages")], None).unwrap();
+    let described = archive.describe_files().join("\n");
+    assert!(described.contains("mce0 records read in place, mce1 records decoded whole"), "{described}");
+    assert_eq!(archive.channels.len(), 2 * 33 * 32);
+    assert_eq!(archive.times.len(), 200);
+    let place = |c: usize| {
+        let name = &archive.channels[c];
+        let mce: usize = name[1..2].parse().unwrap();
+        (mce, name[3..5].parse::<usize>().unwrap(), name[6..8].parse::<usize>().unwrap())
+    };
+    let all: Vec<usize> = (0..archive.channels.len()).collect();
+    // A few channels spread over both MCEs, out of order (as the clock pass asks).
+    let few = vec![2111, 5, 1056 + 7, 1000, 3];
+    for (rows, columns) in [(0..200, all), (37..163, few)] {
+        let mut out = vec![f32::NAN; rows.len() * columns.len()];
+        archive.read_into(rows.clone(), &columns, &mut out).unwrap();
+        for (j, &c) in columns.iter().enumerate() {
+            let (mce, row, col) = place(c);
+            for (i, frame) in rows.clone().enumerate() {
+                let expected = place_value(mce, frame / 100, row, col, frame % 100);
+                assert_eq!(out[j * rows.len() + i], expected, "{} frame {frame}", archive.channels[c]);
+            }
+        }
+    }
+}
+
 /// Whether python3 can write netCDF (the netCDF4 package); says so when it cannot.
 fn netcdf_writer(test: &str) -> bool {
     let found =

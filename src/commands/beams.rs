@@ -112,6 +112,15 @@ fn report_summary(fits: &FitSet, report: &ReportOutcome, fits_csv: &Path) -> Str
     text
 }
 
+/// Flagged channels counted by reason, as `3: noisy 2, dead 1` (`none` when there are none).
+fn flag_counts(flagged: &std::collections::BTreeMap<String, usize>) -> String {
+    if flagged.is_empty() {
+        return "none".into();
+    }
+    let reasons: Vec<String> = flagged.iter().map(|(reason, n)| format!("{reason} {n}")).collect();
+    format!("{}: {}", flagged.values().sum::<usize>(), reasons.join(", "))
+}
+
 /// What `reduce` prints: the reduction, the fits and report, and the recording.
 pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
     let outcome = &result.reduction.outcome;
@@ -123,11 +132,11 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
         format!("\ntimestream gaps (masked, {}): {}", outcome.timestream_gaps.len(), outcome.timestream_gaps.join("; "))
     };
     format!(
-        "reduced {} dwells ({} flagged) with {} channels ({:?} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps{gaps}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+        "reduced {} dwells ({} flagged) with {} channels ({} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps{gaps}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
         outcome.channels_used,
-        outcome.channels_flagged,
+        flag_counts(&outcome.channels_flagged),
         outcome.blocks,
         outcome.clock_offset,
         outcome.clock_offset_interval.map_or_else(String::new, |(low, high)| format!(
@@ -242,4 +251,16 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
 /// `hotspot batch JOB.toml`.
 pub fn batch(job: &Path, progress: &dyn Progress) -> Result<String> {
     pipeline::batch::run_batch(job, progress)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::flag_counts;
+
+    #[test]
+    fn flagged_channels_print_as_a_total_and_counts_by_reason() {
+        assert_eq!(flag_counts(&Default::default()), "none");
+        let flagged = [("noisy".to_string(), 2), ("dead".to_string(), 1)].into_iter().collect();
+        assert_eq!(flag_counts(&flagged), "3: dead 1, noisy 2");
+    }
 }

@@ -16,7 +16,13 @@ writes two records with neither `time` nor `hk_time` stamps (a start time must b
 
   time_netcdf.py bad-sync OUTDIR
 
-writes two records with the same sync numbers (a header that does not increase).
+writes two records with the same sync numbers (a header that does not increase);
+
+  time_netcdf.py two-storages OUTDIR
+
+writes two records of both MCEs, every row and column read out, each sample's value telling
+where it is (`place_value`): mce0's raw data stored plainly (no filters, as netCDF4-python
+writes without zlib), mce1's compressed, so one file holds both ways of storing records.
 """
 import datetime
 import math
@@ -40,7 +46,7 @@ def iso(t):
     return datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
 
 
-def new_file(path, write_time=True):
+def new_file(path, write_time=True, plain=()):
     nc = netCDF4.Dataset(path, "w", format="NETCDF4_CLASSIC")
     nc.createDimension("t", None)
     for name, size in [("raw_rows", RAW_ROWS), ("raw_cols", RAW_COLS), ("raw_num", RAW_NUM), ("v", 17 * RAW_NUM),
@@ -48,8 +54,9 @@ def new_file(path, write_time=True):
                        ("tel_num", 20), ("kms_num", 4), ("hk_data_num", 8), ("status_num", 4), ("string", 64)]:
         nc.createDimension(name, size)
     for mce in (0, 1):
+        compressed = mce not in plain
         nc.createVariable("mce%d_raw_data_all" % mce, "f8", ("t", "raw_rows", "raw_cols", "raw_num"),
-                          zlib=True, shuffle=True, complevel=4)
+                          zlib=compressed, shuffle=compressed, complevel=4)
         nc.createVariable("mce%d_header" % mce, "f8", ("t", "v", "k"), zlib=True)
         nc.createVariable("mce%d_on_off" % mce, "i4", ("t", "raw_rows", "raw_cols"), zlib=True)
     nc.createVariable("hk_time", "f8", ("t", "hk_tuple", "hk_num"))
@@ -156,6 +163,32 @@ def bad_sync(directory):
     small_file(directory, 6, 2, lambda r: 700, lambda first: [[float(k), 1.0] for k in range(RAW_NUM)])
 
 
+def place_value(mce, record, row, col, k):
+    """A value exact in f32 that names its MCE, record, row, column and frame."""
+    return mce * 100000.0 + record * 20000.0 + (row * RAW_COLS + col) * 8.0 + k / 16.0
+
+
+def two_storages(directory):
+    """Two records of both MCEs, all 33 x 32 channels, mce0 stored plainly, mce1 compressed."""
+    os.makedirs(directory, exist_ok=True)
+    ctime, rate = 1780000000.0, 100.0
+    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)), plain=(0,))
+    nc.variables["datetime"][:] = netCDF4.stringtoarr(iso(ctime), 64)
+    row, col, k = np.meshgrid(np.arange(RAW_ROWS), np.arange(RAW_COLS), np.arange(RAW_NUM), indexing="ij")
+    for record in range(2):
+        first = 300 + record * RAW_NUM
+        for mce in (0, 1):
+            nc.variables["mce%d_raw_data_all" % mce][record] = place_value(mce, record, row, col, k)
+            nc.variables["mce%d_on_off" % mce][record] = np.ones((RAW_ROWS, RAW_COLS), dtype="i4")
+            nc.variables["mce%d_header" % mce][record] = header_block(first, True, RAW_ROWS, 100, 1250)
+        sync = np.arange(first, first + RAW_NUM, dtype="f8")
+        nc.variables["hk_time"][record] = np.stack([ctime + sync / rate, sync])
+        nc.variables["time"][record] = np.stack([ctime + sync / rate, sync], axis=1)
+        for name, size in (("tel", 20), ("kms", 4), ("hk_data", 8), ("status", 4)):
+            nc.variables[name][record] = np.zeros(size)
+    nc.close()
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["hk-only"]:
         hk_only(sys.argv[2])
@@ -163,5 +196,7 @@ if __name__ == "__main__":
         no_time(sys.argv[2])
     elif sys.argv[1:2] == ["bad-sync"]:
         bad_sync(sys.argv[2])
+    elif sys.argv[1:2] == ["two-storages"]:
+        two_storages(sys.argv[2])
     else:
         sys.exit(__doc__)

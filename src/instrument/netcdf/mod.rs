@@ -14,10 +14,18 @@
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+use std::sync::Arc;
+
+use hdf5_reader::storage::{DynStorage, MmapStorage};
+use hdf5_reader::Hdf5File;
+use memmap2::Mmap;
 use netcdf_reader::{NcFile, NcOpenOptions, NcSliceInfo, NcSliceInfoElem};
 use rayon::prelude::*;
 
 use crate::error::{Error, Location, Result};
+
+mod chunks;
+use chunks::{RecordChunks, CHANNEL_BYTES};
 
 /// Rows, columns and frames per record of `mce{m}_raw_data_all`.
 pub const RAW_ROWS: usize = 33;
@@ -70,6 +78,10 @@ pub struct Gap {
 struct ArchiveFile {
     path: PathBuf,
     nc: NcFile,
+    /// The same mapped bytes seen as HDF5, for the in-place reads of `chunks`.
+    hdf5: Hdf5File,
+    /// Per MCE, where each record's raw data lies (None: read through `nc`).
+    chunks: [Option<RecordChunks>; 2],
     records: usize,
     time_source: TimeSource,
     other_variables: Vec<String>,
@@ -192,11 +204,22 @@ struct Scanned {
 }
 
 fn scan(path: &Path) -> Result<Scanned> {
+    let file = std::fs::File::open(path).map_err(|e| Error::reading(path, e))?;
+    // SAFETY: opened read-only; as for the MCE flat files, a writer changing the file while
+    // it is read changes what is seen (a file cut short under the mapping ends the process).
+    let map = unsafe { Mmap::map(&file) }.map_err(|e| Error::reading(path, e))?;
+    // One mapping serves the netCDF reader and the in-place chunk reads: reads are views of
+    // the page cache, not copies into fresh buffers.
+    let storage: DynStorage = Arc::new(MmapStorage::new(map));
     // No chunk cache: each record is read once per pass, and 64 MiB a file over a night's
     // files would be gigabytes held for nothing.
     let options = NcOpenOptions { chunk_cache_bytes: 0, ..NcOpenOptions::default() };
-    let nc = NcFile::open_with_options(path, options)
-        .map_err(|e| Error::input(Location::file(path), format!("not a readable netCDF file: {e}")))?;
+    let not_netcdf =
+        |e: &dyn std::fmt::Display| Error::input(Location::file(path), format!("not a readable netCDF file: {e}"));
+    let nc = NcFile::from_storage_with_options(storage.clone(), options).map_err(|e| not_netcdf(&e))?;
+    let hdf5 =
+        Hdf5File::from_storage_with_options(storage, hdf5_reader::OpenOptions::default().with_chunk_cache_bytes(0))
+            .map_err(|e| not_netcdf(&e))?;
     let mut records = None;
     let mut present = [false; 2];
     let mut reported = [vec![false; RAW_ROWS * RAW_COLS], vec![false; RAW_ROWS * RAW_COLS]];
@@ -309,8 +332,13 @@ fn scan(path: &Path) -> Result<Scanned> {
             strings.push((v.name().to_string(), text.trim_matches(char::from(0)).trim().to_string()));
         }
     }
+    let chunks = [0, 1].map(|mce| {
+        present[mce].then(|| RecordChunks::locate(&hdf5, &format!("mce{mce}_raw_data_all"), records)).flatten()
+    });
     let file = ArchiveFile {
         path: path.to_path_buf(),
+        hdf5,
+        chunks,
         records,
         time_source: time_source.unwrap_or(TimeSource::Given),
         other_variables,
@@ -424,10 +452,20 @@ impl Archive {
             .map(|f| {
                 let strings: Vec<String> =
                     f.strings.iter().filter(|(_, v)| !v.is_empty()).map(|(k, v)| format!("{k} = {v:?}")).collect();
+                // How each MCE's records are read: a slow archive says why here.
+                let storage: Vec<String> = self
+                    .mces
+                    .iter()
+                    .map(|&m| {
+                        let how = if f.chunks[m].is_some() { "read in place" } else { "decoded whole" };
+                        format!("mce{m} records {how}")
+                    })
+                    .collect();
                 format!(
-                    "{}: {} records, times from {}; also {}{}",
+                    "{}: {} records ({}), times from {}; also {}{}",
                     f.path.display(),
                     f.records,
+                    storage.join(", "),
                     f.time_source,
                     f.other_variables.join(", "),
                     if strings.is_empty() { String::new() } else { format!("; {}", strings.join(", ")) }
@@ -487,6 +525,10 @@ impl Archive {
             if wanted.is_empty() {
                 continue;
             }
+            if let Some(chunks) = &archive_file.chunks[mce] {
+                read_in_place(archive_file, chunks, frames, &wanted, target)?;
+                continue;
+            }
             let name = format!("mce{mce}_raw_data_all");
             let all = |size: usize| NcSliceInfoElem::Slice { start: 0, end: size as u64, step: 1 };
             let selection = NcSliceInfo {
@@ -514,4 +556,36 @@ impl Archive {
         }
         Ok(())
     }
+}
+
+/// Frames of the `wanted` channels (target slot, place) of one run read where they lie in
+/// the file, record by record. Each record's chunk is one view of the mapping (not one per
+/// channel: the views share a reference count that both cores would otherwise contend for).
+fn read_in_place(
+    file: &ArchiveFile,
+    chunks: &RecordChunks,
+    frames: &[FrameAt],
+    wanted: &[(usize, ChannelAt)],
+    target: &mut [&mut [f32]],
+) -> Result<()> {
+    let storage = file.hdf5.storage();
+    let mut start = 0;
+    while start < frames.len() {
+        let record = frames[start].record;
+        let n = frames[start..].iter().take_while(|f| f.record == record).count();
+        let run = &frames[start..start + n];
+        let (at, len) = chunks.record(record as usize);
+        let chunk = storage.read_range(at, len).map_err(|e| {
+            nc_error(&file.path, &format!("mce{}_raw_data_all", wanted[0].1.mce), format!("record {record}: {e}"))
+        })?;
+        for (j, place) in wanted {
+            let channel = chunks::channel_offset(place.row, place.col);
+            let (values, _) = chunk[channel..channel + CHANNEL_BYTES].as_chunks::<8>();
+            for (frame, value) in run.iter().zip(&mut target[*j][start..start + n]) {
+                *value = f64::from_le_bytes(values[frame.k as usize]) as f32;
+            }
+        }
+        start += n;
+    }
+    Ok(())
 }
