@@ -37,7 +37,8 @@ const FRAME_COUNTER: usize = 6;
 const SYNC_BOX_NUM: usize = 15;
 /// Sync numbers advance at this rate (Hz).
 pub const SYNC_RATE_HZ: f64 = 100.0;
-/// Records decoded per read: 16 s of both MCEs stage 2 × 16 × 845 kB of f64.
+/// Records per unit of parallel work: where records are decoded whole, 16 s of both MCEs
+/// stage 2 × 16 × 845 kB of f64; where they are read in place, nothing is staged.
 const RECORDS_PER_READ: u32 = 16;
 /// Largest archive accepted: records per file (a file holds 100 by the writer's rule).
 const MAX_RECORDS: usize = 100_000;
@@ -481,7 +482,7 @@ impl Archive {
 
     /// Frames `rows` of channels `columns` (indices into `channels`), channel-major, into `out`.
     /// Runs of frames are read a few records at a time (bounded staging memory, whatever the
-    /// block size), the runs decoded in parallel.
+    /// block size), the runs in parallel; plainly stored records are read in place.
     pub fn read_into(&self, rows: Range<usize>, columns: &[usize], out: &mut [f32]) -> Result<()> {
         let n = rows.len();
         let frames = &self.frames[rows];
