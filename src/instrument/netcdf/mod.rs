@@ -560,8 +560,10 @@ impl Archive {
 }
 
 /// Frames of the `wanted` channels (target slot, place) of one run read where they lie in
-/// the file, record by record. Each record's chunk is one view of the mapping (not one per
-/// channel: the views share a reference count that both cores would otherwise contend for).
+/// the file. Each record's chunk is one view of the mapping (not one per channel: the views
+/// share a reference count both cores would contend for), and each channel is copied across
+/// the run's records in turn, so a channel's output is written in one stretch rather than
+/// a few hundred bytes into every channel's row per record.
 fn read_in_place(
     file: &ArchiveFile,
     chunks: &RecordChunks,
@@ -570,23 +572,27 @@ fn read_in_place(
     target: &mut [&mut [f32]],
 ) -> Result<()> {
     let storage = file.hdf5.storage();
+    // The run's records: first frame, frame count, and the view of the chunk.
+    let mut records = Vec::new();
     let mut start = 0;
     while start < frames.len() {
         let record = frames[start].record;
         let n = frames[start..].iter().take_while(|f| f.record == record).count();
-        let run = &frames[start..start + n];
         let (at, len) = chunks.record(record as usize);
         let chunk = storage.read_range(at, len).map_err(|e| {
             nc_error(&file.path, &format!("mce{}_raw_data_all", wanted[0].1.mce), format!("record {record}: {e}"))
         })?;
-        for (j, place) in wanted {
-            let channel = chunks::channel_offset(place.row, place.col);
+        records.push((start, n, chunk));
+        start += n;
+    }
+    for (j, place) in wanted {
+        let channel = chunks::channel_offset(place.row, place.col);
+        for (start, n, chunk) in &records {
             let (values, _) = chunk[channel..channel + CHANNEL_BYTES].as_chunks::<8>();
-            for (frame, value) in run.iter().zip(&mut target[*j][start..start + n]) {
+            for (frame, value) in frames[*start..start + n].iter().zip(&mut target[*j][*start..start + n]) {
                 *value = f64::from_le_bytes(values[frame.k as usize]) as f32;
             }
         }
-        start += n;
     }
     Ok(())
 }
