@@ -10,7 +10,13 @@ Stages (each timed; one JSON line on stdout):
   as the "bare read" of the file);
 - despike: per channel, median and MAD; samples beyond 6 robust sigma (dilated by 2)
   are masked;
-- lock-in: per dwell window, a least-squares fit of offset + slope + cos + sin at the chop
+- clock: the detector − mapper clock offset within ±1.5 s, as hotspot's automatic offset
+  finds it: the 60 brightest dwells of the 48 quietest channels, their summed lock-in power
+  every 40 ms of offset, the left corner of a least-squares trapezoid through the power near
+  its peak, then twice the fundamental and third-harmonic phases with one lag per channel
+  profiled out on a grid (and a 200-resample channel bootstrap for the interval);
+- lock-in: per dwell window (first to last chop edge, phase from the middle of the first ON
+  pulse, at the clock offset), a least-squares fit of offset + slope + cos + sin at the chop
   frequency for every channel at once (masked samples weighted 0); amplitude and phase;
 - phase: each channel's phase from its brightest dwells; values projected onto it;
 - co-add: per (feed, pol), channel gains against the mean map, inverse-variance co-add;
@@ -41,6 +47,104 @@ def gaussian(xy, x0, y0, sa, sb, theta, amp, offset):
     u = (x - x0) * c + (y - y0) * s
     v = -(x - x0) * s + (y - y0) * c
     return amp * np.exp(-0.5 * ((u / sa) ** 2 + (v / sb) ** 2)) + offset
+
+
+def lockin(t, data, weights, window, offset, harmonics=(1,)):
+    """Every channel's complex amplitudes at the given chop harmonics in one dwell window
+    placed at `offset` (phase 0 at the middle of the first ON pulse, a lag giving a
+    negative phase), with the σ of the fundamental."""
+    start, end, t_mid, omega = window
+    lo, hi = np.searchsorted(t, [start + offset, end + offset])
+    if hi - lo < 2 * len(harmonics) + 3:
+        return None
+    v = omega * (t[lo:hi] - (t_mid + offset))
+    columns = [np.ones_like(v), t[lo:hi] - (start + offset)]
+    for k in harmonics:
+        columns += [np.cos(k * v), np.sin(k * v)]
+    design = np.stack(columns, axis=1)  # [sample, parameter]
+    y = data[:, lo:hi].astype(np.float64)
+    w = weights[:, lo:hi].astype(np.float64)
+    # Weighted normal equations of every channel at once: (AᵀWA) c = AᵀWy.
+    normal = np.einsum("cs,si,sj->cij", w, design, design, optimize=True)
+    rhs = (w * y) @ design
+    coefficients = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    model = coefficients @ design.T
+    dof = np.maximum(w.sum(axis=1) - design.shape[1], 1)
+    residual = (w * (y - model) ** 2).sum(axis=1) / dof
+    amplitudes = np.stack([coefficients[:, 2 + 2 * j] - 1j * coefficients[:, 3 + 2 * j] for j in range(len(harmonics))], axis=1)
+    # Variance of a cos/sin coefficient: sigma^2 * 2 / n.
+    return amplitudes, np.sqrt(residual * 2.0 / (hi - lo))
+
+
+def wrap(angle):
+    return angle - 2 * np.pi * np.round(angle / (2 * np.pi))
+
+
+def refine(t, data, weights, bright, offset, omega):
+    """The offset corrected from the fundamental and third-harmonic phases of the brightest
+    dwells (φ1 = −ωd − atan ωτ, φ3 = −3ωd − atan 3ωτ; τ ≥ 0 per channel profiled out), and
+    its 68 % interval from resampling the channels."""
+    results = [r for r in (lockin(t, data, weights, w, offset, (1, 3)) for w in bright) if r is not None]
+    z1 = np.array([r[0][:, 0] for r in results])  # [dwell, channel]
+    # An even square wave's third harmonic is negative: flipped, a lag-free detector's is 0.
+    z3 = -np.array([r[0][:, 1] for r in results])
+    sigma = np.array([r[1] for r in results])
+    amplitude = np.abs(z1)
+    top = np.argsort(-(amplitude**2).sum(axis=1))[:40]
+    a = amplitude[top]
+    m1, m3 = (a * z1[top]).sum(axis=0), (a * z3[top]).sum(axis=0)
+    spread = np.sqrt(((a * sigma[top]) ** 2).sum(axis=0))
+    p1, p3 = np.angle(m1), np.angle(m3)
+    s1, s3 = np.maximum(spread / np.abs(m1), 1e-6), np.maximum(spread / np.abs(m3), 1e-6)
+    quarter = 2 * np.pi / omega / 4
+    grid = np.linspace(-quarter, quarter, 1001)
+    x = omega * 0.0005 * np.arange(201)
+    lag1, lag3 = np.arctan(x), np.arctan(3 * x)
+    costs = np.empty((len(p1), len(grid)))
+    for c in range(len(p1)):
+        r1 = wrap(p1[c] + omega * grid[:, None] + lag1[None, :]) / s1[c]
+        r3 = wrap(p3[c] + 3 * omega * grid[:, None] + lag3[None, :]) / s3[c]
+        costs[c] = (r1**2 + r3**2).min(axis=1)
+    best = grid[np.argmin(costs.sum(axis=0))]
+    rng = np.random.default_rng(0x5EED)
+    counts = np.array([np.bincount(rng.integers(0, len(p1), len(p1)), minlength=len(p1)) for _ in range(200)])
+    resampled = np.sort(grid[np.argmin(counts @ costs, axis=1)])
+    low, high = min(np.quantile(resampled, 0.16), best), max(np.quantile(resampled, 0.84), best)
+    return offset + best, (offset + low, offset + high)
+
+
+def clock_offset(t, data, weights, mad, windows, search=1.5, step=0.04):
+    """The detector − mapper offset (s) and its 68 % interval."""
+    # Dead channels (no noise at all) are not quiet ones: only those within a factor of
+    # ten of the typical noise are candidates.
+    typical = np.median(mad[:, 0])
+    alive = np.flatnonzero((mad[:, 0] > 0.1 * typical) & (mad[:, 0] < 10 * typical))
+    quiet = alive[np.argsort(mad[alive, 0])[:48]]
+    data, weights = data[quiet], weights[quiet]
+    scores = []
+    for w in windows:
+        r = lockin(t, data, weights, w, 0.0)
+        scores.append(-np.inf if r is None else np.sum((np.abs(r[0][:, 0]) / np.maximum(r[1], 1e-30)) ** 2))
+    bright = [windows[k] for k in np.argsort(scores)[::-1][:60]]
+    omega, period = bright[0][3], 2 * np.pi / bright[0][3]
+    offsets = np.arange(-search, search + step / 2, step)
+    power = np.array(
+        [sum(np.sum(np.abs(r[0]) ** 2) for r in (lockin(t, data, weights, w, x) for w in bright) if r is not None) for x in offsets]
+    )
+    near = np.abs(offsets - offsets[np.argmax(power)]) <= 3 * period
+    x, y = offsets[near], power[near]
+    # The power is flat while the window slides through its initial OFF half-period and
+    # falls off either side: least-squares A − B·max(0, c − x, x − c − width), c on a grid.
+    width, best = 0.5 * period, (np.inf, x[0])
+    for c in np.arange(x[0], x[-1] + 1e-12, step / 20):
+        u = -np.maximum(np.maximum(c - x, x - c - width), 0.0)
+        design = np.stack([np.ones_like(u), u], axis=1)
+        coefficients, *_ = np.linalg.lstsq(design, y, rcond=None)
+        rss = np.sum((y - design @ coefficients) ** 2)
+        if rss < best[0]:
+            best = (rss, c)
+    offset, _ = refine(t, data, weights, bright, best[1], omega)
+    return refine(t, data, weights, bright, offset, omega)
 
 
 def bare_read(path, channels_csv):
@@ -81,31 +185,25 @@ def main():
 
     clock = time.perf_counter()
     dwells = [d for d in read_csv(os.path.join(run, "dwells.csv"))]
-    edges = read_csv(os.path.join(run, "chop_edges.csv"))
-    first_on = {}
-    for e in edges:
-        if e["state"] == "1":
-            first_on.setdefault(e["point_id"], float(e["t"]))
+    edges = {}
+    for e in read_csv(os.path.join(run, "chop_edges.csv")):
+        edges.setdefault(e["point_id"], []).append((float(e["t"]), e["state"] == "1"))
+    # Each dwell's window: first to last chop edge, phase reference the middle of its first
+    # ON pulse.
+    windows = []
+    for d in dwells:
+        times = [e[0] for e in edges[d["point_id"]]]
+        first_on = next(e[0] for e in edges[d["point_id"]] if e[1])
+        hz, duty = float(d["chop_hz"]), float(d["duty"])
+        windows.append((times[0], times[-1], first_on + duty / hz / 2, 2 * np.pi * hz))
+    offset, interval = clock_offset(t, data, weights, mad, windows)
+    stages["clock"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
     amplitudes = np.zeros((len(names), len(dwells)), dtype=complex)
     sigmas = np.zeros((len(names), len(dwells)))
-    for k, d in enumerate(dwells):
-        t0, t1, hz = float(d["t_start"]), float(d["t_end"]), float(d["chop_hz"])
-        lo, hi = np.searchsorted(t, [t0, t1])
-        tt = t[lo:hi] - t0
-        phase = 2 * np.pi * hz * (t[lo:hi] - first_on.get(d["point_id"], t0))
-        design = np.stack([np.ones_like(tt), tt, np.cos(phase), np.sin(phase)], axis=1)  # [sample, 4]
-        y = data[:, lo:hi].astype(np.float64)
-        w = weights[:, lo:hi].astype(np.float64)
-        # Weighted normal equations of every channel at once: (AᵀWA) c = AᵀWy.
-        normal = np.einsum("cs,si,sj->cij", w, design, design)
-        rhs = np.einsum("cs,si->ci", w * y, design)
-        coefficients = np.linalg.solve(normal, rhs[..., None])[..., 0]
-        model = coefficients @ design.T
-        dof = np.maximum(w.sum(axis=1) - 4, 1)
-        residual = (w * (y - model) ** 2).sum(axis=1) / dof
-        amplitudes[:, k] = coefficients[:, 2] + 1j * coefficients[:, 3]
-        # Variance of a cos/sin coefficient: sigma^2 * 2 / n.
-        sigmas[:, k] = np.sqrt(residual * 2.0 / max(hi - lo, 1))
+    for k, window in enumerate(windows):
+        amplitudes[:, k], sigmas[:, k] = (lambda r: (r[0][:, 0], r[1]))(lockin(t, data, weights, window, offset))
     stages["lock-in"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -169,7 +267,11 @@ def main():
     total = time.perf_counter() - started
 
     converged = sum(1 for p, _ in fits.values() if np.all(np.isfinite(p)))
-    print(json.dumps({"total_s": total, "stages": stages, "maps": len(maps), "converged": converged}))
+    print(
+        json.dumps(
+            {"total_s": total, "stages": stages, "maps": len(maps), "converged": converged, "clock_offset_s": offset, "clock_interval_s": interval}
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -15,8 +15,9 @@
 //! second and peak RSS (and of it the heap); `pipeline` prints its per-stage table. Ratios:
 //! reduction ÷ read per source, and for Parquet the core reduction ÷ a bare pyarrow read of
 //! the same columns (alone in fresh processes) and the end-to-end time against `benches/numpy_reduce.py`, a vectorised
-//! numpy/scipy reduction of the same file doing the same stages (where python3 has numpy,
-//! scipy and pyarrow).
+//! numpy/scipy reduction of the same file doing the same stages up to the fits, clock search
+//! included (where python3 has numpy, scipy and pyarrow); and like for like, hotspot's
+//! fixed-offset reduction and fit against the peer without its clock search.
 //!
 //! `cargo bench --bench reduction`. `HOTSPOT_BENCH_SIDE` sets the map side (default 25),
 //! `HOTSPOT_BENCH_REPEATS` the repeats (default 3), `HOTSPOT_BENCH_SOURCES` the inputs
@@ -226,12 +227,14 @@ fn measure(source: &str, phase: &str, run: &Path, data: &Path, beams: &Path) {
             }
             let fits = &outcome.fits.results;
             let converged = fits.iter().filter(|r| r.fit.status == hotspot::beam::fit::FitStatus::Converged).count();
-            eprintln!(
-                "fits {converged} of {} converged; mean offset {:?}",
-                fits.len(),
-                outcome.fits.summary.map(|s| s.mean_offset)
-            );
             let reduced = &outcome.reduction.outcome;
+            eprintln!(
+                "fits {converged} of {} converged; mean offset {:?}; clock offset {:.4} s, 68 % {:.4?} s",
+                fits.len(),
+                outcome.fits.summary.map(|s| s.mean_offset),
+                reduced.clock_offset,
+                reduced.clock_offset_interval
+            );
             let set = StreamSet::open_for_samples(&inputs.timestreams, None).unwrap();
             (seconds, set.frames() * (reduced.channels_used + reduced.channels_flagged.values().sum::<usize>()))
         }
@@ -277,6 +280,8 @@ struct PhaseTimes {
     read: f64,
     fixed: f64,
     pipeline: f64,
+    /// The fit stage of the last `pipeline` run (the core reduction does not fit).
+    fit: f64,
 }
 
 /// The phases on one input format, each in fresh processes.
@@ -284,6 +289,7 @@ fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
     let repeats = env_usize("HOTSPOT_BENCH_REPEATS", 3);
     let exe = std::env::current_exe().unwrap();
     let mut results = Vec::new();
+    let mut fit = f64::NAN;
     for phase in ["read", "fixed", "auto", "pipeline"] {
         let mut last_stages: Vec<(String, f64)> = Vec::new();
         let mut notes = String::new();
@@ -328,6 +334,9 @@ fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
         if !notes.is_empty() {
             println!("{source:>7} {phase:>8}   {notes} (last run)");
         }
+        if let Some(stage) = last_stages.iter().find(|s| s.0 == "fit") {
+            fit = stage.1;
+        }
         if !last_stages.is_empty() {
             let total: f64 = last_stages.iter().map(|s| s.1).sum();
             println!("{source:>7} {phase:>8}   stage          seconds   share (last run)");
@@ -343,7 +352,7 @@ fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
         results[2] / results[0],
         results[3] / results[0]
     );
-    PhaseTimes { read: results[0], fixed: results[1], pipeline: results[3] }
+    PhaseTimes { read: results[0], fixed: results[1], pipeline: results[3], fit }
 }
 
 /// The numpy/scipy peer on the Parquet mirror: its time, its bare pyarrow read, and the
@@ -375,17 +384,25 @@ fn compare_with_numpy(dir: &Path, side: usize, hotspot: &PhaseTimes) {
     let total = median(runs.iter().map(|r| r["total_s"].as_f64().unwrap()).collect());
     let bare = median(bare_runs.clone());
     let last = runs.last().unwrap();
+    // Without its clock search the peer does what hotspot's fixed-offset reduction and fit do.
+    let given_clock =
+        median(runs.iter().map(|r| r["total_s"].as_f64().unwrap() - r["stages"]["clock"].as_f64().unwrap()).collect());
     println!(
-        "numpy peer: {total:.2} s (median of {repeats}; {} of {} maps fitted), stages of the last run: {}",
-        last["converged"], last["maps"], last["stages"]
+        "numpy peer: {total:.2} s (median of {repeats}; {} of {} maps fitted; clock offset {:.4} s, 68 % {}), stages of the last run: {}",
+        last["converged"], last["maps"], last["clock_offset_s"].as_f64().unwrap_or(f64::NAN), last["clock_interval_s"], last["stages"]
     );
     println!(
         "pyarrow bare read of the same columns, alone in a fresh process: {bare:.2} s (median; all {bare_runs:.2?})"
     );
     println!(
-        "parquet: core reduction / bare pyarrow read = {:.2}; hotspot read / bare pyarrow read = {:.2}; everything `reduce` does is {:.1}x faster than the numpy peer",
+        "parquet: core reduction / bare pyarrow read = {:.2}; hotspot read / bare pyarrow read = {:.2}; everything `reduce` does (with the report, its FITS and figures, and the recording, which the peer does not make) is {:.1}x faster than the numpy peer",
         hotspot.fixed / bare,
         hotspot.read / bare,
         total / hotspot.pipeline
+    );
+    println!(
+        "parquet: like for like, with a given clock offset: hotspot's reduction and fit {:.2} s, the peer without its clock search {given_clock:.2} s: {:.1}x faster",
+        hotspot.fixed + hotspot.fit,
+        given_clock / (hotspot.fixed + hotspot.fit)
     );
 }

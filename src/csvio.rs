@@ -175,6 +175,72 @@ pub fn write_atomically(path: &Path, write: impl FnOnce(&mut dyn Write) -> std::
     })
 }
 
+/// Writes several outputs, each atomically as [`write_atomically`] does, but made durable
+/// together: every file is first written under its temporary name, then all are synced at
+/// once, then all renamed into place. A report's hundred small figures and FITS files each
+/// waited for their own flush to the disk before; concurrent flushes share the
+/// filesystem's journal commits. A failure while staging (an unwritable target, a full
+/// disk) replaces none of the outputs and leaves no temporary file.
+pub fn write_files_atomically(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
+    // (temporary, target) of every file written so far, removed again on any failure.
+    let mut staged: Vec<(PathBuf, PathBuf)> = Vec::with_capacity(files.len());
+    let discard = |staged: &[(PathBuf, PathBuf)]| {
+        for (temporary, _) in staged {
+            let _ = fs::remove_file(temporary);
+        }
+    };
+    for (path, bytes) in files {
+        let target = match output_target(path) {
+            Ok(target) => target,
+            Err(e) => {
+                discard(&staged);
+                return Err(e);
+            }
+        };
+        let temporary = partial_path(&target);
+        let written = (|| {
+            if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
+                fs::create_dir_all(parent)?;
+            }
+            // Closed once written: the files are synced through fresh handles, so a large
+            // batch never holds a descriptor per file.
+            fs::File::create(&temporary)?.write_all(bytes)
+        })();
+        if let Err(e) = written {
+            let _ = fs::remove_file(&temporary);
+            discard(&staged);
+            return Err(Error::writing(&target, e));
+        }
+        staged.push((temporary, target));
+    }
+    // The flushes wait on the disk, not the processor: a few threads more than cores.
+    let threads = staged.len().clamp(1, 8);
+    let failure = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|first| {
+                let staged = &staged;
+                scope.spawn(move || {
+                    staged.iter().skip(first).step_by(threads).find_map(|(temporary, target)| {
+                        fs::File::open(temporary).and_then(|f| f.sync_all()).err().map(|e| Error::writing(target, e))
+                    })
+                })
+            })
+            .collect();
+        workers.into_iter().find_map(|w| w.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+    });
+    if let Some(error) = failure {
+        discard(&staged);
+        return Err(error);
+    }
+    for (k, (temporary, target)) in staged.iter().enumerate() {
+        if let Err(e) = fs::rename(temporary, target) {
+            discard(&staged[k..]);
+            return Err(Error::writing(target, e));
+        }
+    }
+    Ok(())
+}
+
 /// Where an output really goes: through a symbolic link to its target (so the link
 /// survives), refusing anything that is not a regular file — renaming over a device node
 /// or a folder would replace it.
@@ -239,4 +305,64 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(source: &Path, text: &str) -> 
         }
         Error::input(location, message)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn leftovers(dir: &Path) -> Vec<String> {
+        let mut found = Vec::new();
+        for entry in fs::read_dir(dir).unwrap() {
+            let entry = entry.unwrap();
+            if entry.file_type().unwrap().is_dir() {
+                found.extend(leftovers(&entry.path()));
+            } else if entry.file_name().to_string_lossy().ends_with(".partial") {
+                found.push(entry.path().display().to_string());
+            }
+        }
+        found
+    }
+
+    #[test]
+    fn a_batch_of_outputs_lands_whole_through_links_and_new_folders() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let (real, link) = (d.join("real.png"), d.join("link.png"));
+        fs::write(&real, b"old").unwrap();
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        let files = vec![
+            (d.join("maps/beam_f00_p0.fits"), vec![1u8; 5760]),
+            (link.clone(), b"new picture".to_vec()),
+            (d.join("empty.txt"), Vec::new()),
+        ];
+        write_files_atomically(&files).unwrap();
+        assert_eq!(fs::read(d.join("maps/beam_f00_p0.fits")).unwrap(), vec![1u8; 5760]);
+        assert_eq!(fs::read(&real).unwrap(), b"new picture", "written to the link's target");
+        assert!(fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link survives");
+        assert_eq!(fs::read(d.join("empty.txt")).unwrap(), b"");
+        assert!(leftovers(d).is_empty(), "{:?}", leftovers(d));
+    }
+
+    #[test]
+    fn a_batch_that_cannot_be_staged_replaces_nothing_and_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        fs::write(d.join("a.png"), b"earlier").unwrap();
+        fs::create_dir(d.join("b.png")).unwrap();
+        // The folder in an output's place is refused; so is a file whose folder is a file.
+        for blocked in [d.join("b.png"), d.join("a.png/c.png")] {
+            let files = vec![
+                (d.join("a.png"), b"later".to_vec()),
+                (blocked.clone(), b"x".to_vec()),
+                (d.join("d.png"), b"y".to_vec()),
+            ];
+            let error = write_files_atomically(&files).unwrap_err().to_string();
+            assert!(error.contains(&blocked.display().to_string()), "{error}");
+            assert_eq!(fs::read(d.join("a.png")).unwrap(), b"earlier", "nothing replaced");
+            assert!(!d.join("d.png").exists(), "nothing new written");
+            assert!(d.join("b.png").is_dir());
+            assert!(leftovers(d).is_empty(), "{:?}", leftovers(d));
+        }
+    }
 }

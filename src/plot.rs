@@ -32,9 +32,19 @@ fn register_font() {
 /// Draws a `width × height` figure with `draw` and writes it as PNG to `path`.
 pub fn render_png(
     path: &Path,
-    (width, height): (u32, u32),
+    size: (u32, u32),
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> std::result::Result<(), String>,
 ) -> Result<()> {
+    let png = draw_png(path, size, draw)?;
+    write_atomically(path, |out| out.write_all(&png))
+}
+
+/// The PNG [`render_png`] would write to `path` (named in errors), as bytes.
+pub fn draw_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> std::result::Result<(), String>,
+) -> Result<Vec<u8>> {
     register_font();
     let mut pixels = vec![0u8; width as usize * height as usize * 3];
     {
@@ -43,19 +53,24 @@ pub fn render_png(
         draw(&root).map_err(|e| Error::Runtime(format!("drawing {}: {e}", path.display())))?;
         root.present().map_err(|e| Error::Runtime(format!("drawing {}: {e}", path.display())))?;
     }
-    write_rgb_png(path, &pixels, (width, height))
+    let mut png = Vec::new();
+    encode_png(&mut png, &pixels, (width, height)).map_err(|e| Error::writing(path, e))?;
+    Ok(png)
 }
 
 /// Writes 8-bit RGB `pixels` (row-major, top row first) as a PNG, atomically.
-pub fn write_rgb_png(path: &Path, pixels: &[u8], (width, height): (u32, u32)) -> Result<()> {
-    write_atomically(path, |out| {
-        // One filter for every row: the default (adaptive) tries all five on each row,
-        // which was a fifth of the report's time; on figures Paeth alone compresses
-        // nearly as well (the report's maps 3 % larger).
-        image::codecs::png::PngEncoder::new_with_quality(out, CompressionType::Fast, FilterType::Paeth)
-            .write_image(pixels, width, height, image::ColorType::Rgb8)
-            .map_err(std::io::Error::other)
-    })
+pub fn write_rgb_png(path: &Path, pixels: &[u8], size: (u32, u32)) -> Result<()> {
+    write_atomically(path, |out| encode_png(out, pixels, size))
+}
+
+/// Encodes 8-bit RGB `pixels` as PNG into `out`.
+fn encode_png(out: &mut dyn std::io::Write, pixels: &[u8], (width, height): (u32, u32)) -> std::io::Result<()> {
+    // One filter for every row: the default (adaptive) tries all five on each row,
+    // which was a fifth of the report's time; on figures Paeth alone compresses
+    // nearly as well (the report's maps 3 % larger).
+    image::codecs::png::PngEncoder::new_with_quality(out, CompressionType::Fast, FilterType::Paeth)
+        .write_image(pixels, width, height, image::ColorType::Rgb8)
+        .map_err(std::io::Error::other)
 }
 
 /// Margin and label-area sizes (px) of [`mm_chart`]: the plotting area is what is left.

@@ -298,11 +298,13 @@ fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
     let (run, synth) = measurement(d);
     let out = d.join("reduced");
     assert!(reduce(&run, &synth, &out, &[]).status.success());
-    let leftovers: Vec<String> = std::fs::read_dir(&out)
-        .unwrap()
+    let leftovers: Vec<String> = [out.clone(), out.join("maps")]
+        .iter()
+        .flat_map(|folder| std::fs::read_dir(folder).unwrap())
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| n.ends_with(".partial"))
         .collect();
+    assert!(out.join("maps").read_dir().unwrap().count() > 3, "the maps are written");
     assert!(leftovers.is_empty(), "{leftovers:?}");
     assert!(out.join("beammap.rrd").metadata().unwrap().len() > 1000);
 }

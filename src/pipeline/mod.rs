@@ -10,14 +10,15 @@ use std::path::{Path, PathBuf};
 use crate::beam::predicted::read_predicted;
 use crate::beam::results::{fit_all, fit_bands, read_coadd_fits, summarise, write_fits, FeedResult, MirrorSummary};
 use crate::beam::BeamEntry;
+use crate::csvio::write_files_atomically;
 use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
 use crate::progress::{Progress, Timings};
-use crate::publish::maps::{plot_map, plot_panel, write_map_fits, MapOrigin};
+use crate::publish::maps::{map_fits, map_png, plot_panel, MapOrigin};
 use crate::publish::report::{write_report, ReportContext, ReportSections};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
-use crate::publish::review::{band_series, plot_alignment, plot_band_sizes, plot_residuals};
+use crate::publish::review::{band_series, plot_alignment, plot_band_sizes, residuals_png};
 use crate::publish::summary::Summary;
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
 use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
@@ -117,33 +118,39 @@ fn write_report_files(
         start: context.start,
         end: context.end,
     };
-    // Each beam's files are independent: drawn in parallel (most of the report's time).
-    let per_beam = |image: &MapImage| -> Result<Vec<PathBuf>> {
+    // Each beam's files are independent: drawn in parallel (most of the report's time),
+    // then written together, so that their flushes to the disk overlap.
+    let per_beam = |image: &MapImage| -> Result<Vec<(PathBuf, Vec<u8>)>> {
         let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
-        write_map_fits(&paths.map_fits(image.feed, image.pol), image, &origin, result)?;
-        plot_map(&paths.map_png(image.feed, image.pol), image, result, &mirror, footprint)?;
-        let mut written = vec![paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol)];
+        let (map_fits_path, map_png_path) =
+            (paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol));
+        let png = map_png(&map_png_path, image, result, &mirror, footprint)?;
+        let mut drawn = vec![(map_fits_path, map_fits(image, &origin, result)), (map_png_path, png)];
         let residual = paths.residual_png(image.feed, image.pol);
-        match result {
-            Some(r) if plot_residuals(&residual, image, r, &mirror)? => written.push(residual),
-            _ => {
+        match result.map(|r| residuals_png(&residual, image, r, &mirror)).transpose()?.flatten() {
+            Some(png) => drawn.push((residual, png)),
+            None => {
                 let _ = std::fs::remove_file(&residual);
             }
         }
-        Ok(written)
+        Ok(drawn)
     };
     use rayon::prelude::*;
     let stage = progress.stage("report maps", images.len() as u64);
-    let written: Vec<Vec<PathBuf>> = images
+    let drawn: Vec<(PathBuf, Vec<u8>)> = images
         .par_iter()
         .map(|image| {
             let files = per_beam(image);
             stage.advance(1);
             files
         })
-        .collect::<Result<_>>()?;
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .flatten()
+        .collect();
     drop(stage);
-    files.extend(written.into_iter().flatten());
+    write_files_atomically(&drawn)?;
+    files.extend(drawn.into_iter().map(|(path, _)| path));
     plot_panel(&paths.panel(), images, &fits.results, &mirror, footprint)?;
     if plot_alignment(&paths.alignment(), &fits.results, &mirror)? {
         files.push(paths.alignment());

@@ -97,6 +97,12 @@ fn data_bytes(data: &[f64]) -> Vec<u8> {
 
 /// Writes a primary image and IMAGE extensions `(EXTNAME, image)`.
 pub fn write_fits(path: &Path, primary: &Image, extensions: &[(&str, &Image)]) -> Result<()> {
+    let bytes = fits_bytes(primary, extensions);
+    write_atomically(path, |out| out.write_all(&bytes))
+}
+
+/// The bytes of a FITS file of a primary image and IMAGE extensions `(EXTNAME, image)`.
+pub fn fits_bytes(primary: &Image, extensions: &[(&str, &Image)]) -> Vec<u8> {
     let axes = |image: &Image| {
         vec![
             Card::new("BITPIX", Value::Int(-64), "IEEE double precision"),
@@ -122,7 +128,7 @@ pub fn write_fits(path: &Path, primary: &Image, extensions: &[(&str, &Image)]) -
         bytes.extend(header_bytes(&cards));
         bytes.extend(data_bytes(&image.data));
     }
-    write_atomically(path, |out| out.write_all(&bytes))
+    bytes
 }
 
 /// Linear WCS cards for an image whose pixel (col, row) centre is at

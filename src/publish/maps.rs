@@ -11,9 +11,10 @@ use plotters::style::colors::colormaps::ViridisRGB;
 
 use crate::beam::results::FeedResult;
 use crate::beam::GaussianBeam;
+use crate::csvio::write_atomically;
 use crate::error::Result;
-use crate::plot::{drawing_error, mm_chart, render_png, FONT};
-use crate::publish::fits::{linear_wcs, write_fits, Card, Image, Value};
+use crate::plot::{draw_png, drawing_error, mm_chart, render_png, FONT};
+use crate::publish::fits::{fits_bytes, linear_wcs, Card, Image, Value};
 use crate::reduce::products::MapImage;
 
 /// Where a map came from, for its FITS header.
@@ -28,11 +29,11 @@ pub struct MapOrigin {
     pub end: Option<f64>,
 }
 
-/// A map and its σ as a FITS file (primary HDU and `SIGMA` extension) with a linear WCS
-/// in metres and the keywords astropy and DS9 read: `BUNIT = 'adu'` (the on–off step in
-/// raw detector units, channel gains normalised to mean 1), `DATE-OBS`/`DATE-END` (UTC),
-/// `OBJECT` (the mirror), `TELESCOP`, `INSTRUME`, and the fit with its 1σ errors.
-pub fn write_map_fits(path: &Path, map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) -> Result<()> {
+/// A map and its σ as a FITS file's bytes (primary HDU and `SIGMA` extension) with a
+/// linear WCS in metres and the keywords astropy and DS9 read: `BUNIT = 'adu'` (the on–off
+/// step in raw detector units, channel gains normalised to mean 1), `DATE-OBS`/`DATE-END`
+/// (UTC), `OBJECT` (the mirror), `TELESCOP`, `INSTRUME`, and the fit with its 1σ errors.
+pub fn map_fits(map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) -> Vec<u8> {
     let mut cards = linear_wcs(map.x0, map.y0, map.dx, map.dy);
     let fits_time = |t: f64| crate::rundir::utc_string(t).trim_end_matches('Z').to_string();
     let run_id = match origin.start {
@@ -86,7 +87,7 @@ pub fn write_map_fits(path: &Path, map: &MapImage, origin: &MapOrigin, fit: Opti
     }
     let value = Image { width: map.cols, height: map.rows, data: map.values.clone(), cards: cards.clone() };
     let sigma = Image { width: map.cols, height: map.rows, data: map.sigmas.clone(), cards };
-    write_fits(path, &value, &[("SIGMA", &sigma)])
+    fits_bytes(&value, &[("SIGMA", &sigma)])
 }
 
 /// The half-maximum contour of a beam (mm), as a closed polyline.
@@ -192,9 +193,21 @@ pub fn plot_map(
     mirror: &str,
     footprint: Option<f64>,
 ) -> Result<()> {
+    let png = map_png(path, map, result, mirror, footprint)?;
+    write_atomically(path, |out| out.write_all(&png))
+}
+
+/// The PNG [`plot_map`] writes to `path`, as bytes (written by the caller).
+pub fn map_png(
+    path: &Path,
+    map: &MapImage,
+    result: Option<&FeedResult>,
+    mirror: &str,
+    footprint: Option<f64>,
+) -> Result<Vec<u8>> {
     let ((x0, x1), (y0, y1)) = map.extent_mm();
     let range = value_range(map);
-    render_png(path, (900, 640), |root| {
+    draw_png(path, (900, 640), |root| {
         let (main, bar) = root.split_horizontally(780);
         let title = if has_data(map) {
             format!("{mirror} feed {} pol {}: white = measured, red = predicted half maximum", map.feed, map.pol)

@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use crate::beam::fit::FitStatus;
 use crate::beam::results::FeedResult;
 use crate::error::Result;
-use crate::plot::{drawing_error, mm_chart, render_png, FONT};
+use crate::plot::{draw_png, drawing_error, mm_chart, render_png, FONT};
 use crate::reduce::products::MapImage;
 
 /// A value with its ±1σ bar (the bar left out when σ is not finite), as the review's
@@ -164,12 +164,12 @@ pub fn plot_alignment(path: &Path, results: &[FeedResult], mirror: &str) -> Resu
 
 /// Residual map and cuts of one converged beam: left, data − model (blue below, red
 /// above, white zero, symmetric about zero); middle and right, the data with their 1σ
-/// bars and the model along the row and the column nearest the fitted centre. Returns
-/// false (writing nothing) when the fit did not converge.
-pub fn plot_residuals(path: &Path, map: &MapImage, result: &FeedResult, mirror: &str) -> Result<bool> {
+/// bars and the model along the row and the column nearest the fitted centre: the PNG for
+/// `path` (named in errors; written by the caller), or none when the fit did not converge.
+pub fn residuals_png(path: &Path, map: &MapImage, result: &FeedResult, mirror: &str) -> Result<Option<Vec<u8>>> {
     let fit = &result.fit;
     if fit.status != FitStatus::Converged || map.rows == 0 || map.cols == 0 {
-        return Ok(false);
+        return Ok(None);
     }
     let at = |row: usize, col: usize| {
         crate::geometry::Point::new(map.x0 + col as f64 * map.dx, map.y0 + row as f64 * map.dy)
@@ -187,7 +187,7 @@ pub fn plot_residuals(path: &Path, map: &MapImage, result: &FeedResult, mirror: 
     };
     let (row, col) =
         (nearest(fit.beam.center.y, map.y0, map.dy, map.rows), nearest(fit.beam.center.x, map.x0, map.dx, map.cols));
-    render_png(path, (1500, 520), |root| {
+    draw_png(path, (1500, 520), |root| {
         let (left, rest) = root.split_horizontally(560);
         let (middle, right) = rest.split_horizontally(470);
         let ((x0, x1), (y0, y1)) = map.extent_mm();
@@ -253,8 +253,8 @@ pub fn plot_residuals(path: &Path, map: &MapImage, result: &FeedResult, mirror: 
             }
         }
         Ok(())
-    })?;
-    Ok(true)
+    })
+    .map(Some)
 }
 
 /// Blue (−1) through white (0) to red (+1).
