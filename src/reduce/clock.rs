@@ -15,7 +15,9 @@
 //! and a clock offset are nearly the same thing and the data constrain their sum far
 //! better than the offset alone (τ ≥ 0 is then what bounds the offset). The estimate
 //! therefore carries a 68 % interval from resampling the channels, which widens accordingly.
-//! Maps do not depend on it: each channel's own phase absorbs whatever delay is left.
+//! Maps still depend on it: each channel's own phase absorbs whatever delay is left, but as
+//! detector lag, so the single-pole amplitude correction moves with the offset (about ω²τ per
+//! second; −0.8 % of every peak per ms on the 5 Hz bench mirror). Not yet in the peaks' σ.
 
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
