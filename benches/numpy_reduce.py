@@ -203,7 +203,9 @@ def main():
     amplitudes = np.zeros((len(names), len(dwells)), dtype=complex)
     sigmas = np.zeros((len(names), len(dwells)))
     for k, window in enumerate(windows):
-        amplitudes[:, k], sigmas[:, k] = (lambda r: (r[0][:, 0], r[1]))(lockin(t, data, weights, window, offset))
+        result = lockin(t, data, weights, window, offset)
+        if result is not None:  # too few samples in the window: the dwell stays empty
+            amplitudes[:, k], sigmas[:, k] = result[0][:, 0], result[1]
     stages["lock-in"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
