@@ -16,12 +16,15 @@ pub mod coadd;
 pub mod despike;
 pub mod lockin;
 pub mod output_set;
+mod parquet_writer;
 pub mod passes;
 pub mod products;
 pub mod qa;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+use rayon::prelude::*;
 
 use crate::beam::COMBINED_POL;
 use crate::error::{Error, Location, Result};
@@ -450,28 +453,38 @@ fn lockin_columns<'a>(
     channels: &'a [ChannelInfo],
     lockins: &[Vec<Option<LockIn>>],
 ) -> LockinColumns<'a> {
-    let mut table = LockinColumns::default();
-    for (c, results) in channels.iter().zip(lockins) {
-        for (w, l) in windows.iter().zip(results) {
-            if let Some(l) = l {
-                table.point_id.push(w.point_id);
-                table.channel.push(&c.channel);
-                table.feed.push(c.feed);
-                table.pol.push(c.pol);
-                table.spec.push(c.spec);
-                table.x_m.push(w.position.x);
-                table.y_m.push(w.position.y);
-                table.i.push(l.i);
-                table.q.push(l.q);
-                table.amp.push(l.amplitude());
-                table.phase.push(l.phase());
-                table.sigma.push(l.sigma);
-                table.n_used.push(l.n_used as u32);
-                table.n_masked.push(l.n_masked as u32);
-            }
-        }
+    // Every (channel, dwell) with a result, in the table's row order; each column is then
+    // gathered on its own (1.2 M rows on a 1920-channel mirror: pushed one row at a time
+    // into fourteen growing vectors on one core, building them took a third of a second).
+    let rows: Vec<(&ChannelInfo, &DwellWindow, &LockIn)> = channels
+        .par_iter()
+        .zip(lockins)
+        .flat_map_iter(|(c, results)| {
+            windows.iter().zip(results).filter_map(move |(w, l)| l.as_ref().map(|l| (c, w, l)))
+        })
+        .collect();
+    fn column<'r, T: Send>(
+        rows: &[(&'r ChannelInfo, &DwellWindow, &LockIn)],
+        get: impl Fn(&'r ChannelInfo, &DwellWindow, &LockIn) -> T + Sync,
+    ) -> Vec<T> {
+        rows.par_iter().map(|&(c, w, l)| get(c, w, l)).collect()
     }
-    table
+    LockinColumns {
+        point_id: column(&rows, |_, w, _| w.point_id),
+        channel: column(&rows, |c, _, _| c.channel.as_str()),
+        feed: column(&rows, |c, _, _| c.feed),
+        pol: column(&rows, |c, _, _| c.pol),
+        spec: column(&rows, |c, _, _| c.spec),
+        x_m: column(&rows, |_, w, _| w.position.x),
+        y_m: column(&rows, |_, w, _| w.position.y),
+        i: column(&rows, |_, _, l| l.i),
+        q: column(&rows, |_, _, l| l.q),
+        amp: column(&rows, |_, _, l| l.amplitude()),
+        phase: column(&rows, |_, _, l| l.phase()),
+        sigma: column(&rows, |_, _, l| l.sigma),
+        n_used: column(&rows, |_, _, l| l.n_used as u32),
+        n_masked: column(&rows, |_, _, l| l.n_masked as u32),
+    }
 }
 
 /// The provenance record: inputs with their SHA-256 (`hashes` were computed while the

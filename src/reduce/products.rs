@@ -16,6 +16,7 @@ use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
 use crate::reduce::calibrate::PhaseCal;
 use crate::reduce::coadd::Pixel;
+use crate::reduce::parquet_writer::write_table;
 use crate::reduce::qa::ChannelQa;
 
 /// Where each output of a reduction lives.
@@ -90,24 +91,6 @@ impl ReductionPaths {
     pub fn reduction_files(&self) -> Vec<PathBuf> {
         vec![self.lockin(), self.maps(), self.qa(), self.phases(), self.provenance()]
     }
-}
-
-/// Writes a table as Parquet. The file's own metadata names the writer instead of carrying
-/// polars' Arrow schema, whose `string_view` columns older Arrow readers (and tools built
-/// on them) do not know: readers take the Parquet logical types — plain UTF-8 strings.
-fn polars_write(path: &Path, columns: Vec<Column>) -> Result<()> {
-    let mut frame = DataFrame::new_infer_height(columns).map_err(|e| Error::Runtime(e.to_string()))?;
-    let writer = KeyValueMetadata::from_static(vec![(
-        "created_by_application".to_string(),
-        format!("hotspot {}", env!("CARGO_PKG_VERSION")),
-    )]);
-    write_atomically(path, |out| {
-        ParquetWriter::new(out)
-            .with_key_value_metadata(Some(writer))
-            .finish(&mut frame)
-            .map(drop)
-            .map_err(std::io::Error::other)
-    })
 }
 
 /// A Parquet file read whole, with typed column access that names the file and column.
@@ -205,7 +188,7 @@ pub struct LockinColumns<'a> {
 
 /// Writes `lockin.parquet` (its rows read back as [`LockinRow`]s with [`read_lockin`]).
 pub fn write_lockin(path: &Path, table: LockinColumns<'_>) -> Result<()> {
-    polars_write(
+    write_table(
         path,
         vec![
             Column::new("point_id".into(), table.point_id),
@@ -404,7 +387,7 @@ impl Maps {
     pub fn write(&self, path: &Path) -> Result<()> {
         let rows = &self.rows;
         let f = |get: fn(&MapRow) -> f64| rows.iter().map(get).collect::<Vec<f64>>();
-        polars_write(
+        write_table(
             path,
             vec![
                 Column::new("feed".into(), rows.iter().map(|r| r.feed).collect::<Vec<_>>()),
