@@ -21,8 +21,9 @@ writes two records with the same sync numbers (a header that does not increase);
   time_netcdf.py two-storages OUTDIR
 
 writes two records of both MCEs, every row and column read out, each sample's value telling
-where it is (`place_value`): mce0's raw data stored plainly (no filters, as netCDF4-python
-writes without zlib), mce1's compressed, so one file holds both ways of storing records.
+where it is (`place_value`): mce0's raw data, headers and on_off flags stored plainly (no
+filters, as netCDF4-python writes without zlib), mce1's compressed, so one file holds both
+ways of storing records.
 """
 import datetime
 import math
@@ -57,8 +58,8 @@ def new_file(path, write_time=True, plain=()):
         compressed = mce not in plain
         nc.createVariable("mce%d_raw_data_all" % mce, "f8", ("t", "raw_rows", "raw_cols", "raw_num"),
                           zlib=compressed, shuffle=compressed, complevel=4)
-        nc.createVariable("mce%d_header" % mce, "f8", ("t", "v", "k"), zlib=True)
-        nc.createVariable("mce%d_on_off" % mce, "i4", ("t", "raw_rows", "raw_cols"), zlib=True)
+        nc.createVariable("mce%d_header" % mce, "f8", ("t", "v", "k"), zlib=compressed)
+        nc.createVariable("mce%d_on_off" % mce, "i4", ("t", "raw_rows", "raw_cols"), zlib=compressed)
     nc.createVariable("hk_time", "f8", ("t", "hk_tuple", "hk_num"))
     nc.createVariable("time", "f8", ("t", "time_num", "mode"))
     nc.createVariable("tel", "f8", ("t", "tel_num"))
@@ -179,7 +180,9 @@ def two_storages(directory):
         first = 300 + record * RAW_NUM
         for mce in (0, 1):
             nc.variables["mce%d_raw_data_all" % mce][record] = place_value(mce, record, row, col, k)
-            nc.variables["mce%d_on_off" % mce][record] = np.ones((RAW_ROWS, RAW_COLS), dtype="i4")
+            # Non-zero flags that differ by place and record, so a misread chunk shows.
+            flags = 1 + (row[:, :, 0] * RAW_COLS + col[:, :, 0]) + 5000 * record + 20000 * mce
+            nc.variables["mce%d_on_off" % mce][record] = flags.astype("i4")
             nc.variables["mce%d_header" % mce][record] = header_block(first, True, RAW_ROWS, 100, 1250)
         sync = np.arange(first, first + RAW_NUM, dtype="f8")
         nc.variables["hk_time"][record] = np.stack([ctime + sync / rate, sync])

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Location, Result};
 
 mod chunks;
-use chunks::{RecordChunks, CHANNEL_BYTES};
+use chunks::{Element, RecordChunks, CHANNEL_BYTES, RAW_RECORD};
 
 /// Rows, columns and frames per record of `mce{m}_raw_data_all`.
 pub const RAW_ROWS: usize = 33;
@@ -181,6 +181,23 @@ fn read_f64(nc: &NcFile, path: &Path, name: &str) -> Result<Vec<f64>> {
     Ok(array.iter().copied().collect())
 }
 
+/// A per-record variable whole, as f64: read in place where its records are stored plainly
+/// one per chunk (as TIME's writer leaves them), else through the general read.
+fn read_records(
+    nc: &NcFile,
+    hdf5: &Hdf5File,
+    path: &Path,
+    name: &str,
+    records: usize,
+    record: &[usize],
+    element: Element,
+) -> Result<Vec<f64>> {
+    match RecordChunks::locate(hdf5, name, records, record, element) {
+        Some(chunks) => chunks.read_all(hdf5).map_err(|e| nc_error(path, name, e)),
+        None => read_f64(nc, path, name),
+    }
+}
+
 fn median(values: &mut [f64]) -> f64 {
     values.sort_by(f64::total_cmp);
     values[values.len() / 2]
@@ -239,13 +256,14 @@ fn scan(path: &Path) -> Result<Scanned> {
             return Err(Error::input(Location::file(path).at_column(raw), "the two MCEs hold different record counts"));
         }
         records = Some(n);
-        let flags = read_f64(&nc, path, &on_off)?;
+        let flags = read_records(&nc, &hdf5, path, &on_off, n, &[RAW_ROWS, RAW_COLS], Element::I32)?;
         for (k, &flag) in flags.iter().enumerate() {
             if flag != 0.0 {
                 reported[mce][k % (RAW_ROWS * RAW_COLS)] = true;
             }
         }
-        headers[mce] = read_f64(&nc, path, &header)?;
+        headers[mce] =
+            read_records(&nc, &hdf5, path, &header, n, &[HEADER_VALUES * FRAMES_PER_RECORD, 1], Element::F64)?;
         present[mce] = reported[mce].iter().any(|&r| r) && headers[mce].iter().any(|&v| v != 0.0);
     }
     let records = records.ok_or_else(|| {
@@ -334,7 +352,8 @@ fn scan(path: &Path) -> Result<Scanned> {
         }
     }
     let chunks = [0, 1].map(|mce| {
-        present[mce].then(|| RecordChunks::locate(&hdf5, &format!("mce{mce}_raw_data_all"), records)).flatten()
+        let name = format!("mce{mce}_raw_data_all");
+        present[mce].then(|| RecordChunks::locate(&hdf5, &name, records, &RAW_RECORD, Element::F64)).flatten()
     });
     let file = ArchiveFile {
         path: path.to_path_buf(),
@@ -595,4 +614,46 @@ fn read_in_place(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fixture's file (netCDF4-python): mce0's per-record variables plain, mce1's deflated.
+    fn two_storages() -> (NcFile, Hdf5File) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/netcdf/two_storages/raw_mce_2026-05-28T20:26:40.nc");
+        let storage: DynStorage = Arc::new(hdf5_reader::storage::BytesStorage::new(std::fs::read(path).unwrap()));
+        let nc = NcFile::from_storage_with_options(storage.clone(), NcOpenOptions::default()).unwrap();
+        (nc, Hdf5File::from_storage_with_options(storage, hdf5_reader::OpenOptions::default()).unwrap())
+    }
+
+    #[test]
+    fn headers_and_flags_read_in_place_equal_the_general_read() {
+        let (nc, hdf5) = two_storages();
+        let path = Path::new("two_storages.nc");
+        let variables = [
+            ("header", vec![HEADER_VALUES * FRAMES_PER_RECORD, 1], Element::F64),
+            ("on_off", vec![RAW_ROWS, RAW_COLS], Element::I32),
+        ];
+        for (name, record, element) in variables {
+            for mce in 0..2 {
+                let name = format!("mce{mce}_{name}");
+                let located = RecordChunks::locate(&hdf5, &name, 2, &record, element);
+                // Only the plain copy is read in place; the deflated one is left to the decoder.
+                assert_eq!(located.is_some(), mce == 0, "{name}");
+                let general = read_f64(&nc, path, &name).unwrap();
+                assert_eq!(read_records(&nc, &hdf5, path, &name, 2, &record, element).unwrap(), general, "{name}");
+                // The wrong record count, shape or type finds no map (the general read then serves).
+                assert!(RecordChunks::locate(&hdf5, &name, 3, &record, element).is_none());
+                assert!(RecordChunks::locate(&hdf5, &name, 2, &record[..1], element).is_none());
+                let other = if element == Element::F64 { Element::I32 } else { Element::F64 };
+                assert!(RecordChunks::locate(&hdf5, &name, 2, &record, other).is_none());
+            }
+        }
+        // The flags as written: 1 + channel + 5000 · record (+ 20000 for mce1).
+        let flags = read_f64(&nc, path, "mce0_on_off").unwrap();
+        assert_eq!((flags[0], flags[RAW_ROWS * RAW_COLS + 34]), (1.0, 5035.0));
+    }
 }
