@@ -151,6 +151,10 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
             );
         }
     }
+    // The report written alongside the recording reaches it whole: its text is report.md's.
+    let report: Vec<rerun::components::Text> = component_values(&rrd, "report", "text");
+    let written = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert_eq!(report.iter().map(|t| t.as_str()).collect::<Vec<_>>(), [written.as_str()]);
     // The recording opens with its own layout: a blueprint store rides along.
     let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
     let blueprints = re_log_encoding::DecoderApp::decode_lazy(reader)

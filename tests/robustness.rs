@@ -307,6 +307,19 @@ fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
     assert!(out.join("maps").read_dir().unwrap().count() > 3, "the maps are written");
     assert!(leftovers.is_empty(), "{leftovers:?}");
     assert!(out.join("beammap.rrd").metadata().unwrap().len() > 1000);
+    // A report that fails (a folder where report.md goes) abandons the recording written
+    // beside it: the earlier recording stays as it was, and no temporary is left.
+    let earlier = std::fs::read(out.join("beammap.rrd")).unwrap();
+    std::fs::remove_file(out.join("report.md")).unwrap();
+    std::fs::create_dir(out.join("report.md")).unwrap();
+    let output = reduce(&run, &synth, &out, &[]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("report.md"), "{}", stderr(&output));
+    assert_eq!(std::fs::read(out.join("beammap.rrd")).unwrap(), earlier, "the recording is not replaced");
+    let partial = std::fs::read_dir(&out)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".partial"));
+    assert_eq!(partial.count(), 0);
 }
 
 #[test]

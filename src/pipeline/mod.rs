@@ -60,6 +60,8 @@ pub struct ReportOutcome {
     pub report_html: PathBuf,
     /// Every file the report stage wrote (fits, prediction kept, maps, panel, report).
     pub files: Vec<PathBuf>,
+    /// `report.md`'s text, for the recording.
+    pub markdown: String,
 }
 
 /// Everything one `reduce` did.
@@ -167,7 +169,7 @@ fn write_report_files(
     let warnings = crate::publish::report::warnings(&fits.results, &context);
     let sections =
         ReportSections { results: &fits.results, summary: fits.summary.as_ref(), bands: &series, warnings: &warnings };
-    write_report(&paths.dir, &context, sections)?;
+    let markdown = write_report(&paths.dir, &context, sections)?;
     let mut summary = Summary::new(&context, sections, &fits.bands);
     summary.stage_seconds = timings.clone();
     summary.write(&paths.summary())?;
@@ -179,6 +181,7 @@ fn write_report_files(
         report_md: paths.report_md(),
         report_html: paths.report_html(),
         files,
+        markdown,
     })
 }
 
@@ -287,15 +290,15 @@ struct StreamSource<'a> {
 
 /// The recording of a reduction (and its run).
 fn record(
-    paths: &ReductionPaths,
     run: Option<&Path>,
     images: &[MapImage],
     results: &[FeedResult],
     streams: &StreamSource<'_>,
+    report: &(dyn Fn() -> Result<Option<String>> + Sync),
     target: &RerunTarget,
 ) -> Result<String> {
     let series = recorded_timestreams(streams, results)?;
-    publish_recording(&PublishInputs { reduced: &paths.dir, run, maps: images, results, timestreams: &series }, target)
+    publish_recording(&PublishInputs { run, maps: images, results, timestreams: &series, report }, target)
 }
 
 /// Whether the recording goes to the reduction's own `.rrd` (a publish stage of the set).
@@ -356,21 +359,56 @@ pub fn reduce_report_publish_logging(
     // Gridded once for the figures, the FITS files and the recording.
     let images = reduction.maps.images();
     let so_far = timings.clone();
-    let report = timings.time("report", || {
-        write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance), &so_far, progress)
-    })?;
-    set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
-    let recording = timings.time("publish", || {
-        let streams = StreamSource {
-            files: &inputs.timestreams,
-            archive_t0: inputs.archive_t0,
-            channel_map: Some(&inputs.channels),
-            chosen: channels_to_log,
-            opened: Some(&opened),
-        };
-        record(&paths, Some(&inputs.run), &images, &fits.results, &streams, &target)
-    })?;
+    // The report and the recording are written side by side (both only read the results
+    // held here). The recording logs the report's text last, so it waits for it there; if
+    // the report fails, the text never comes and the recording is abandoned, leaving the
+    // directory's recording as it was, as when the report ran first.
+    let (sender, receiver) = std::sync::mpsc::channel::<String>();
+    let receiver = std::sync::Mutex::new(receiver);
+    let report_text = || -> Result<Option<String>> {
+        let receiver = receiver.lock().map_err(|_| Error::Runtime("the report's hand-over failed".into()))?;
+        let text = receiver.recv().map_err(|_| Error::Runtime("the report failed: recording abandoned".into()))?;
+        Ok(Some(text))
+    };
+    let streams = StreamSource {
+        files: &inputs.timestreams,
+        archive_t0: inputs.archive_t0,
+        channel_map: Some(&inputs.channels),
+        chosen: channels_to_log,
+        opened: Some(&opened),
+    };
+    // On a thread of its own, not a rayon task: it blocks until the report is done, and a
+    // blocked pool thread could be the one the report's own parallel work waits on.
+    let ((report, report_seconds), (recording, publish_seconds)) = std::thread::scope(|scope| {
+        let recording = scope.spawn(|| {
+            let started = std::time::Instant::now();
+            let recording = record(Some(&inputs.run), &images, &fits.results, &streams, &report_text, &target);
+            (recording, started.elapsed().as_secs_f64())
+        });
+        let started = std::time::Instant::now();
+        let report = write_report_files(
+            &paths,
+            Some(&inputs.run),
+            &images,
+            &fits,
+            Some(&reduction.provenance),
+            &so_far,
+            progress,
+        );
+        if let Ok(written) = &report {
+            // A recording that already failed has stopped listening; its error is reported below.
+            let _ = sender.send(written.markdown.clone());
+        }
+        drop(sender);
+        let report = (report, started.elapsed().as_secs_f64());
+        (report, recording.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+    });
+    timings.record("report", report_seconds, None);
+    timings.record("publish", publish_seconds, Some("report"));
+    let report = report?;
+    set.finish(Stage::Report, &report.files)?;
+    let recording = recording?;
     finish_publish(&set, &paths, &target)?;
     Ok(PipelineOutcome { reduction, fits, report, recording, timings })
 }
@@ -448,7 +486,8 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
         chosen: channels,
         opened: None,
     };
-    let recording = record(&paths, run.as_deref(), &images, &results, &streams, target)?;
+    let report = || Ok(std::fs::read_to_string(paths.report_md()).ok());
+    let recording = record(run.as_deref(), &images, &results, &streams, &report, target)?;
     finish_publish(&set, &paths, target)?;
     Ok(recording)
 }

@@ -268,7 +268,7 @@ pub struct ReportSections<'a> {
 }
 
 /// Writes `report.md` and `report.html` into `out` (the figures must already exist there).
-pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSections<'_>) -> Result<()> {
+pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSections<'_>) -> Result<String> {
     let ReportSections { results, summary, bands, warnings } = sections;
     let duration = context.start.zip(context.end).map(|(a, b)| b - a);
     let mut md = format!(
@@ -338,7 +338,8 @@ pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSection
     let html = format!(
         "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>hotspot alignment report</title><style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}img{{max-width:100%}}</style></head><body>\n{body}</body></html>\n"
     );
-    write_atomically(&paths.report_html(), |w| w.write_all(html.as_bytes()))
+    write_atomically(&paths.report_html(), |w| w.write_all(html.as_bytes()))?;
+    Ok(md)
 }
 
 /// Markdown to HTML (tables on).

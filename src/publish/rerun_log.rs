@@ -18,7 +18,7 @@ use crate::beam::results::FeedResult;
 use crate::error::{Error, Result};
 use crate::geometry::Point;
 use crate::publish::maps::{half_max_contour, value_range};
-use crate::reduce::products::{MapImage, ReductionPaths};
+use crate::reduce::products::MapImage;
 use crate::rundir::{read_run_log, read_truth, RunMeta};
 
 /// Where the recording goes.
@@ -38,12 +38,15 @@ pub type Series = (u32, String, Vec<f64>, Vec<f32>);
 
 /// Everything published.
 pub struct PublishInputs<'a> {
-    pub reduced: &'a Path,
     pub run: Option<&'a Path>,
     pub maps: &'a [MapImage],
     pub results: &'a [FeedResult],
     /// A few channels' timestreams: (feed, channel name, times, values).
     pub timestreams: &'a [Series],
+    /// The report's markdown, asked for last (None: a recording without one). The pipeline
+    /// writes the report alongside the recording and hands its text over when done; an
+    /// error abandons the recording.
+    pub report: &'a (dyn Fn() -> Result<Option<String>> + Sync),
 }
 
 /// Publishes; returns a one-line description of where it went.
@@ -333,7 +336,7 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
         };
         rec.log_static(format!("{base}/values"), &rerun::TextDocument::from_markdown(text)).map_err(rerun_error)?;
     }
-    if let Ok(report) = std::fs::read_to_string(ReductionPaths::new(inputs.reduced).report_md()) {
+    if let Some(report) = (inputs.report)()? {
         rec.log_static("report", &rerun::TextDocument::from_markdown(report)).map_err(rerun_error)?;
     }
     Ok(())
