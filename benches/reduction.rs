@@ -223,10 +223,7 @@ fn measure(source: &str, phase: &str, run: &Path, data: &Path, beams: &Path) {
             let outcome = reduce_report_publish(&inputs, &config, Some(beams), &hotspot::progress::Silent).unwrap();
             let seconds = start.elapsed().as_secs_f64();
             for stage in &outcome.timings.0 {
-                match &stage.alongside {
-                    Some(other) => eprintln!("stage {} (alongside {other}) {}", stage.stage, stage.seconds),
-                    None => eprintln!("stage {} {}", stage.stage, stage.seconds),
-                }
+                eprintln!("stage {} {}", stage.stage, stage.seconds);
             }
             let fits = &outcome.fits.results;
             let converged = fits.iter().filter(|r| r.fit.status == hotspot::beam::fit::FitStatus::Converged).count();
@@ -295,9 +292,6 @@ fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
     let mut fit = f64::NAN;
     for phase in ["read", "fixed", "auto", "pipeline"] {
         let mut last_stages: Vec<(String, f64)> = Vec::new();
-        // The wall time of the run whose stages are shown: shares are of it (stages that ran
-        // side by side would overcount a sum).
-        let mut last_seconds = f64::NAN;
         let mut notes = String::new();
         let runs: Vec<(f64, f64, f64, f64)> = (0..repeats)
             .map(|_| {
@@ -321,7 +315,6 @@ fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
                     .collect();
                 if !stages.is_empty() {
                     last_stages = stages;
-                    last_seconds = v[0];
                 }
                 if let Some(line) = errors.lines().find(|l| l.starts_with("stages: ") || l.starts_with("fits ")) {
                     notes = line.to_string();
@@ -345,11 +338,10 @@ fn bench_source(source: &str, dir: &Path, side: usize) -> PhaseTimes {
             fit = stage.1;
         }
         if !last_stages.is_empty() {
-            println!(
-                "{source:>7} {phase:>8}   stage          seconds   share of the run's {last_seconds:.2} s (last run)"
-            );
+            let total: f64 = last_stages.iter().map(|s| s.1).sum();
+            println!("{source:>7} {phase:>8}   stage          seconds   share (last run)");
             for (stage, s) in &last_stages {
-                println!("{source:>7} {phase:>8}   {stage:<12} {s:9.3}  {:5.1} %", 100.0 * s / last_seconds);
+                println!("{source:>7} {phase:>8}   {stage:<12} {s:9.3}  {:5.1} %", 100.0 * s / total);
             }
         }
         results.push(seconds);

@@ -151,7 +151,7 @@ fn reduce_writes_a_recording_with_the_documented_layout() {
             );
         }
     }
-    // The report written alongside the recording reaches it whole: its text is report.md's.
+    // The report's text reaches the recording whole, as report.md holds it.
     let report: Vec<rerun::components::Text> = component_values(&rrd, "report", "text");
     let written = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert_eq!(report.iter().map(|t| t.as_str()).collect::<Vec<_>>(), [written.as_str()]);

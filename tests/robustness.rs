@@ -307,8 +307,8 @@ fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
     assert!(out.join("maps").read_dir().unwrap().count() > 3, "the maps are written");
     assert!(leftovers.is_empty(), "{leftovers:?}");
     assert!(out.join("beammap.rrd").metadata().unwrap().len() > 1000);
-    // A report that fails (a folder where report.md goes) abandons the recording written
-    // beside it: the earlier recording stays as it was, and no temporary is left.
+    // A report that fails (a folder where report.md goes) leaves the earlier recording as
+    // it was (the recording, which carries the report's text, is not made), and no temporary.
     let earlier = std::fs::read(out.join("beammap.rrd")).unwrap();
     std::fs::remove_file(out.join("report.md")).unwrap();
     std::fs::create_dir(out.join("report.md")).unwrap();

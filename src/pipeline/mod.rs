@@ -359,56 +359,24 @@ pub fn reduce_report_publish_logging(
     // Gridded once for the figures, the FITS files and the recording.
     let images = reduction.maps.images();
     let so_far = timings.clone();
-    let target = RerunTarget::Save(paths.recording());
-    // The report and the recording are written side by side (both only read the results
-    // held here). The recording logs the report's text last, so it waits for it there; if
-    // the report fails, the text never comes and the recording is abandoned, leaving the
-    // directory's recording as it was, as when the report ran first.
-    let (sender, receiver) = std::sync::mpsc::channel::<String>();
-    let receiver = std::sync::Mutex::new(receiver);
-    let report_text = || -> Result<Option<String>> {
-        let receiver = receiver.lock().map_err(|_| Error::Runtime("the report's hand-over failed".into()))?;
-        let text = receiver.recv().map_err(|_| Error::Runtime("the report failed: recording abandoned".into()))?;
-        Ok(Some(text))
-    };
-    let streams = StreamSource {
-        files: &inputs.timestreams,
-        archive_t0: inputs.archive_t0,
-        channel_map: Some(&inputs.channels),
-        chosen: channels_to_log,
-        opened: Some(&opened),
-    };
-    // On a thread of its own, not a rayon task: it blocks until the report is done, and a
-    // blocked pool thread could be the one the report's own parallel work waits on.
-    let ((report, report_seconds), (recording, publish_seconds)) = std::thread::scope(|scope| {
-        let recording = scope.spawn(|| {
-            let started = std::time::Instant::now();
-            let recording = record(Some(&inputs.run), &images, &fits.results, &streams, &report_text, &target);
-            (recording, started.elapsed().as_secs_f64())
-        });
-        let started = std::time::Instant::now();
-        let report = write_report_files(
-            &paths,
-            Some(&inputs.run),
-            &images,
-            &fits,
-            Some(&reduction.provenance),
-            &so_far,
-            progress,
-        );
-        if let Ok(written) = &report {
-            // A recording that already failed has stopped listening; its error is reported below.
-            let _ = sender.send(written.markdown.clone());
-        }
-        drop(sender);
-        let report = (report, started.elapsed().as_secs_f64());
-        (report, recording.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
-    });
-    timings.record("report", report_seconds, None);
-    timings.record("publish", publish_seconds, Some("report"));
-    let report = report?;
+    let report = timings.time("report", || {
+        write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance), &so_far, progress)
+    })?;
     set.finish(Stage::Report, &report.files)?;
-    let recording = recording?;
+    let target = RerunTarget::Save(paths.recording());
+    // The recording carries the report's text as written, handed over here rather than
+    // read back from the disk.
+    let report_text = || Ok(Some(report.markdown.clone()));
+    let recording = timings.time("publish", || {
+        let streams = StreamSource {
+            files: &inputs.timestreams,
+            archive_t0: inputs.archive_t0,
+            channel_map: Some(&inputs.channels),
+            chosen: channels_to_log,
+            opened: Some(&opened),
+        };
+        record(Some(&inputs.run), &images, &fits.results, &streams, &report_text, &target)
+    })?;
     finish_publish(&set, &paths, &target)?;
     Ok(PipelineOutcome { reduction, fits, report, recording, timings })
 }

@@ -43,9 +43,8 @@ pub struct PublishInputs<'a> {
     pub results: &'a [FeedResult],
     /// A few channels' timestreams: (feed, channel name, times, values).
     pub timestreams: &'a [Series],
-    /// The report's markdown, asked for last (None: a recording without one). The pipeline
-    /// writes the report alongside the recording and hands its text over when done; an
-    /// error abandons the recording.
+    /// The report's markdown, asked for last (None: a recording without one; an error
+    /// abandons the recording).
     pub report: &'a (dyn Fn() -> Result<Option<String>> + Sync),
 }
 
