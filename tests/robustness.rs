@@ -298,14 +298,16 @@ fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
     let (run, synth) = measurement(d);
     let out = d.join("reduced");
     assert!(reduce(&run, &synth, &out, &[]).status.success());
-    let leftovers: Vec<String> = [out.clone(), out.join("maps")]
-        .iter()
-        .flat_map(|folder| std::fs::read_dir(folder).unwrap())
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".partial"))
-        .collect();
+    let leftovers = || -> Vec<String> {
+        [out.clone(), out.join("maps")]
+            .iter()
+            .flat_map(|folder| std::fs::read_dir(folder).unwrap())
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".partial"))
+            .collect()
+    };
     assert!(out.join("maps").read_dir().unwrap().count() > 3, "the maps are written");
-    assert!(leftovers.is_empty(), "{leftovers:?}");
+    assert!(leftovers().is_empty(), "{:?}", leftovers());
     assert!(out.join("beammap.rrd").metadata().unwrap().len() > 1000);
     // A report that fails (a folder where report.md goes) leaves the earlier recording as
     // it was (the recording, which carries the report's text, is not made), and no temporary.
@@ -316,10 +318,7 @@ fn outputs_go_through_symbolic_links_and_never_replace_other_kinds_of_file() {
     assert!(!output.status.success());
     assert!(stderr(&output).contains("report.md"), "{}", stderr(&output));
     assert_eq!(std::fs::read(out.join("beammap.rrd")).unwrap(), earlier, "the recording is not replaced");
-    let partial = std::fs::read_dir(&out)
-        .unwrap()
-        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".partial"));
-    assert_eq!(partial.count(), 0);
+    assert!(leftovers().is_empty(), "{:?}", leftovers());
 }
 
 #[test]

@@ -294,7 +294,7 @@ fn record(
     images: &[MapImage],
     results: &[FeedResult],
     streams: &StreamSource<'_>,
-    report: &(dyn Fn() -> Result<Option<String>> + Sync),
+    report: Option<&str>,
     target: &RerunTarget,
 ) -> Result<String> {
     let series = recorded_timestreams(streams, results)?;
@@ -364,9 +364,6 @@ pub fn reduce_report_publish_logging(
     })?;
     set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
-    // The recording carries the report's text as written, handed over here rather than
-    // read back from the disk.
-    let report_text = || Ok(Some(report.markdown.clone()));
     let recording = timings.time("publish", || {
         let streams = StreamSource {
             files: &inputs.timestreams,
@@ -375,7 +372,8 @@ pub fn reduce_report_publish_logging(
             chosen: channels_to_log,
             opened: Some(&opened),
         };
-        record(Some(&inputs.run), &images, &fits.results, &streams, &report_text, &target)
+        // The report's text as written, handed over rather than read back from the disk.
+        record(Some(&inputs.run), &images, &fits.results, &streams, Some(&report.markdown), &target)
     })?;
     finish_publish(&set, &paths, &target)?;
     Ok(PipelineOutcome { reduction, fits, report, recording, timings })
@@ -454,8 +452,8 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
         chosen: channels,
         opened: None,
     };
-    let report = || Ok(std::fs::read_to_string(paths.report_md()).ok());
-    let recording = record(run.as_deref(), &images, &results, &streams, &report, target)?;
+    let report = std::fs::read_to_string(paths.report_md()).ok();
+    let recording = record(run.as_deref(), &images, &results, &streams, report.as_deref(), target)?;
     finish_publish(&set, &paths, target)?;
     Ok(recording)
 }

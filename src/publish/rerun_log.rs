@@ -43,9 +43,8 @@ pub struct PublishInputs<'a> {
     pub results: &'a [FeedResult],
     /// A few channels' timestreams: (feed, channel name, times, values).
     pub timestreams: &'a [Series],
-    /// The report's markdown, asked for last (None: a recording without one; an error
-    /// abandons the recording).
-    pub report: &'a (dyn Fn() -> Result<Option<String>> + Sync),
+    /// The report's markdown (None: a recording without one).
+    pub report: Option<&'a str>,
 }
 
 /// Publishes; returns a one-line description of where it went.
@@ -335,7 +334,7 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
         };
         rec.log_static(format!("{base}/values"), &rerun::TextDocument::from_markdown(text)).map_err(rerun_error)?;
     }
-    if let Some(report) = (inputs.report)()? {
+    if let Some(report) = inputs.report {
         rec.log_static("report", &rerun::TextDocument::from_markdown(report)).map_err(rerun_error)?;
     }
     Ok(())
