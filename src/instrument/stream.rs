@@ -50,6 +50,18 @@ impl Member {
     }
 }
 
+/// Sizes a reusable buffer to `len` elements that are all about to be overwritten. One
+/// too small is replaced by a fresh zeroed allocation, which comes as untouched pages:
+/// growing it in place would zero every element here, on one core, before the (parallel)
+/// writes fault them in again.
+pub fn size_for_overwrite<T: Clone + Default>(buffer: &mut Vec<T>, len: usize) {
+    if buffer.capacity() < len {
+        *buffer = vec![T::default(); len];
+    } else {
+        buffer.resize(len, T::default());
+    }
+}
+
 /// A file just opened: how to read it, its times, channel names and SHA-256 if opening took it.
 type Opened = (Backing, Vec<f64>, Vec<String>, Option<String>);
 
@@ -212,13 +224,7 @@ impl StreamSet {
     /// channels occupy consecutive requested columns is decoded straight into its rows.
     pub fn read_into(&self, rows: Range<usize>, columns: &[usize], buffer: &mut Vec<f32>) -> Result<()> {
         let n = rows.len();
-        if buffer.capacity() < columns.len() * n {
-            // A fresh zeroed allocation comes as untouched pages (no memset of a buffer
-            // every sample of which is about to be written).
-            *buffer = vec![0.0; columns.len() * n];
-        } else {
-            buffer.resize(columns.len() * n, 0.0);
-        }
+        size_for_overwrite(buffer, columns.len() * n);
         for member in &self.members {
             let span = member.first_column..member.first_column + member.channels.len();
             let (wanted, local): (Vec<usize>, Vec<usize>) = columns

@@ -7,6 +7,7 @@ use rayon::prelude::*;
 
 use std::ops::Range;
 
+use crate::instrument::stream::size_for_overwrite;
 use crate::reduce::despike::spike_mask_within;
 use crate::reduce::lockin::{demodulate_block, harmonics_below_nyquist, FitSpec, LockIn};
 use crate::reduce::DwellWindow;
@@ -45,7 +46,8 @@ impl ChannelBlock {
     ) -> ChannelBlock {
         let n = times.len();
         let data = if data.is_standard_layout() { data } else { data.as_standard_layout().into_owned() };
-        mask_buffer.resize(data.len(), false);
+        // Every row's mask is written (in parallel) by the spike masking.
+        size_for_overwrite(&mut mask_buffer, data.len());
         let sigma: Vec<f64> = data
             .as_slice()
             .expect("standard layout")

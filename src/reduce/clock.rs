@@ -32,9 +32,24 @@ fn lockins(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> Vec<Ve
     windows.par_iter().map(|w| block.lockin(w, offset, 1, rate)).collect()
 }
 
-/// Summed |Z|² over the block's channels and the windows at one offset.
-fn power(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> f64 {
-    lockins(block, windows, offset).iter().flatten().flatten().map(|l| l.amplitude().powi(2)).sum()
+/// Summed |Z|² over the block's channels and the windows at each offset.
+///
+/// Window by window: one window's samples (tens of kB) stay in cache while it is fitted at
+/// every offset, where sweeping all windows per offset streamed the whole block from memory
+/// once per offset. Each offset's sum still runs over windows, then channels, in order.
+fn power_scan(block: &ChannelBlock, windows: &[DwellWindow], offsets: &[f64]) -> Vec<f64> {
+    let rate = block.sample_rate();
+    // [window][offset][channel] |Z|², None where a channel had no fit.
+    let squares: Vec<Vec<Vec<Option<f64>>>> = windows
+        .par_iter()
+        .map(|w| {
+            offsets
+                .iter()
+                .map(|&x| block.lockin(w, x, 1, rate).iter().map(|l| l.map(|l| l.amplitude().powi(2))).collect())
+                .collect()
+        })
+        .collect();
+    (0..offsets.len()).map(|k| squares.iter().flat_map(|w| w[k].iter().flatten()).sum()).collect()
 }
 
 /// Left corner c of the least-squares trapezoid A − B·max(0, c − x, x − c − width).
@@ -67,32 +82,103 @@ fn trapezoid_corner(points: &[(f64, f64)], width: f64, step: f64) -> f64 {
     best.1
 }
 
-fn wrap(angle: f64) -> f64 {
-    let two_pi = 2.0 * std::f64::consts::PI;
-    angle - two_pi * round_half_away(angle / two_pi)
+/// The smallest of `misfit` over `lags`, in four independent lanes: a single running
+/// minimum chains every lag to the one before, where lanes let the loop vectorise. The
+/// minimum of non-NaN values does not depend on the order taken; a NaN misfit is skipped,
+/// as `f64::min` skips it.
+#[inline(always)]
+fn lowest_misfit(lags: &[(f64, f64)], misfit: impl Fn(&(f64, f64)) -> f64) -> f64 {
+    const LANES: usize = 4;
+    let mut lowest = [f64::INFINITY; LANES];
+    let chunks = lags.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for chunk in chunks {
+        for k in 0..LANES {
+            lowest[k] = lowest[k].min(misfit(&chunk[k]));
+        }
+    }
+    for lag in tail {
+        lowest[0] = lowest[0].min(misfit(lag));
+    }
+    lowest.into_iter().fold(f64::INFINITY, f64::min)
 }
 
-/// `x.round()` (halves away from zero) through integer truncation: on baseline x86-64
-/// `f64::round` is a libm call, and the offset grid rounds twice in each of its ~200 000
-/// evaluations per channel. Exact: a double's fractional part is representable, so
-/// `x − trunc(x)` has no rounding error.
+const TWO_PI: f64 = 2.0 * std::f64::consts::PI;
+const TURNS_PER_RADIAN: f64 = 1.0 / TWO_PI;
+
+/// The angle brought into [−π, π]. Multiplies by 1/(2π) rather than dividing: the offset
+/// grid wraps twice in each of its ~200 000 evaluations per channel, and a division
+/// costs several multiplications' time.
+fn wrap(angle: f64) -> f64 {
+    angle - TWO_PI * round_half_away(angle * TURNS_PER_RADIAN)
+}
+
+/// [`wrap`] for angles of fewer than 2⁵¹ turns (and not NaN), through
+/// [`round_half_away_below_2_51`]: the offset grid's angles, checked once per channel.
+#[inline(always)]
+fn wrap_below_2_51(angle: f64) -> f64 {
+    angle - TWO_PI * round_half_away_below_2_51(angle * TURNS_PER_RADIAN)
+}
+
+/// `x.round()` (halves away from zero): on baseline x86-64 `f64::round` is a libm call,
+/// one value at a time.
 fn round_half_away(x: f64) -> f64 {
-    // Beyond 2⁵² every double is a whole number (and the cast would saturate past 2⁶³).
-    if x.is_nan() || x.abs() >= 4.5e15 {
+    if x.is_nan() || x.abs() >= BELOW_2_51 {
         return x.round();
     }
-    let whole = x as i64 as f64;
-    let fraction = x - whole;
-    let rounded = whole
-        + if fraction >= 0.5 {
-            1.0
-        } else if fraction <= -0.5 {
-            -1.0
-        } else {
-            0.0
-        };
+    round_half_away_below_2_51(x)
+}
+
+/// 2⁵¹: below it, adding and subtracting 1.5 · 2⁵² rounds a double to a whole number.
+const BELOW_2_51: f64 = 2_251_799_813_685_248.0;
+
+/// [`round_half_away`] for |x| < 2⁵¹ (not NaN), without the check, in plain arithmetic
+/// (no conversion to integers, so a loop of these vectorises at every SIMD width).
+/// Exact: x + 1.5 · 2⁵² lies where doubles are one apart, so the sum rounds x to the
+/// nearest whole number (ties to even) and the subtraction is exact; so is x − r. Only a
+/// tie that went to the even number nearer zero differs from `round`, and is stepped
+/// away from zero.
+#[inline(always)]
+fn round_half_away_below_2_51(x: f64) -> f64 {
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    let nearest = (x + SHIFT) - SHIFT;
+    let left = x - nearest;
+    let step = f64::from(u8::from(left == 0.5 && x > 0.0)) - f64::from(u8::from(left == -0.5 && x < 0.0));
     // −0.3 rounds to −0, as `round` has it.
-    rounded.copysign(x)
+    (nearest + step).copysign(x)
+}
+
+/// One channel's misfit at each offset of `grid` (s, about the windows' placement), its
+/// lag profiled out over `lags` (the atan ωτ and atan 3ωτ of each lag tried): the least
+/// σ-weighted squared wrapped residual of its fundamental and third-harmonic `phases`
+/// (each with its σ).
+fn misfit_along(grid: &[f64], lags: &[(f64, f64)], omega: f64, phases: &[(f64, f64); 2]) -> Vec<f64> {
+    let [(p1, s1), (p3, s3)] = *phases;
+    let (w1, w3) = (1.0 / s1.max(1e-6), 1.0 / s3.max(1e-6));
+    // Phases (from atan2) within ±π, offsets of a quarter period and lags below π/2: a
+    // few turns at most, so the grid can skip `wrap`'s range check. Both branches give
+    // the same misfits there (and for NaN); the checked one keeps the function right for
+    // any phase it is given.
+    let reach = grid.iter().fold(0.0, |m: f64, d| m.max((3.0 * omega * d).abs()));
+    let small = |a: f64| a.abs() <= 4.0 * std::f64::consts::PI;
+    let checked = !(small(p1) && small(p3) && small(reach));
+    grid.iter()
+        .map(|d| {
+            // The lag-free parts, once per offset (the same sums, in the same order).
+            let (a1, a3) = (p1 + omega * d, p3 + 3.0 * omega * d);
+            if checked {
+                lowest_misfit(lags, |(lag1, lag3)| {
+                    let (r1, r3) = (wrap(a1 + lag1) * w1, wrap(a3 + lag3) * w3);
+                    r1 * r1 + r3 * r3
+                })
+            } else {
+                lowest_misfit(lags, |(lag1, lag3)| {
+                    let (r1, r3) = (wrap_below_2_51(a1 + lag1) * w1, wrap_below_2_51(a3 + lag3) * w3);
+                    r1 * r1 + r3 * r3
+                })
+            }
+        })
+        .collect()
 }
 
 /// The estimated offset (detector − mapper, s) and its 68 % interval (16th–84th
@@ -149,25 +235,7 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> OffsetE
     let half = period / 4.0;
     let grid: Vec<f64> = (0..=1000).map(|k| -half + 2.0 * half * f64::from(k) / 1000.0).collect();
     // Each channel's misfit along the offset grid, its lag profiled out.
-    let costs: Vec<Vec<f64>> = phases
-        .par_iter()
-        .map(|[(p1, s1), (p3, s3)]| {
-            let (s1, s3) = (s1.max(1e-6), s3.max(1e-6));
-            grid.iter()
-                .map(|d| {
-                    // The lag-free parts, once per offset (the same sums, in the same order).
-                    let (a1, a3) = (p1 + omega * d, p3 + 3.0 * omega * d);
-                    lags.iter()
-                        .map(|(lag1, lag3)| {
-                            let r1 = wrap(a1 + lag1) / s1;
-                            let r3 = wrap(a3 + lag3) / s3;
-                            r1 * r1 + r3 * r3
-                        })
-                        .fold(f64::INFINITY, f64::min)
-                })
-                .collect()
-        })
-        .collect();
+    let costs: Vec<Vec<f64>> = phases.par_iter().map(|p| misfit_along(&grid, &lags, omega, p)).collect();
     // The offset minimising the misfit summed over channels drawn with these weights
     // (the first of equal minima).
     let best_offset = |weights: &[u32]| -> f64 {
@@ -215,12 +283,8 @@ pub fn estimate_offset(block: &ChannelBlock, windows: &[DwellWindow], range: f64
     let period = 2.0 * std::f64::consts::PI / omega;
     let coarse_step = 0.04;
     let n = (2.0 * range / coarse_step).round() as usize;
-    let scan: Vec<(f64, f64)> = (0..=n)
-        .map(|k| {
-            let x = -range + k as f64 * coarse_step;
-            (x, power(block, windows, x))
-        })
-        .collect();
+    let offsets: Vec<f64> = (0..=n).map(|k| -range + k as f64 * coarse_step).collect();
+    let scan: Vec<(f64, f64)> = offsets.iter().copied().zip(power_scan(block, windows, &offsets)).collect();
     let peak = scan.iter().copied().fold((0.0, f64::NEG_INFINITY), |best, p| if p.1 > best.1 { p } else { best }).0;
     let near: Vec<(f64, f64)> = scan.iter().copied().filter(|p| (p.0 - peak).abs() <= 3.0 * period).collect();
     let coarse = trapezoid_corner(&near, (1.0 - duty) * period, coarse_step / 20.0);
@@ -236,9 +300,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn rounding_by_truncation_agrees_with_the_standard_library() {
+    fn rounding_in_plain_arithmetic_agrees_with_the_standard_library() {
         let mut values = vec![0.5, -0.5, 1.5, -1.5, 2.5, -2.5, 0.499_999_999_999_999_94, -0.499_999_999_999_999_94];
         values.extend([0.0, -0.0, 4.5e15 + 0.5, 4.5e15 - 0.5, 1e300, -1e300, f64::INFINITY, f64::MIN_POSITIVE]);
+        // Either side of 2⁵¹, where the check hands over to `f64::round`.
+        let edge = BELOW_2_51;
+        values.extend([edge - 0.5, edge - 1.5, -edge + 0.5, edge, -edge, edge + 1.0, 3.5, -3.5, 4.5, -4.5]);
         // A deterministic sweep across the angles the grid produces, and past them.
         let mut x = 0x9e37_79b9_7f4a_7c15_u64;
         for _ in 0..100_000 {
@@ -249,7 +316,49 @@ mod tests {
         }
         for v in values {
             assert_eq!(round_half_away(v).to_bits(), v.round().to_bits(), "{v:e}");
+            if v.abs() < BELOW_2_51 {
+                assert_eq!(round_half_away_below_2_51(v).to_bits(), v.round().to_bits(), "{v:e}");
+            }
         }
         assert!(round_half_away(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn the_offset_grid_gives_the_misfits_of_the_standard_rounding() {
+        let omega = 2.0 * std::f64::consts::PI * 5.0;
+        let lags: Vec<(f64, f64)> = (0..=200)
+            .map(|k| {
+                let x = omega * 0.0005 * f64::from(k);
+                (x.atan(), (3.0 * x).atan())
+            })
+            .collect();
+        let half = std::f64::consts::PI / (2.0 * omega);
+        let grid: Vec<f64> = (0..=1000).map(|k| -half + 2.0 * half * f64::from(k) / 1000.0).collect();
+        // Second implementation: `f64::round`, a plain running minimum.
+        let reference = |[(p1, s1), (p3, s3)]: [(f64, f64); 2]| -> Vec<f64> {
+            let wrapped = |a: f64| a - TWO_PI * (a * TURNS_PER_RADIAN).round();
+            let (w1, w3) = (1.0 / s1.max(1e-6), 1.0 / s3.max(1e-6));
+            grid.iter()
+                .map(|d| {
+                    let (a1, a3) = (p1 + omega * d, p3 + 3.0 * omega * d);
+                    lags.iter()
+                        .map(|(l1, l3)| (wrapped(a1 + l1) * w1).powi(2) + (wrapped(a3 + l3) * w3).powi(2))
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .collect()
+        };
+        let pi = std::f64::consts::PI;
+        // Phases across the circle and at its ends; σ small (steep misfits), large, and zero.
+        for phases in
+            [[(0.3, 0.02), (-1.0, 0.05)], [(pi, 1e-3), (-pi, 0.4)], [(-2.9, 0.0), (2.5, 1.5)], [(0.0, 0.1), (0.0, 0.1)]]
+        {
+            let expected = reference(phases);
+            let got = misfit_along(&grid, &lags, omega, &phases);
+            assert!(got.iter().zip(&expected).all(|(a, b)| a.to_bits() == b.to_bits()), "at {phases:?}");
+        }
+        // A NaN phase takes the checked path: every lag's misfit is NaN, which the minimum
+        // skips as `f64::min` does, so each offset's misfit stays infinite.
+        let nan = misfit_along(&grid, &lags, omega, &[(f64::NAN, 0.1), (0.2, 0.1)]);
+        assert!(nan.iter().all(|m| *m == f64::INFINITY));
     }
 }

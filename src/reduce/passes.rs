@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::instrument::channels::ChannelInfo;
-use crate::instrument::stream::StreamSet;
+use crate::instrument::stream::{size_for_overwrite, StreamSet};
 use crate::progress::Progress;
 use crate::reduce::block::{median_rate, ChannelBlock};
 use crate::reduce::clock;
@@ -214,11 +214,12 @@ pub(crate) fn clock_pass(
         let block = if segment == 0 {
             let (mut samples, masks) = std::mem::take(&mut buffers);
             let n = rows.len();
-            samples.clear();
-            for c in candidates {
+            size_for_overwrite(&mut samples, candidates.len() * n);
+            // Row by row on every core (a first block's copy is tens of MB of fresh pages).
+            samples.par_chunks_mut(n.max(1)).zip(candidates).for_each(|(row, c)| {
                 let p = main.columns.iter().position(|m| m == c).expect("candidates are mapped columns");
-                samples.extend_from_slice(&first[p * n..(p + 1) * n]);
-            }
+                row.copy_from_slice(&first[p * n..(p + 1) * n]);
+            });
             pass.masked(segment, &mine, 0.0, (samples, masks))?
         } else {
             pass.read(segment, &mine, 0.0, std::mem::take(&mut buffers))?
