@@ -165,20 +165,42 @@ fn misfit_along(grid: &[f64], lags: &[(f64, f64)], omega: f64, phases: &[(f64, f
     grid.iter()
         .map(|d| {
             // The lag-free parts, once per offset (the same sums, in the same order).
-            let (a1, a3) = (p1 + omega * d, p3 + 3.0 * omega * d);
+            let lag_free = (p1 + omega * d, p3 + 3.0 * omega * d);
             if checked {
-                lowest_misfit(lags, |(lag1, lag3)| {
-                    let (r1, r3) = (wrap(a1 + lag1) * w1, wrap(a3 + lag3) * w3);
-                    r1 * r1 + r3 * r3
-                })
+                profiled_misfit(lags, lag_free, (w1, w3), wrap)
             } else {
-                lowest_misfit(lags, |(lag1, lag3)| {
-                    let (r1, r3) = (wrap_below_2_51(a1 + lag1) * w1, wrap_below_2_51(a3 + lag3) * w3);
-                    r1 * r1 + r3 * r3
-                })
+                profiled_misfit(lags, lag_free, (w1, w3), wrap_below_2_51)
             }
         })
         .collect()
+}
+
+/// One offset's misfit, its lag profiled out: the least over `lags` of the squared
+/// residuals of the lag-free phase parts plus each lag's, wrapped by `wrap` (either build
+/// of it) and scaled by the weights (1/σ of each phase).
+#[inline(always)]
+fn profiled_misfit(lags: &[(f64, f64)], (a1, a3): (f64, f64), (w1, w3): (f64, f64), wrap: impl Fn(f64) -> f64) -> f64 {
+    lowest_misfit(lags, |(lag1, lag3)| {
+        let (r1, r3) = (wrap(a1 + lag1) * w1, wrap(a3 + lag3) * w3);
+        r1 * r1 + r3 * r3
+    })
+}
+
+/// The lag's phase terms (atan ωτ, atan 3ωτ) for τ from 0 to 100 ms in 0.5 ms steps: the
+/// same for every offset and channel, so computed once per refinement.
+fn lag_terms(omega: f64) -> Vec<(f64, f64)> {
+    (0..=200)
+        .map(|k| {
+            let x = omega * 0.0005 * f64::from(k);
+            (x.atan(), (3.0 * x).atan())
+        })
+        .collect()
+}
+
+/// The offset corrections tried (s): a quarter period either side, in 1001 steps.
+fn offset_grid(period: f64) -> Vec<f64> {
+    let half = period / 4.0;
+    (0..=1000).map(|k| -half + 2.0 * half * f64::from(k) / 1000.0).collect()
 }
 
 /// The estimated offset (detector − mapper, s) and its 68 % interval (16th–84th
@@ -224,16 +246,7 @@ fn refine(block: &ChannelBlock, windows: &[DwellWindow], offset: f64) -> OffsetE
     }
     // Joint least squares: one offset correction d, one lag τ_c ≥ 0 per channel, with
     // φ1 = −ωd − atan ωτ and φ3 = −3ωd − atan 3ωτ. Grid over d; τ_c minimised per channel.
-    // The lag's phase terms (τ from 0 to 100 ms in 0.5 ms steps) are the same for every
-    // offset and channel: computed once.
-    let lags: Vec<(f64, f64)> = (0..=200)
-        .map(|k| {
-            let x = omega * 0.0005 * f64::from(k);
-            (x.atan(), (3.0 * x).atan())
-        })
-        .collect();
-    let half = period / 4.0;
-    let grid: Vec<f64> = (0..=1000).map(|k| -half + 2.0 * half * f64::from(k) / 1000.0).collect();
+    let (lags, grid) = (lag_terms(omega), offset_grid(period));
     // Each channel's misfit along the offset grid, its lag profiled out.
     let costs: Vec<Vec<f64>> = phases.par_iter().map(|p| misfit_along(&grid, &lags, omega, p)).collect();
     // The offset minimising the misfit summed over channels drawn with these weights
@@ -326,14 +339,7 @@ mod tests {
     #[test]
     fn the_offset_grid_gives_the_misfits_of_the_standard_rounding() {
         let omega = 2.0 * std::f64::consts::PI * 5.0;
-        let lags: Vec<(f64, f64)> = (0..=200)
-            .map(|k| {
-                let x = omega * 0.0005 * f64::from(k);
-                (x.atan(), (3.0 * x).atan())
-            })
-            .collect();
-        let half = std::f64::consts::PI / (2.0 * omega);
-        let grid: Vec<f64> = (0..=1000).map(|k| -half + 2.0 * half * f64::from(k) / 1000.0).collect();
+        let (lags, grid) = (lag_terms(omega), offset_grid(2.0 * std::f64::consts::PI / omega));
         // Second implementation: `f64::round`, a plain running minimum.
         let reference = |[(p1, s1), (p3, s3)]: [(f64, f64); 2]| -> Vec<f64> {
             let wrapped = |a: f64| a - TWO_PI * (a * TURNS_PER_RADIAN).round();
