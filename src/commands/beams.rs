@@ -131,8 +131,12 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
     } else {
         format!("\ntimestream gaps (masked, {}): {}", outcome.timestream_gaps.len(), outcome.timestream_gaps.join("; "))
     };
+    let drift = outcome.drift.as_ref().map_or_else(String::new, |d| {
+        let warning = if d.too_faint() { "warning: " } else { "" };
+        format!("\n{warning}drift: {}", d.verdict)
+    });
     format!(
-        "reduced {} dwells ({} flagged) with {} channels ({} flagged) in {} blocks; clock offset {:+.4} s{}; tie-point gain scatter {}; {} maps{gaps}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+        "reduced {} dwells ({} flagged) with {} channels ({} flagged) in {} blocks; clock offset {:+.4} s{}; {} maps{gaps}{drift}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
         outcome.channels_used,
@@ -144,7 +148,6 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
             (low - outcome.clock_offset) * 1e3,
             (high - outcome.clock_offset) * 1e3
         )),
-        outcome.tie_scatter.map_or_else(|| "n/a".to_string(), |s| format!("{:.2} %", s * 100.0)),
         outcome.maps,
         out.display()
     )

@@ -33,7 +33,8 @@ pub struct ReportContext {
     pub clock_offset_estimated: bool,
     /// The run's (median) chop frequency (Hz).
     pub chop_hz: Option<f64>,
-    pub tie_scatter: Option<f64>,
+    /// What the tie-point drift test found and applied.
+    pub drift: Option<String>,
     /// Every emitter group any dwell lit (bitmask; 0 when the run is unknown).
     pub sources: u8,
     /// The reduction's inputs with their SHA-256, paths relative to its folder.
@@ -53,7 +54,7 @@ impl ReportContext {
             context.clock_offset = Some(results.clock_offset_s);
             context.clock_offset_interval = results.clock_offset_interval_s.map(|[low, high]| (low, high));
             context.clock_offset_estimated = p.parameters.clock_offset.starts_with("auto");
-            context.tie_scatter = results.tie_point_gain_scatter;
+            context.drift = results.drift.as_ref().map(|d| d.verdict.clone());
         }
         let run = run.map(Path::to_path_buf).or_else(|| provenance.and_then(Provenance::run_dir));
         if let Some(run) = run {
@@ -301,8 +302,8 @@ pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSection
     if let Some(o) = context.clock_offset {
         let _ = writeln!(md, "- clock offset (detector − mapper): {:+.1} ms", o * 1e3);
     }
-    if let Some(s) = context.tie_scatter {
-        let _ = writeln!(md, "- drift: tie-point gain scatter {:.2} % (corrected)", s * 100.0);
+    if let Some(verdict) = &context.drift {
+        let _ = writeln!(md, "- drift: {verdict}");
     }
     md.push_str("\n## Fits versus prediction\n\nConvention: FWHM major ≥ minor; θ = major axis from +x toward +y in [0°, 180°); dx, dy = measured − predicted.\n\n");
     md.push_str(&table(results));

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 use crate::instrument::stream::size_for_overwrite;
-use crate::reduce::despike::spike_mask_within;
+use crate::reduce::despike::{spike_mask_within, MaskSpan};
 use crate::reduce::lockin::{demodulate_block, harmonics_below_nyquist, FitSpec, LockIn};
 use crate::reduce::DwellWindow;
 
@@ -40,7 +40,7 @@ impl ChannelBlock {
         times: Vec<f64>,
         data: Array2<f32>,
         mut mask_buffer: Vec<bool>,
-        spans: &[Range<usize>],
+        spans: &[MaskSpan],
         spike_threshold: f64,
         dilate: usize,
     ) -> ChannelBlock {

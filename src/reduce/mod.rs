@@ -14,6 +14,7 @@ pub mod calibrate;
 pub mod clock;
 pub mod coadd;
 pub mod despike;
+pub mod drift;
 pub mod lockin;
 pub mod output_set;
 mod parquet_writer;
@@ -207,7 +208,8 @@ pub struct ReduceOutcome {
     pub channels_flagged: BTreeMap<String, usize>,
     pub dwells: usize,
     pub dwells_flagged: usize,
-    pub tie_scatter: Option<f64>,
+    /// The tie-point drift test and what was applied (none without tie points).
+    pub drift: Option<drift::DriftReport>,
     pub maps: usize,
     /// The spectral bands mapped beside the co-add (empty: the co-add only).
     pub bands: Vec<SpectralBand>,
@@ -332,7 +334,7 @@ fn finish_qa(accumulators: &[QaAccumulator], channels: &[ChannelInfo]) -> Result
 struct Calibrated {
     phases: Vec<Option<calibrate::PhaseCal>>,
     values: Vec<coadd::ChannelValues>,
-    tie_scatter: Option<f64>,
+    drift: Option<drift::DriftReport>,
 }
 
 /// A dwell whose window lost too much to masking.
@@ -389,26 +391,36 @@ fn calibrate_channels(
         })
         .collect();
 
-    // Drift from tie points.
+    // Drift from tie points: tested, and applied (with its covariance) only where the tie
+    // gains are inconsistent with a constant.
     let ties: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role == "tie").collect();
-    let mut tie_scatter = None;
-    if config.drift && ties.len() >= 2 {
+    let drift = (!ties.is_empty()).then(|| {
         let tie_values: Vec<Vec<Option<(f64, f64)>>> =
-            values.iter().map(|v| ties.iter().map(|&k| v[k]).collect()).collect();
-        if let Some((gains, scatter)) = calibrate::tie_gains(&tie_values, ties.len()) {
-            tie_scatter = Some(scatter);
-            let times: Vec<f64> = ties.iter().map(|&k| windows[k].t_on).collect();
-            for channel in &mut values {
-                for (k, v) in channel.iter_mut().enumerate() {
-                    if let Some((value, sigma)) = v {
-                        let g = calibrate::gain_at(&times, &gains, windows[k].t_on);
-                        *v = Some((*value / g, *sigma / g));
+            good.iter().map(|&c| ties.iter().map(|&k| values[c][k]).collect()).collect();
+        let times: Vec<f64> = ties.iter().map(|&k| windows[k].t_on).collect();
+        let dwell_times: Vec<f64> = windows.iter().map(|w| w.t_on).collect();
+        let model = drift::tie_gains(&tie_values, &times).and_then(|g| drift::DriftModel::fit(g, &dwell_times));
+        match model {
+            Some(model) => {
+                let mut report = model.report.clone();
+                if config.drift && model.order > 0 {
+                    for channel in &mut values {
+                        for (k, v) in channel.iter_mut().enumerate() {
+                            if let Some(value) = v {
+                                *value = model.correct(windows[k].t_on, *value);
+                            }
+                        }
                     }
+                } else if model.order > 0 {
+                    report.applied = false;
+                    report.verdict = format!("drift correction turned off (the data call for one: {})", report.verdict);
                 }
+                report
             }
+            None => drift::DriftReport::unfitted(ties.len()),
         }
-    }
-    Calibrated { phases, values, tie_scatter }
+    });
+    Calibrated { phases, values, drift }
 }
 
 /// Co-adds and grids each (feed, pol) over the grid dwells — all its spectral channels,
@@ -540,7 +552,8 @@ fn provenance(
             dwells: outcome.dwells,
             dwells_flagged: outcome.dwells_flagged,
             maps: outcome.maps,
-            tie_point_gain_scatter: outcome.tie_scatter,
+            tie_point_gain_scatter: outcome.drift.as_ref().and_then(|d| d.scatter),
+            drift: outcome.drift.clone(),
             timestream_gaps: outcome.timestream_gaps.clone(),
             stage_seconds: outcome.timings.clone(),
         },
@@ -582,7 +595,7 @@ pub fn reduce_with(
     // Clock offset: a light first pass over a few channels. The first block is read once
     // for both passes (its time counts in the clock stage): a run that fits one block is
     // then read once in all.
-    let pass = Pass { set, segments: &segments, columns, config };
+    let pass = Pass { set, segments: &segments, columns, config, chop_windows: true };
     let mut first_samples = None;
     let estimate = match config.clock_offset {
         ClockOffset::Fixed(s) => clock::OffsetEstimate { offset: s, interval: None },
@@ -644,7 +657,7 @@ pub fn reduce_with(
         channels_flagged: flagged,
         dwells: windows.len(),
         dwells_flagged,
-        tie_scatter: calibrated.tie_scatter,
+        drift: calibrated.drift.clone(),
         maps: map_count,
         bands,
         blocks: segments.count(),

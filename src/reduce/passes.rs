@@ -13,6 +13,7 @@ use crate::instrument::stream::{size_for_overwrite, StreamSet};
 use crate::progress::Progress;
 use crate::reduce::block::{median_rate, ChannelBlock};
 use crate::reduce::clock;
+use crate::reduce::despike::{glitch_stride, MaskSpan};
 use crate::reduce::lockin::LockIn;
 use crate::reduce::qa::{flag_noisy, ChannelQa, QaAccumulator};
 use crate::reduce::{DwellWindow, ReduceConfig};
@@ -63,6 +64,9 @@ pub(crate) struct Pass<'a> {
     pub(crate) segments: &'a Segments,
     pub(crate) columns: &'a [usize],
     pub(crate) config: &'a ReduceConfig,
+    /// Whether the windows are the dwells' own chop windows (the main pass), so samples can
+    /// be compared with their same-phase neighbours; widened search windows are not.
+    pub(crate) chop_windows: bool,
 }
 
 impl Pass<'_> {
@@ -94,19 +98,32 @@ impl Pass<'_> {
         offset: f64,
         (samples, masks): (Vec<f32>, Vec<bool>),
     ) -> Result<ChannelBlock> {
-        let Pass { set, segments, columns, config } = *self;
+        let Pass { set, segments, columns, config, chop_windows } = *self;
         let rows = segments.extended(segment);
         let times = &set.times[rows];
-        let mut spans: Vec<std::ops::Range<usize>> = windows
+        let rate = median_rate(times);
+        let mut spans: Vec<MaskSpan> = windows
             .iter()
-            .map(|w| times.partition_point(|&t| t < w.start + offset)..times.partition_point(|&t| t < w.end + offset))
-            .filter(|s| !s.is_empty())
+            .map(|w| {
+                let range =
+                    times.partition_point(|&t| t < w.start + offset)..times.partition_point(|&t| t < w.end + offset);
+                // The shorter of the chop's ON and OFF stretches, in samples.
+                let period = std::f64::consts::TAU / w.omega * rate;
+                let half_period = w.duty.min(1.0 - w.duty) * period;
+                MaskSpan { range, stride: glitch_stride(half_period), period: chop_windows.then_some(period) }
+            })
+            .filter(|s| !s.range.is_empty())
             .collect();
-        spans.sort_by_key(|s| s.start);
-        let mut merged: Vec<std::ops::Range<usize>> = Vec::with_capacity(spans.len());
+        spans.sort_by_key(|s| s.range.start);
+        let mut merged: Vec<MaskSpan> = Vec::with_capacity(spans.len());
         for span in spans {
             match merged.last_mut() {
-                Some(last) if span.start <= last.end => last.end = last.end.max(span.end),
+                Some(last) if span.range.start <= last.range.end => {
+                    last.range.end = last.range.end.max(span.range.end);
+                    last.stride = last.stride.min(span.stride);
+                    // Two windows in one stretch: its periods are no longer one chop's.
+                    last.period = None;
+                }
                 _ => merged.push(span),
             }
         }
@@ -205,7 +222,7 @@ pub(crate) fn clock_pass(
     // (score, dwell, first frame of its samples, the samples)
     let mut kept: Vec<(f64, usize, usize, ChannelBlock)> = Vec::new();
     let rate = median_rate(&set.times);
-    let pass = Pass { set, segments, columns: candidates, config };
+    let pass = Pass { set, segments, columns: candidates, config, chop_windows: false };
     let bar = progress.stage("clock", segments.frames as u64);
     let mut buffers = (Vec::new(), Vec::new());
     for (segment, assigned) in assigned.iter().enumerate() {

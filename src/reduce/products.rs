@@ -643,6 +643,9 @@ pub struct ResultsRecord {
     pub dwells_flagged: usize,
     pub maps: usize,
     pub tie_point_gain_scatter: Option<f64>,
+    /// The tie-point drift test and what it applied; older records have none.
+    #[serde(default)]
+    pub drift: Option<crate::reduce::drift::DriftReport>,
     /// Gaps the timestream files record; older records have none.
     #[serde(default)]
     pub timestream_gaps: Vec<String>,
