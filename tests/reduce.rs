@@ -619,6 +619,13 @@ fn a_run_directory_from_another_measurement_is_not_a_result() {
     let output = reduce(&other, &data, &out, &[]);
     let (printed, errors) = (common::stdout(&output), stderr(&output));
     match output.status.code() {
+        // The clock search finds no offset at which these windows catch the chop: refused
+        // before anything is written.
+        Some(2) if errors.contains("the clock offset is not determined") => {
+            assert!(errors.contains("not these timestreams'"), "{errors}");
+            assert!(!out.join("summary.json").exists() && !out.join("maps.parquet").exists());
+            return;
+        }
         Some(2) => {
             assert!(errors.contains("no map detected the source") && errors.contains("does not belong"), "{errors}")
         }

@@ -194,7 +194,7 @@ pub(crate) struct ReduceArgs {
 impl ReduceArgs {
     pub(crate) fn run(&self) -> hotspot::Result<String> {
         let clock_offset = match self.clock_offset.as_str() {
-            "auto" => ClockOffset::Auto { range: 1.5 },
+            "auto" => ClockOffset::auto(),
             text => {
                 ClockOffset::Fixed(text.parse::<f64>().ok().filter(|s| s.is_finite() && s.abs() < 1e6).ok_or_else(
                     || hotspot::Error::Rejected(format!("--clock-offset must be 'auto' or seconds, found {text:?}")),

@@ -144,9 +144,15 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
         outcome.blocks,
         outcome.clock_offset,
         outcome.clock_offset_interval.map_or_else(String::new, |(low, high)| format!(
-            " (68 % interval {:+.1} .. {:+.1} ms about it)",
+            " (68 % interval {:+.1} .. {:+.1} ms about it{})",
             (low - outcome.clock_offset) * 1e3,
-            (high - outcome.clock_offset) * 1e3
+            (high - outcome.clock_offset) * 1e3,
+            outcome.clock_search.map_or_else(String::new, |w| match (w.significance, w.runner_up) {
+                (Some(z), Some(other)) => {
+                    format!("; singled out at {z:.1}σ over the next offset, {other:+.2} s, within ±{} s", w.range)
+                }
+                _ => format!("; searched within ±{} s", w.range),
+            })
         )),
         outcome.maps,
         out.display()

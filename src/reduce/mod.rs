@@ -12,6 +12,7 @@ pub mod bands;
 pub mod block;
 pub mod calibrate;
 pub mod clock;
+pub mod clock_search;
 pub mod coadd;
 pub mod despike;
 pub mod drift;
@@ -37,7 +38,7 @@ use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles, RunLog};
 use bands::{SpecBinning, SpectralBand};
 use block::median_rate;
 use lockin::LockIn;
-use passes::{clock_candidates, clock_pass, main_pass, Pass, Segments};
+use passes::{clock_candidates, clock_pass, main_pass, wide_clock_pass, Pass, Segments};
 use products::{
     InputFile, LockinColumns, MapRow, Maps, Parameters, Provenance, ReductionPaths, ResultsRecord, Software,
 };
@@ -51,6 +52,29 @@ pub enum ClockOffset {
         range: f64,
     },
     Fixed(f64),
+}
+
+impl ClockOffset {
+    /// The default search: ±60 s covers an NTP slip of seconds and a run directory logged
+    /// on a clock a minute off; beyond it the run and the timestreams rarely overlap at all.
+    pub const AUTO_RANGE: f64 = 60.0;
+    /// How far either side of the wide search's answer the fine search looks (s): a few
+    /// wide-grid steps and the chop's flat-topped power peak (a half-period) with room.
+    pub const FINE_RANGE: f64 = 0.5;
+    /// How many σ the best offset's power must stand above every competing offset.
+    pub const SIGNIFICANCE_MIN: f64 = 5.0;
+
+    pub fn auto() -> ClockOffset {
+        ClockOffset::Auto { range: Self::AUTO_RANGE }
+    }
+
+    /// The reach the fine search (and the blocks' overlap) needs.
+    fn fine_range(&self) -> f64 {
+        match *self {
+            ClockOffset::Auto { range } => range.min(Self::FINE_RANGE),
+            ClockOffset::Fixed(_) => 0.0,
+        }
+    }
 }
 
 /// Every parameter of the reduction.
@@ -87,7 +111,7 @@ impl Default for ReduceConfig {
             spike_dilate: 2,
             baseline_order: 1,
             max_masked_fraction: 0.2,
-            clock_offset: ClockOffset::Auto { range: 1.5 },
+            clock_offset: ClockOffset::auto(),
             drift: true,
             phase_snr_min: 5.0,
             pixel: None,
@@ -204,6 +228,8 @@ pub struct ReduceOutcome {
     pub clock_offset: f64,
     /// 68 % interval of an estimated clock offset (none when it was given).
     pub clock_offset_interval: Option<(f64, f64)>,
+    /// The wide clock search, when one ran: its grid, best and competing offsets, significance.
+    pub clock_search: Option<clock_search::WideSearch>,
     pub channels_used: usize,
     pub channels_flagged: BTreeMap<String, usize>,
     pub dwells: usize,
@@ -300,10 +326,9 @@ fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
 /// by the flux-jump context.
 fn plan_blocks(selection: &Selection, config: &ReduceConfig) -> Segments {
     let rate = median_rate(&selection.set.times);
-    let range = match config.clock_offset {
-        ClockOffset::Auto { range } => range,
-        ClockOffset::Fixed(_) => 0.0,
-    };
+    // The wide clock search streams sub-block sums only; the blocks need to hold a window
+    // and the fine search's reach about it.
+    let range = config.clock_offset.fine_range();
     let longest = selection.windows.iter().map(|w| w.end - w.start).fold(0.0, f64::max);
     let overlap_frames = (((longest + 2.0 * range + 1.0) * rate).ceil() as usize).max(qa::JUMP_WINDOW + 2);
     Segments::plan(selection.set.frames(), selection.columns.len(), overlap_frames, config.memory_mb)
@@ -549,6 +574,13 @@ fn provenance(
             channels_used: outcome.channels_used,
             clock_offset_interval_s: outcome.clock_offset_interval.map(|(low, high)| [low, high]),
             clock_offset_s: outcome.clock_offset,
+            clock_search: outcome.clock_search.map(|w| products::ClockSearchRecord {
+                range_s: w.range,
+                step_s: w.step,
+                best_s: w.offset,
+                runner_up_s: w.runner_up,
+                significance_sigma: w.significance,
+            }),
             dwells: outcome.dwells,
             dwells_flagged: outcome.dwells_flagged,
             maps: outcome.maps,
@@ -564,6 +596,33 @@ fn provenance(
             created_utc: crate::rundir::utc_string(crate::clock::unix_now()),
         },
     })
+}
+
+/// The wide search's offset, or why the chop does not single one out: no chop power found,
+/// a competing offset too close in power, or the best offset at the search's edge.
+fn judge_wide_search(found: Option<&clock_search::WideSearch>, range: f64) -> Result<f64> {
+    let Some(found) = found else {
+        return Err(Error::Rejected(
+            "no usable channel or dwell to search the clock offset with: give a fixed clock offset".into(),
+        ));
+    };
+    if found.at_edge {
+        return Err(Error::Rejected(format!(
+            "the clock offset is not determined: the chop power peaks at {:+.3} s, at the edge of the ±{range} s \
+             search (the true offset may lie beyond it); give a fixed clock offset, or a wider search",
+            found.offset
+        )));
+    }
+    match (found.significance, found.runner_up) {
+        (Some(z), Some(other)) if z.is_nan() || z < ClockOffset::SIGNIFICANCE_MIN => Err(Error::Rejected(format!(
+            "the clock offset is not determined: the chop power at {:+.3} s stands only {z:.1}σ above that at {other:+.3} s \
+             (at least {}σ needed within the ±{range} s search): a regular dwell cadence or a faint source makes \
+             offsets a dwell apart look alike, or the run directory is not these timestreams'; give a fixed clock offset",
+            found.offset,
+            ClockOffset::SIGNIFICANCE_MIN
+        ))),
+        _ => Ok(found.offset),
+    }
 }
 
 /// Runs the whole reduction, writes its outputs, and returns the maps for the next stages.
@@ -597,17 +656,35 @@ pub fn reduce_with(
     // then read once in all.
     let pass = Pass { set, segments: &segments, columns, config, chop_windows: true };
     let mut first_samples = None;
+    let mut wide = None;
     let estimate = match config.clock_offset {
         ClockOffset::Fixed(s) => clock::OffsetEstimate { offset: s, interval: None },
         ClockOffset::Auto { range } => {
             let chosen: Vec<&ChannelInfo> = channels.iter().collect();
             let candidates = clock_candidates(&chosen, columns);
             timings.time("clock", || -> Result<_> {
+                // Wide and coarse first, where the search reaches beyond the fine one.
+                let centre = if range > ClockOffset::FINE_RANGE {
+                    let found = wide_clock_pass(&pass, windows, &candidates, range, progress)?;
+                    let centre = judge_wide_search(found.as_ref(), range)?;
+                    wide = found;
+                    centre
+                } else {
+                    0.0
+                };
+                let placed: Vec<DwellWindow> = windows
+                    .iter()
+                    .map(|w| DwellWindow { start: w.start + centre, end: w.end + centre, t_on: w.t_on + centre, ..w.clone() })
+                    .collect();
                 let mut first = Vec::new();
                 pass.read_samples(0, &mut first)?;
-                let estimate = clock_pass(&pass, windows, &candidates, &first, range, progress)?;
+                let fine = config.clock_offset.fine_range();
+                let estimate = clock_pass(&pass, &placed, &candidates, &first, fine, progress)?;
                 first_samples = Some(first);
-                Ok(estimate)
+                Ok(clock::OffsetEstimate {
+                    offset: estimate.offset + centre,
+                    interval: estimate.interval.map(|(low, high)| (low + centre, high + centre)),
+                })
             })?
         }
     };
@@ -653,6 +730,7 @@ pub fn reduce_with(
     let outcome = ReduceOutcome {
         clock_offset: offset,
         clock_offset_interval: estimate.interval,
+        clock_search: wide,
         channels_used: good.len(),
         channels_flagged: flagged,
         dwells: windows.len(),

@@ -12,7 +12,7 @@ use crate::instrument::channels::ChannelInfo;
 use crate::instrument::stream::{size_for_overwrite, StreamSet};
 use crate::progress::Progress;
 use crate::reduce::block::{median_rate, ChannelBlock};
-use crate::reduce::clock;
+use crate::reduce::{clock, clock_search};
 use crate::reduce::despike::{glitch_stride, MaskSpan};
 use crate::reduce::lockin::LockIn;
 use crate::reduce::qa::{flag_noisy, ChannelQa, QaAccumulator};
@@ -304,6 +304,40 @@ pub(crate) fn clock_pass(
     bright.sort_by(|a, b| a.start.total_cmp(&b.start));
     let sigma = quiet.iter().map(|&c| qa[c].sigma).collect();
     Ok(clock::estimate_offset(&ChannelBlock { times, data, mask, sigma }, &bright, range))
+}
+
+/// Channels the wide clock search demodulates: every other candidate (still every feed's),
+/// so its sub-block sums stay a few tens of MB for a long run.
+const WIDE_SEARCH_CHANNELS: usize = CLOCK_CANDIDATES / 2;
+
+/// The wide clock search: the candidates' samples streamed block by block into their
+/// demodulated sub-block sums (nothing else kept), then every offset within ±`range` tried.
+pub(crate) fn wide_clock_pass(
+    main: &Pass<'_>,
+    windows: &[DwellWindow],
+    candidates: &[usize],
+    range: f64,
+    progress: &dyn Progress,
+) -> Result<Option<clock_search::WideSearch>> {
+    let Pass { set, segments, config, .. } = *main;
+    let (Some(first), Some(&t_first), Some(&t_last)) = (windows.first(), set.times.first(), set.times.last()) else {
+        return Ok(None);
+    };
+    let step = candidates.len().div_ceil(WIDE_SEARCH_CHANNELS).max(1);
+    let columns: Vec<usize> = candidates.iter().step_by(step).copied().collect();
+    let pass = Pass { set, segments, columns: &columns, config, chop_windows: false };
+    let mut demodulated = clock_search::Demodulated::new(columns.len(), first.omega, t_first, t_last);
+    let bar = progress.stage("clock search", segments.frames as u64);
+    let mut buffers = (Vec::new(), Vec::new());
+    for segment in 0..segments.count() {
+        // No windows: nothing is masked, only each channel's σ is measured.
+        let block = pass.read(segment, &[], 0.0, std::mem::take(&mut buffers))?;
+        let (rows, core) = (segments.extended(segment), segments.core_range(segment));
+        demodulated.add(&block, core.start - rows.start..core.end - rows.start);
+        buffers = block.into_buffers();
+        bar.advance(core.len() as u64);
+    }
+    Ok(clock_search::search(&demodulated, windows, range))
 }
 
 /// What the main pass leaves: every channel's QA accumulators and its lock-in at every dwell.

@@ -628,6 +628,17 @@ pub struct BandRecord {
     pub specs: Vec<u32>,
 }
 
+/// The wide clock search as recorded: its reach and grid, the best offset on the grid, the
+/// best competing offset outside its main lobe, and how many σ of power separate them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClockSearchRecord {
+    pub range_s: f64,
+    pub step_s: f64,
+    pub best_s: f64,
+    pub runner_up_s: Option<f64>,
+    pub significance_sigma: Option<f64>,
+}
+
 /// What the reduction found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ResultsRecord {
@@ -639,6 +650,9 @@ pub struct ResultsRecord {
     pub channels_used: usize,
     pub clock_offset_interval_s: Option<[f64; 2]>,
     pub clock_offset_s: f64,
+    /// The wide clock search, where one ran; older records have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_search: Option<ClockSearchRecord>,
     pub dwells: usize,
     pub dwells_flagged: usize,
     pub maps: usize,
