@@ -33,8 +33,12 @@ pub struct ReportContext {
     pub clock_offset_estimated: bool,
     /// The run's (median) chop frequency (Hz).
     pub chop_hz: Option<f64>,
-    /// What the tie-point drift test found and applied.
+    /// What the tie-point drift test found and applied, and whether the tie point was too
+    /// faint to constrain a 1 % drift.
     pub drift: Option<String>,
+    pub drift_unconstrained: bool,
+    /// Warnings for channels that see their beam away from their feed's.
+    pub misassigned: Vec<String>,
     /// Every emitter group any dwell lit (bitmask; 0 when the run is unknown).
     pub sources: u8,
     /// The reduction's inputs with their SHA-256, paths relative to its folder.
@@ -55,6 +59,8 @@ impl ReportContext {
             context.clock_offset_interval = results.clock_offset_interval_s.map(|[low, high]| (low, high));
             context.clock_offset_estimated = p.parameters.clock_offset.starts_with("auto");
             context.drift = results.drift.as_ref().map(|d| d.verdict.clone());
+            context.drift_unconstrained = results.drift.as_ref().is_some_and(|d| d.too_faint());
+            context.misassigned = results.misassigned_channels.iter().map(|m| m.warning()).collect();
         }
         let run = run.map(Path::to_path_buf).or_else(|| provenance.and_then(Provenance::run_dir));
         if let Some(run) = run {
@@ -207,6 +213,10 @@ pub fn warnings(results: &[FeedResult], context: &ReportContext) -> Vec<String> 
             Some(_) => {}
         }
     }
+    if let (true, Some(verdict)) = (context.drift_unconstrained, &context.drift) {
+        warnings.push(format!("drift: {verdict}"));
+    }
+    warnings.extend(context.misassigned.iter().cloned());
     warnings
 }
 

@@ -64,8 +64,10 @@ impl Demodulated {
         let times = &block.times;
         let (omega, t0, step) = (self.omega, self.t0, self.step);
         let n_sub = self.sums.first().map_or(0, Vec::len);
-        let cells: Vec<usize> = times.iter().map(|&t| (((t - t0) / step).floor().max(0.0) as usize).min(n_sub - 1)).collect();
-        let phasors: Vec<(f64, f64)> = times.iter().map(|&t| ((omega * (t - t0)).cos(), -(omega * (t - t0)).sin())).collect();
+        let cells: Vec<usize> =
+            times.iter().map(|&t| (((t - t0) / step).floor().max(0.0) as usize).min(n_sub - 1)).collect();
+        let phasors: Vec<(f64, f64)> =
+            times.iter().map(|&t| ((omega * (t - t0)).cos(), -(omega * (t - t0)).sin())).collect();
         self.sums
             .par_iter_mut()
             .zip(self.counts.par_iter_mut())
@@ -198,7 +200,9 @@ pub fn search(demodulated: &Demodulated, windows: &[DwellWindow], range: f64) ->
     let longest = windows.iter().map(|w| w.end - w.start).fold(0.0, f64::max);
     // The main lobe: windows overlap their own chop while shifted by less than their length.
     let lobe = longest + 2.0 * step;
-    let runner = (0..scan.len()).filter(|&k| (offset_of(k) - offset_of(best)).abs() > lobe).max_by(|&a, &b| scan[a].0.total_cmp(&scan[b].0));
+    let runner = (0..scan.len())
+        .filter(|&k| (offset_of(k) - offset_of(best)).abs() > lobe)
+        .max_by(|&a, &b| scan[a].0.total_cmp(&scan[b].0));
     let significance = runner.map(|k| (scan[best].0 - scan[k].0) / (scan[best].1 + scan[k].1).max(1e-300).sqrt());
     Some(WideSearch {
         offset: offset_of(best),
@@ -251,9 +255,9 @@ mod tests {
         for c in 0..4 {
             for (i, &time) in times.iter().enumerate() {
                 let mapper = time - offset;
-                let lit = windows.iter().any(|w| {
-                    mapper >= w.start && mapper < w.end && ((mapper - w.start) * 5.0).fract() >= 0.5
-                });
+                let lit = windows
+                    .iter()
+                    .any(|w| mapper >= w.start && mapper < w.end && ((mapper - w.start) * 5.0).fract() >= 0.5);
                 data[(c, i)] = 1000.0 + if lit { amplitude } else { 0.0 } + noise.sample(&mut rng);
             }
         }

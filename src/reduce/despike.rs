@@ -61,7 +61,9 @@ pub fn residual_strided(series: &[f32], stride: usize) -> Vec<f32> {
         // Side by side, the samples that exist (as the plain running median always had).
         // Strided, a symmetric window of the samples that exist on both sides: a one-sided
         // window would reach across a chop edge and call the step a glitch.
-        let (before, after) = if s == 1 { (i.min(HALF), (n - 1 - i).min(HALF)) } else {
+        let (before, after) = if s == 1 {
+            (i.min(HALF), (n - 1 - i).min(HALF))
+        } else {
             let k = (i / s).min((n - 1 - i) / s).min(HALF);
             (k, k)
         };
@@ -123,7 +125,13 @@ fn flag_against_period(series: &[f32], period: f64, limit: f64, mut bad: impl Fn
     let tolerance = |i: usize| if i == 0 || i + 1 >= n { f32::INFINITY } else { (series[i + 1] - series[i - 1]).abs() };
     // Inside: two periods either side. Near the ends: the five nearest same-phase samples.
     let m = n - 2 * two;
-    let (a, b, c, d, e) = (&series[..m], &series[two - one..two - one + m], &series[two..two + m], &series[two + one..two + one + m], &series[2 * two..]);
+    let (a, b, c, d, e) = (
+        &series[..m],
+        &series[two - one..two - one + m],
+        &series[two..two + m],
+        &series[two + one..two + one + m],
+        &series[2 * two..],
+    );
     for (k, ((((&a, &b), &c), &d), &e)) in a.iter().zip(b).zip(c).zip(d).zip(e).enumerate() {
         let i = k + two;
         let r = c - median5(&[a, b, c, d, e]);

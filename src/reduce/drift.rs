@@ -60,12 +60,7 @@ pub fn tie_gains(values: &[Vec<Option<(f64, f64)>>], times: &[f64]) -> Option<Ve
     let raw: Vec<(f64, f64)> = sums.iter().map(|s| (s.0 / s.1, 1.0 / s.1.sqrt())).collect();
     let weights: f64 = raw.iter().map(|g| g.1.powi(-2)).sum();
     let mean = raw.iter().map(|g| g.0 * g.1.powi(-2)).sum::<f64>() / weights;
-    Some(
-        raw.iter()
-            .zip(times)
-            .map(|(&(g, s), &t)| TieGain { t, gain: g / mean, sigma: s / mean.abs() })
-            .collect(),
-    )
+    Some(raw.iter().zip(times).map(|(&(g, s), &t)| TieGain { t, gain: g / mean, sigma: s / mean.abs() }).collect())
 }
 
 /// One weighted polynomial fit of the gains: coefficients in u = (t − centre)/half_span,

@@ -11,6 +11,7 @@
 pub mod bands;
 pub mod block;
 pub mod calibrate;
+pub mod channel_check;
 pub mod clock;
 pub mod clock_search;
 pub mod coadd;
@@ -231,6 +232,8 @@ pub struct ReduceOutcome {
     /// The wide clock search, when one ran: its grid, best and competing offsets, significance.
     pub clock_search: Option<clock_search::WideSearch>,
     pub channels_used: usize,
+    /// Channels whose beam lies away from their feed's (left out of the co-add).
+    pub misassigned: Vec<MisassignedChannel>,
     pub channels_flagged: BTreeMap<String, usize>,
     pub dwells: usize,
     pub dwells_flagged: usize,
@@ -448,6 +451,71 @@ fn calibrate_channels(
     Calibrated { phases, values, drift }
 }
 
+/// A channel whose beam lies away from its feed's (flagged `beam_elsewhere`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MisassignedChannel {
+    pub channel: String,
+    pub feed: u32,
+    pub pol: u32,
+    /// Distance from its centroid to the feed's (m).
+    pub distance_m: f64,
+    #[serde(skip)]
+    index: usize,
+}
+
+impl MisassignedChannel {
+    /// The warning printed and reported for it.
+    pub fn warning(&self) -> String {
+        format!(
+            "{} sees its beam {:.0} mm from feed {}'s: is the channel map right? (left out of the co-add)",
+            self.channel,
+            self.distance_m * 1e3,
+            self.feed
+        )
+    }
+}
+
+/// Every good channel's beam against its feed's (both polarisations together: one feed
+/// horn, one place on the mirror), over the grid dwells.
+fn check_channel_map(
+    values: &[coadd::ChannelValues],
+    good: &[usize],
+    channels: &[ChannelInfo],
+    windows: &[DwellWindow],
+) -> Vec<MisassignedChannel> {
+    let grid_dwells: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
+    let positions: Vec<Point> = grid_dwells.iter().map(|&d| windows[d].position).collect();
+    let pitch = channel_check::pitch(&positions);
+    if !(pitch > 0.0) {
+        return Vec::new();
+    }
+    let mut feeds: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for &k in good {
+        feeds.entry(channels[k].feed).or_default().push(k);
+    }
+    let mut found = Vec::new();
+    for members in feeds.values() {
+        let beams: Vec<Option<channel_check::ChannelBeam>> = members
+            .par_iter()
+            .map(|&k| {
+                let own: Vec<Option<(f64, f64)>> = grid_dwells.iter().map(|&d| values[k][d]).collect();
+                channel_check::channel_beam(&own, &positions, pitch * pitch)
+            })
+            .collect();
+        for m in channel_check::misplaced(&beams, pitch) {
+            let c = &channels[members[m.channel]];
+            found.push(MisassignedChannel {
+                channel: c.channel.clone(),
+                feed: c.feed,
+                pol: c.pol,
+                distance_m: m.distance,
+                index: members[m.channel],
+            });
+        }
+    }
+    found
+}
+
 /// Co-adds and grids each (feed, pol) over the grid dwells — all its spectral channels,
 /// then each band's on their own; returns the maps and how many co-adds there are.
 fn coadd_maps(
@@ -574,6 +642,7 @@ fn provenance(
             channels_used: outcome.channels_used,
             clock_offset_interval_s: outcome.clock_offset_interval.map(|(low, high)| [low, high]),
             clock_offset_s: outcome.clock_offset,
+            misassigned_channels: outcome.misassigned.clone(),
             clock_search: outcome.clock_search.map(|w| products::ClockSearchRecord {
                 range_s: w.range,
                 step_s: w.step,
@@ -674,7 +743,12 @@ pub fn reduce_with(
                 };
                 let placed: Vec<DwellWindow> = windows
                     .iter()
-                    .map(|w| DwellWindow { start: w.start + centre, end: w.end + centre, t_on: w.t_on + centre, ..w.clone() })
+                    .map(|w| DwellWindow {
+                        start: w.start + centre,
+                        end: w.end + centre,
+                        t_on: w.t_on + centre,
+                        ..w.clone()
+                    })
                     .collect();
                 let mut first = Vec::new();
                 pass.read_samples(0, &mut first)?;
@@ -691,7 +765,7 @@ pub fn reduce_with(
     let offset = estimate.offset;
 
     let streamed = timings.time("lock-in", || main_pass(&pass, windows, offset, first_samples, progress))?;
-    let (quality, good) = timings.time("QA", || finish_qa(&streamed.accumulators, channels))?;
+    let (mut quality, mut good) = timings.time("QA", || finish_qa(&streamed.accumulators, channels))?;
     let lockins = &streamed.lockins;
     let dwells_flagged = (0..windows.len())
         .filter(|&k| {
@@ -701,6 +775,17 @@ pub fn reduce_with(
         .count();
     let calibrated =
         timings.time("calibration", || calibrate_channels(lockins, &quality, &good, channels, windows, config));
+    // Channels that see their beam away from their feed's leave the co-add, named.
+    let misassigned = timings.time("channel map", || check_channel_map(&calibrated.values, &good, channels, windows));
+    for m in &misassigned {
+        quality[m.index].flag = Some(Flag::BeamElsewhere);
+    }
+    good.retain(|&k| quality[k].flag.is_none());
+    if good.is_empty() {
+        return Err(Error::Rejected(
+            "every channel sees its beam away from its feed's: is the channel map right?".into(),
+        ));
+    }
     let (maps, map_count) =
         timings.time("co-add", || coadd_maps(&calibrated.values, &good, channels, windows, &bands, config));
 
@@ -732,6 +817,7 @@ pub fn reduce_with(
         clock_offset_interval: estimate.interval,
         clock_search: wide,
         channels_used: good.len(),
+        misassigned,
         channels_flagged: flagged,
         dwells: windows.len(),
         dwells_flagged,

@@ -12,10 +12,10 @@ use crate::instrument::channels::ChannelInfo;
 use crate::instrument::stream::{size_for_overwrite, StreamSet};
 use crate::progress::Progress;
 use crate::reduce::block::{median_rate, ChannelBlock};
-use crate::reduce::{clock, clock_search};
 use crate::reduce::despike::{glitch_stride, MaskSpan};
 use crate::reduce::lockin::LockIn;
 use crate::reduce::qa::{flag_noisy, ChannelQa, QaAccumulator};
+use crate::reduce::{clock, clock_search};
 use crate::reduce::{DwellWindow, ReduceConfig};
 
 /// How the run's frames are cut into blocks: the cores tile the frames; a block reads

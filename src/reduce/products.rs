@@ -650,6 +650,9 @@ pub struct ResultsRecord {
     pub channels_used: usize,
     pub clock_offset_interval_s: Option<[f64; 2]>,
     pub clock_offset_s: f64,
+    /// Channels that see their beam away from their feed's; older records have none.
+    #[serde(default)]
+    pub misassigned_channels: Vec<crate::reduce::MisassignedChannel>,
     /// The wide clock search, where one ran; older records have none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clock_search: Option<ClockSearchRecord>,

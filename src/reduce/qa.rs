@@ -14,6 +14,8 @@ pub enum Flag {
     Noisy,
     FluxJumps,
     NotMapped,
+    /// The channel sees its beam away from its feed's: the channel map is likely wrong.
+    BeamElsewhere,
 }
 
 impl fmt::Display for Flag {
@@ -25,6 +27,7 @@ impl fmt::Display for Flag {
             Flag::Noisy => "noisy",
             Flag::FluxJumps => "flux_jumps",
             Flag::NotMapped => "not_good_in_map",
+            Flag::BeamElsewhere => "beam_elsewhere",
         })
     }
 }
