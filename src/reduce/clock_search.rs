@@ -17,6 +17,8 @@
 //! difference (treated as independent, which is conservative where the two share data), and
 //! the caller refuses an offset the chop does not single out.
 
+use std::collections::BTreeMap;
+
 use rayon::prelude::*;
 
 use crate::reduce::block::ChannelBlock;
@@ -122,9 +124,12 @@ pub struct WideSearch {
     /// power exceeds it by (None: nothing to compete, e.g. a search narrower than a window).
     pub runner_up: Option<f64>,
     pub significance: Option<f64>,
+    /// Where power alone left rivals: how far (√χ², ≈ σ) the chosen offset's two scan
+    /// directions disagree on the beams (small: they agree), the rivals' disagreeing more.
+    pub by_direction: Option<f64>,
     /// Whether the best offset lies within a window's length of the search's edge.
     pub at_edge: bool,
-    /// Peak power in units of the noise (Σ over windows and channels; ~1 per term for noise).
+    /// Peak excess power in units of the noise (Σ over windows and channels of |Z|²/σ² − 1).
     pub peak_power: f64,
     pub terms: usize,
 }
@@ -132,11 +137,13 @@ pub struct WideSearch {
 /// Searches offsets within ±`range` s for the one whose windows hold the most chop power.
 pub fn search(demodulated: &Demodulated, windows: &[DwellWindow], range: f64) -> Option<WideSearch> {
     let step = demodulated.step;
-    let windows: Vec<&DwellWindow> =
-        windows.iter().filter(|w| (w.omega - demodulated.omega).abs() <= 1e-9 * demodulated.omega).collect();
+    let windows: Vec<DwellWindow> =
+        windows.iter().filter(|w| (w.omega - demodulated.omega).abs() <= 1e-9 * demodulated.omega).cloned().collect();
+    let windows = windows.as_slice();
     if windows.is_empty() {
         return None;
     }
+    let directions = ScanDirections::of(windows);
     let reach = (range / step).floor() as i64;
     // Per channel: prefix sums of the sub-block sums and counts, and its noise σ.
     let channels: Vec<(Vec<(f64, f64)>, Vec<u64>, f64)> = demodulated
@@ -168,52 +175,175 @@ pub fn search(demodulated: &Demodulated, windows: &[DwellWindow], range: f64) ->
     let cells = demodulated.sums.first().map_or(0, Vec::len) as i64;
     let cell_of = |t: f64| ((t - demodulated.t0) / step).round() as i64;
     let bounds: Vec<(i64, i64)> = windows.iter().map(|w| (cell_of(w.start), cell_of(w.end))).collect();
-    // (power, variance, terms) per offset on the grid.
-    let scan: Vec<(f64, f64, usize)> = (-reach..=reach)
-        .into_par_iter()
-        .map(|j| {
-            let (mut power, mut variance, mut terms) = (0.0, 0.0, 0usize);
-            for &(a, b) in &bounds {
-                let (a, b) = ((a + j).clamp(0, cells), (b + j).clamp(0, cells));
-                if b - a < 1 {
-                    continue;
-                }
-                let (a, b) = (a as usize, b as usize);
-                for (prefix, count, sigma) in &channels {
+    // Each window's (excess power, variance, terms) with the windows shifted by j steps.
+    let window_terms = |j: i64| -> Vec<(f64, f64, usize)> {
+        bounds
+            .iter()
+            .map(|&(a, b)| {
+                let (a, b) = ((a + j).clamp(0, cells) as usize, (b + j).clamp(0, cells) as usize);
+                let (mut power, mut variance, mut terms) = (0.0, 0.0, 0usize);
+                for (prefix, count, sigma) in channels.iter().filter(|_| b > a) {
                     let n = (count[b] - count[a]) as f64;
                     if n < 1.0 {
                         continue;
                     }
                     let z = (prefix[b].0 - prefix[a].0, prefix[b].1 - prefix[a].1);
                     let s = (z.0 * z.0 + z.1 * z.1) / (n * sigma * sigma);
-                    power += s;
-                    // |signal + noise|² in noise units: variance 1 + 2·(signal power).
+                    // In noise units: noise alone gives 1 ± 1; |signal + noise|² has
+                    // variance 1 + 2·(signal power).
+                    power += s - 1.0;
                     variance += 1.0 + 2.0 * (s - 1.0).max(0.0);
                     terms += 1;
                 }
-            }
-            (power, variance, terms)
-        })
+                (power, variance, terms)
+            })
+            .collect()
+    };
+    let scan: Vec<(f64, f64, usize)> = (-reach..=reach)
+        .into_par_iter()
+        .map(|j| window_terms(j).iter().fold((0.0, 0.0, 0), |a, w| (a.0 + w.0, a.1 + w.1, a.2 + w.2)))
         .collect();
     let best = (0..scan.len()).max_by(|&a, &b| scan[a].0.total_cmp(&scan[b].0))?;
     let offset_of = |k: usize| (k as i64 - reach) as f64 * step;
     let longest = windows.iter().map(|w| w.end - w.start).fold(0.0, f64::max);
     // The main lobe: windows overlap their own chop while shifted by less than their length.
     let lobe = longest + 2.0 * step;
+    let lobe_steps = (lobe / step).ceil() as usize;
+    // How many σ of power separate offset k from offset i.
+    let power_gap = |i: usize, k: usize| (scan[i].0 - scan[k].0) / (scan[i].1 + scan[k].1).max(1e-300).sqrt();
+    // Peaks (the highest within a lobe either side) that power alone cannot rule out.
+    let mut rivals: Vec<usize> = (0..scan.len())
+        .filter(|&k| {
+            let (lo, hi) = (k.saturating_sub(lobe_steps), (k + lobe_steps + 1).min(scan.len()));
+            (offset_of(k) - offset_of(best)).abs() > lobe
+                && (lo..hi).all(|i| scan[i].0 <= scan[k].0)
+                && power_gap(best, k) < RIVAL_SIGMA
+        })
+        .collect();
+    rivals.sort_by(|&a, &b| scan[b].0.total_cmp(&scan[a].0));
+    rivals.truncate(MAX_RIVALS);
     let runner = (0..scan.len())
         .filter(|&k| (offset_of(k) - offset_of(best)).abs() > lobe)
         .max_by(|&a, &b| scan[a].0.total_cmp(&scan[b].0));
-    let significance = runner.map(|k| (scan[best].0 - scan[k].0) / (scan[best].1 + scan[k].1).max(1e-300).sqrt());
+    let mut chosen = best;
+    let mut significance = runner.map(|k| power_gap(best, k));
+    let mut runner_up = runner;
+    let mut by_direction = None;
+    if !rivals.is_empty() {
+        // Offsets a dwell apart catch nearly the same chop power; on a raster scanned both
+        // ways they still disagree on where the beams are — rows run one way shift them
+        // one way, rows run the other way the other — which the true offset does not. So
+        // the rivals are told apart by how well the two directions' beam profiles agree.
+        let profile =
+            |k: usize| directions.as_ref().and_then(|d| d.disagreement(windows, &window_terms(k as i64 - reach)));
+        let candidates: Vec<(usize, f64)> =
+            std::iter::once(best).chain(rivals.iter().copied()).filter_map(|k| profile(k).map(|z| (k, z))).collect();
+        let agreeing = candidates.iter().copied().min_by(|a, b| a.1.total_cmp(&b.1));
+        match agreeing {
+            Some((k, z)) if candidates.len() == rivals.len() + 1 => {
+                chosen = k;
+                by_direction = Some(z);
+                // Against each other candidate: the stronger of its power gap and its extra
+                // disagreement between directions (both in σ); the weakest is the margin,
+                // and every offset power rules out is further still.
+                let margin = candidates
+                    .iter()
+                    .filter(|c| c.0 != k)
+                    .map(|&(i, zi)| (i, power_gap(k, i).max(zi - z)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1));
+                significance = margin.map(|m| m.1);
+                runner_up = margin.map(|m| m.0);
+            }
+            _ => {
+                significance = Some(power_gap(best, rivals[0]));
+                runner_up = Some(rivals[0]);
+            }
+        }
+    }
     Some(WideSearch {
-        offset: offset_of(best),
+        offset: offset_of(chosen),
         range,
         step,
-        runner_up: runner.map(offset_of),
+        runner_up: runner_up.map(offset_of),
         significance,
-        at_edge: offset_of(best).abs() > range - longest.max(step),
-        peak_power: scan[best].0,
-        terms: scan[best].2,
+        by_direction,
+        at_edge: offset_of(chosen).abs() > range - longest.max(step),
+        peak_power: scan[chosen].0,
+        terms: scan[chosen].2,
     })
+}
+
+/// Peaks within this many σ of the best one's power are rivals the power cannot rule out.
+const RIVAL_SIGMA: f64 = 5.0;
+/// Rivals examined by their scan directions (the strongest).
+const MAX_RIVALS: usize = 8;
+
+/// Which way the raft moved along the scan axis at each window (grid dwells in rows).
+#[derive(Debug, Clone)]
+struct ScanDirections {
+    /// 0: rows along x, 1: along y.
+    axis: usize,
+    sign: Vec<Option<f64>>,
+    /// The smallest step along the axis between consecutive grid dwells (m).
+    pitch: f64,
+}
+
+impl ScanDirections {
+    /// From consecutive grid dwells that step along the same axis; None for a raster
+    /// scanned one way only (then the directions cannot tell offsets apart).
+    fn of(windows: &[DwellWindow]) -> Option<ScanDirections> {
+        let grid: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
+        let along = |axis: usize| -> (Vec<Option<f64>>, usize, usize, f64) {
+            let mut sign = vec![None; windows.len()];
+            let (mut plus, mut minus, mut pitch) = (0, 0, f64::INFINITY);
+            for pair in grid.windows(2) {
+                let (a, b) = (windows[pair[0]].position, windows[pair[1]].position);
+                let (du, dv) = (b[axis] - a[axis], b[1 - axis] - a[1 - axis]);
+                if du.abs() > 0.0 && dv.abs() < 0.25 * du.abs() {
+                    let s = du.signum();
+                    pitch = pitch.min(du.abs());
+                    sign[pair[0]].get_or_insert(s);
+                    sign[pair[1]] = Some(s);
+                    if s > 0.0 {
+                        plus += 1;
+                    } else {
+                        minus += 1;
+                    }
+                }
+            }
+            (sign, plus, minus, pitch)
+        };
+        let (x, y) = (along(0), along(1));
+        let (axis, (sign, plus, minus, pitch)) = if x.1 + x.2 >= y.1 + y.2 { (0, x) } else { (1, y) };
+        (plus >= 2 && minus >= 2 && pitch.is_finite()).then_some(ScanDirections { axis, sign, pitch })
+    }
+
+    /// How badly the two scan directions disagree on the beams, as √χ² (≈ σ) of the
+    /// difference of their normalised power profiles along the scan axis (summed over the
+    /// rows run each way), from each window's (excess power, variance); None where a
+    /// direction holds too little chop to compare.
+    fn disagreement(&self, windows: &[DwellWindow], terms: &[(f64, f64, usize)]) -> Option<f64> {
+        let pitch = self.pitch;
+        let profile = |direction: f64| -> Option<BTreeMap<i64, (f64, f64)>> {
+            let mut bins: BTreeMap<i64, (f64, f64)> = BTreeMap::new();
+            for ((w, t), s) in windows.iter().zip(terms).zip(&self.sign) {
+                if *s == Some(direction) {
+                    let bin = bins.entry((w.position[self.axis] / pitch).round() as i64).or_default();
+                    *bin = (bin.0 + t.0, bin.1 + t.1);
+                }
+            }
+            let (total, variance) = bins.values().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+            // Too little chop in this direction to place anything.
+            if !(total > 5.0 * variance.sqrt()) {
+                return None;
+            }
+            Some(bins.into_iter().map(|(k, (p, v))| (k, (p / total, v / (total * total)))).collect())
+        };
+        let (plus, minus) = (profile(1.0)?, profile(-1.0)?);
+        let chi2: f64 =
+            plus.iter().filter_map(|(k, a)| minus.get(k).map(|b| (a.0 - b.0).powi(2) / (a.1 + b.1).max(1e-300))).sum();
+        Some(chi2.sqrt())
+    }
 }
 
 #[cfg(test)]
@@ -224,28 +354,41 @@ mod tests {
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
 
-    /// Dwells of 4 s at 5 Hz starting OFF, every 6 s with a longer move every 5th (a row
-    /// end), chopped with `amplitude` at the true `offset` into white noise of σ 1.
-    fn measurement(offset: f64, amplitude: f32, irregular: bool) -> (ChannelBlock, Vec<DwellWindow>) {
+    /// Dwells of 4 s at 5 Hz starting OFF over a 6 × 5 raster (a snake, or every row the
+    /// same way), one every 6 s — with a longer move at each row end when `irregular` —
+    /// chopped at the true `offset` into white noise of σ 1 with `amplitude` times a beam
+    /// narrow across the rows (at column 3.3) and long along the columns.
+    fn measurement(offset: f64, amplitude: f32, irregular: bool, snake: bool) -> (ChannelBlock, Vec<DwellWindow>) {
         let rate = 200.0;
         let omega = std::f64::consts::TAU * 5.0;
         let mut windows = Vec::new();
         let mut t = 10.0;
         for k in 0..30 {
+            let (row, along) = (k / 6, k % 6);
+            let col = if snake && row % 2 == 1 { 5 - along } else { along };
             windows.push(DwellWindow {
-                point_id: k,
+                point_id: k as u32,
                 role: "grid".into(),
-                row: 0,
-                col: k as i32,
-                position: Point::new(0.0, 0.0),
+                row: row as i32,
+                col: col as i32,
+                position: Point::new(0.01 * col as f64, 0.01 * row as f64),
                 start: t,
                 end: t + 4.0,
                 t_on: t + 0.1,
                 omega,
                 duty: 0.5,
             });
-            t += if irregular && k % 5 == 4 { 9.3 } else { 6.0 };
+            t += if irregular && along == 5 { 9.3 } else { 6.0 };
         }
+        let beam: Vec<f32> = windows
+            .iter()
+            .map(|w| {
+                // Narrow across the rows, long along the columns (as several feeds' beams in
+                // a column would be): every row sees some, the row ends little.
+                let (dc, dr) = (f64::from(w.col) - 3.3, f64::from(w.row) - 2.0);
+                ((-(dc * dc) / 1.5).exp() * (0.6 + 0.4 * (-(dr * dr) / 8.0).exp())) as f32
+            })
+            .collect();
         // The detector records from a minute before the run to a minute after it.
         let n = ((t + 140.0) * rate) as usize;
         let times: Vec<f64> = (0..n).map(|i| i as f64 / rate - 60.0).collect();
@@ -257,8 +400,9 @@ mod tests {
                 let mapper = time - offset;
                 let lit = windows
                     .iter()
-                    .any(|w| mapper >= w.start && mapper < w.end && ((mapper - w.start) * 5.0).fract() >= 0.5);
-                data[(c, i)] = 1000.0 + if lit { amplitude } else { 0.0 } + noise.sample(&mut rng);
+                    .zip(&beam)
+                    .find(|(w, _)| mapper >= w.start && mapper < w.end && ((mapper - w.start) * 5.0).fract() >= 0.5);
+                data[(c, i)] = 1000.0 + lit.map_or(0.0, |(_, b)| amplitude * b) + noise.sample(&mut rng);
             }
         }
         let sigma = vec![1.0; 4];
@@ -266,8 +410,8 @@ mod tests {
         (ChannelBlock { times, data, mask, sigma }, windows)
     }
 
-    fn searched(offset: f64, amplitude: f32, irregular: bool) -> WideSearch {
-        let (block, windows) = measurement(offset, amplitude, irregular);
+    fn searched(offset: f64, amplitude: f32, irregular: bool, snake: bool) -> WideSearch {
+        let (block, windows) = measurement(offset, amplitude, irregular, snake);
         let mut demodulated = Demodulated::new(4, windows[0].omega, block.times[0], *block.times.last().unwrap());
         demodulated.add(&block, 0..block.times.len());
         search(&demodulated, &windows, 60.0).unwrap()
@@ -276,7 +420,7 @@ mod tests {
     #[test]
     fn offsets_of_seconds_are_found_on_the_grid_and_singled_out() {
         for truth in [0.0, 0.3, 2.5, 25.6, -40.0] {
-            let found = searched(truth, 1.0, true);
+            let found = searched(truth, 2.0, true, true);
             // The power is flat while the window slides later by up to its initial OFF
             // half-period (0.1 s): the fine search finds the corner.
             let late = found.offset - truth;
@@ -287,16 +431,31 @@ mod tests {
     }
 
     #[test]
-    fn a_perfectly_regular_cadence_is_not_singled_out() {
-        // Every dwell 6 s after the last: a shift by one cadence loses only the ends, so the
-        // faint chop cannot tell the offset from its neighbours.
-        let found = searched(2.5, 0.05, false);
+    fn a_regular_cadence_scanned_one_way_is_not_singled_out() {
+        // Every dwell 6 s after the last, every row the same way: a shift by one cadence
+        // loses only the ends and moves every beam by one pixel alike, so nothing in the
+        // data tells the offset from its neighbours.
+        let found = searched(2.5, 1.0, false, false);
         assert!(found.significance.unwrap() < 5.0, "{found:?}");
     }
 
     #[test]
+    fn a_regular_snake_is_singled_out_by_its_two_scan_directions() {
+        // The same regular cadence, rows alternating: shifted by a dwell, the +x rows place
+        // the beam a pixel one way and the −x rows a pixel the other. (Shifts by whole rows
+        // lose the first or last row's chop, which power sees: the beam reaches every row.)
+        for truth in [2.5, -13.0] {
+            let found = searched(truth, 2.0, false, true);
+            let late = found.offset - truth;
+            assert!(late >= -found.step && late <= 0.1 + found.step, "{truth}: {found:?}");
+            assert!(found.by_direction.is_some(), "{found:?}");
+            assert!(found.significance.unwrap() > 5.0, "{found:?}");
+        }
+    }
+
+    #[test]
     fn noise_alone_is_not_significant() {
-        let found = searched(0.0, 0.0, true);
+        let found = searched(0.0, 0.0, true, true);
         assert!(found.significance.unwrap() < 5.0, "{found:?}");
     }
 }

@@ -297,7 +297,13 @@ fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
         return Err(Error::input(Location::file(&source), "fewer than two samples: nothing to reduce"));
     }
     let (t_first, t_last) = (set.times[0], set.times[set.frames() - 1]);
-    let overlap = windows.iter().filter(|w| w.end > t_first - 5.0 && w.start < t_last + 5.0).count();
+    // Within reach of the clock offset: a given one shifts the windows, a search widens them.
+    let (shift, reach) = match config.clock_offset {
+        ClockOffset::Fixed(s) => (s, 5.0),
+        ClockOffset::Auto { range } => (0.0, range.max(5.0)),
+    };
+    let overlap =
+        windows.iter().filter(|w| w.end + shift > t_first - reach && w.start + shift < t_last + reach).count();
     // Most dwells outside the recording means another run's log (a wrong folder, an
     // earlier session): a reduction of the few that overlap would report a confident
     // clock offset and maps of mostly empty pixels.
