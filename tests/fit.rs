@@ -137,7 +137,7 @@ fn agrees_with_an_independent_fitter() {
             text.push_str(&format!("{},{},{},{}\n", s.position.x, s.position.y, s.value, s.sigma));
         }
         std::fs::write(&path, text).unwrap();
-        let Some(mut python) = common::python3("independent gauss2d fit") else {
+        let Some(mut python) = common::python3("agrees_with_an_independent_fitter") else {
             return;
         };
         let output = python.arg(repo_file("tests/independent/gauss2d_fit.py")).arg(&path).output().unwrap();

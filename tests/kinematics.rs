@@ -134,7 +134,9 @@ proptest! {
 }
 
 /// Runs `hotspot kinematics` and the independent Python implementation on the same plan.
-fn compare_with_independent_implementation(geometry_name: &str, plan: &str, correction: bool) {
+/// Compares our kinematics table with the independent one; false (skipped, said so) where
+/// python3 is missing.
+fn compare_with_independent_implementation(test: &str, geometry_name: &str, plan: &str, correction: bool) -> bool {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("k.csv");
     let geometry = fixture(&format!("hotspot/geometry_{geometry_name}.csv"));
@@ -146,8 +148,8 @@ fn compare_with_independent_implementation(geometry_name: &str, plan: &str, corr
     }
     let output = hotspot(&args);
     assert!(output.status.success(), "{}", stderr(&output));
-    let Some(mut python) = common::python3("kinematics_reference") else {
-        return;
+    let Some(mut python) = common::python3(test) else {
+        return false;
     };
     python.arg(repo_file("tests/independent/kinematics_reference.py")).arg(&geometry).arg(&plan);
     if !correction {
@@ -172,18 +174,23 @@ fn compare_with_independent_implementation(geometry_name: &str, plan: &str, corr
     }
     assert_eq!(compared, ours.lines().count() - 1);
     assert!(compared >= 625);
+    true
 }
 
 #[test]
 fn agrees_with_independent_implementation_with_spool_correction() {
-    compare_with_independent_implementation("K1", "plans/K1_snake_25x25_tie.csv", true);
-    compare_with_independent_implementation("K2", "plans/K2_snake_25x25.csv", true);
+    let test = "agrees_with_independent_implementation_with_spool_correction";
+    if compare_with_independent_implementation(test, "K1", "plans/K1_snake_25x25_tie.csv", true) {
+        compare_with_independent_implementation(test, "K2", "plans/K2_snake_25x25.csv", true);
+    }
 }
 
 #[test]
 fn agrees_with_independent_implementation_without_spool_correction() {
-    compare_with_independent_implementation("K1", "plans/K1_snake_25x25_tie.csv", false);
-    compare_with_independent_implementation("24in_breadboard", "plans/breadboard24_snake_25x25.csv", false);
+    let test = "agrees_with_independent_implementation_without_spool_correction";
+    if compare_with_independent_implementation(test, "K1", "plans/K1_snake_25x25_tie.csv", false) {
+        compare_with_independent_implementation(test, "24in_breadboard", "plans/breadboard24_snake_25x25.csv", false);
+    }
 }
 
 #[test]

@@ -98,7 +98,7 @@ fn the_same_measurement_as_an_mce_flat_file_gives_identical_lockins() {
     let generated = dir.path().join("flat");
     // The committed archive was written by this generator with these arguments (and
     // --netcdf); without --netcdf it writes the same frames as an MCE flat file.
-    let Some(mut python) = common::python3("the flat-file copy of the archive measurement") else {
+    let Some(mut python) = common::python3("the_same_measurement_as_an_mce_flat_file_gives_identical_lockins") else {
         return;
     };
     let output = python
@@ -251,14 +251,9 @@ fn plainly_stored_and_compressed_records_both_read_the_values_the_writer_stored(
     }
 }
 
-/// Whether python3 can write netCDF (the netCDF4 package); says so when it cannot.
+/// Whether python3 can write netCDF (the netCDF4 and numpy packages); says so when it cannot.
 fn netcdf_writer(test: &str) -> bool {
-    let found =
-        std::process::Command::new("python3").args(["-c", "import netCDF4"]).output().is_ok_and(|o| o.status.success());
-    if !found {
-        eprintln!("skipping {test}: python3 with netCDF4 is not installed (the committed fixtures cover the rest)");
-    }
-    found
+    common::python3_with(test, &["netCDF4", "numpy"]).is_some()
 }
 
 #[test]

@@ -356,3 +356,90 @@ fn a_grid_far_beyond_the_workspace_is_refused_in_a_screenful_with_the_way_out() 
     assert!(text.contains("--span max") && text.lines().count() < 15, "{text}");
     assert!(!out.exists());
 }
+
+/// The plan as a reference three-column profile (positions to the last bit), read back.
+fn as_three_column(plan: &Plan) -> Plan {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("profile.csv");
+    let mut text = String::from("flasher_cmds,pos_cmd_0s,pos_cmd_1s\n");
+    for p in &plan.points {
+        text.push_str(&format!("{},{},{}\n", p.sources, p.position.x, p.position.y));
+    }
+    std::fs::write(&path, text).unwrap();
+    read_plan(&path).unwrap()
+}
+
+/// (role, row, col) of every point in visiting order.
+fn cells(plan: &Plan) -> Vec<(Role, i32, i32)> {
+    plan.points.iter().map(|p| (p.role, p.row, p.col)).collect()
+}
+
+/// The same raster with x and y swapped: rows along y (row and col swap with them).
+fn transposed(plan: &Plan) -> Plan {
+    let mut plan = plan.clone();
+    for p in &mut plan.points {
+        p.position = Point::new(p.position.y, p.position.x);
+        std::mem::swap(&mut p.row, &mut p.col);
+    }
+    plan
+}
+
+/// The same raster visited backwards (ids renumbered in the new order).
+fn reversed(plan: &Plan) -> Plan {
+    let mut plan = plan.clone();
+    plan.points.reverse();
+    for (i, p) in plan.points.iter_mut().enumerate() {
+        p.id = i as u32;
+    }
+    plan
+}
+
+#[test]
+fn three_column_profiles_get_the_planners_roles_and_cells_whatever_the_raster() {
+    let spec = GridSpec { center: Point::new(0.3, 0.23), span: Point::new(0.08, 0.06), nx: 5, ny: 4 };
+    let (xs, ys) = (spec.xs(), spec.ys());
+    let ties = [
+        ("no tie", None),
+        ("tie off the grid after every row", Some((Point::new(0.3, 0.23), TieEvery::Row))),
+        ("tie on an inner grid point after every row", Some((Point::new(xs[2], ys[1]), TieEvery::Row))),
+        ("tie on the north-west corner after every row", Some((Point::new(xs[0], ys[3]), TieEvery::Row))),
+        ("tie on an east edge point after every row", Some((Point::new(xs[4], ys[2]), TieEvery::Row))),
+        ("tie off the grid after every 3 points", Some((Point::new(0.3, 0.23), TieEvery::Points(3)))),
+        ("tie on an inner grid point after every point", Some((Point::new(xs[1], ys[2]), TieEvery::Points(1)))),
+    ];
+    let mut checked = 0;
+    for (pattern, make) in [("snake", snake as fn(_, _, _) -> _), ("raster", hotspot::plan::patterns::raster)] {
+        for (tie_name, tie) in ties {
+            let planned = make(&spec, 1, tie).unwrap();
+            for (order, truth) in [
+                ("as planned", planned.clone()),
+                ("rows along y", transposed(&planned)),
+                ("backwards", reversed(&planned)),
+                ("rows along y, backwards", reversed(&transposed(&planned))),
+            ] {
+                let read = as_three_column(&truth);
+                assert_eq!(cells(&read), cells(&truth), "{pattern}, {tie_name}, {order}");
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 2 * 7 * 4);
+}
+
+#[test]
+fn demo_raster_with_its_tie_on_the_centre_grid_point_reads_back_as_planned() {
+    // `demo`'s raster: 25 × 25 as large as K1 allows, the tie at the centre, which is the
+    // middle grid point of an odd grid: read as a profile it must keep that grid point.
+    let (_dir, _out, plain) = plan_cli(&["snake", "--geometry", "K1", "--nx", "25", "--ny", "25", "--span", "max"]);
+    let centre = plain.points.iter().find(|p| (p.row, p.col) == (12, 12)).unwrap().position;
+    let tie = format!("{},{}", centre.x, centre.y);
+    let (_dir, _out, planned) = plan_cli(&[
+        "snake", "--geometry", "K1", "--nx", "25", "--ny", "25", "--span", "max", "--tie", &tie, "--tie-every", "row",
+    ]);
+    assert_eq!((planned.count(Role::Grid), planned.count(Role::Tie)), (625, 26));
+    let read = as_three_column(&planned);
+    assert_eq!(cells(&read), cells(&planned));
+    assert_eq!(read.grid_shape(), Some((25, 25)));
+    let read_plain = as_three_column(&plain);
+    assert_eq!(cells(&read_plain), cells(&plain));
+}

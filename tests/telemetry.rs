@@ -139,3 +139,124 @@ fn logs_from_before_the_driver_change_and_other_files_are_refused() {
     std::fs::write(&junk, b"\x89HDF\r\n\x1a\nthen nothing").unwrap();
     common::assert_exit(&import(&[junk], &profile(), &dir.path().join("r3")), 2, "hotspot_junk.hdf5");
 }
+
+/// The commands of the README's "Reducing an existing observation" recipe, as written
+/// (continuation lines joined), each split into its words.
+fn readme_recipe() -> Vec<Vec<String>> {
+    let readme = std::fs::read_to_string(common::repo_file("README.md")).unwrap();
+    let section = readme.split("## Reducing an existing observation").nth(1).expect("the README's recipe section");
+    let block = section.split("```sh\n").nth(1).and_then(|b| b.split("```").next()).expect("its sh block");
+    let joined = block.replace("\\\n", " ");
+    joined.lines().filter(|l| !l.trim().is_empty()).map(|l| l.split_whitespace().map(str::to_string).collect()).collect()
+}
+
+/// A profile as the reference writes its profiles: the three columns only.
+fn three_column_profile(from: &Path, to: &Path) {
+    let text = std::fs::read_to_string(from).unwrap();
+    let lines: Vec<String> = text.lines().map(|l| l.split(',').take(3).collect::<Vec<_>>().join(",")).collect();
+    std::fs::write(to, lines.join("\n") + "\n").unwrap();
+}
+
+/// Lays out a measurement under the names the README's recipe uses — the telemetry logs,
+/// the profile they ran cut to the reference's three columns, TIME's archive folder, the
+/// channel map and a prediction — runs the recipe's commands as written in `dir`, and
+/// checks that the imported run has the roles and cells of the run that made the data and
+/// that every beam is recovered.
+fn run_readme_recipe(dir: &Path, logs: &[PathBuf], profile: &Path, measurement: &Path) {
+    let recipe = readme_recipe();
+    assert_eq!(recipe.len(), 2, "{recipe:?}");
+    let names: Vec<&String> = recipe[0].iter().filter(|w| w.ends_with(".hdf5")).collect();
+    assert_eq!(names.len(), logs.len(), "{recipe:?}");
+    for (name, log) in names.into_iter().zip(logs) {
+        std::fs::copy(log, dir.join(name)).unwrap();
+    }
+    let word_after = |command: &[String], flag: &str| {
+        command.iter().position(|w| w == flag).map(|k| command[k + 1].clone()).unwrap_or_else(|| panic!("{flag}"))
+    };
+    three_column_profile(profile, &dir.join(word_after(&recipe[0], "--profile")));
+    let archive = dir.join(word_after(&recipe[1], "--timestreams"));
+    std::fs::create_dir_all(&archive).unwrap();
+    for entry in std::fs::read_dir(measurement.join("archive")).unwrap() {
+        let path = entry.unwrap().path();
+        std::fs::copy(&path, archive.join(path.file_name().unwrap())).unwrap();
+    }
+    std::fs::copy(measurement.join("channels.csv"), dir.join(word_after(&recipe[1], "--channels"))).unwrap();
+    std::fs::copy(measurement.join("truth.csv"), dir.join(word_after(&recipe[1], "--predicted"))).unwrap();
+    for command in &recipe {
+        assert_eq!(command[0], "hotspot");
+        let output =
+            std::process::Command::new(env!("CARGO_BIN_EXE_hotspot")).args(&command[1..]).current_dir(dir).output().unwrap();
+        assert!(output.status.success(), "{}: {}", command.join(" "), stderr(&output));
+    }
+    let cells = |log: &hotspot::rundir::RunLog| -> Vec<(u32, String, i32, i32)> {
+        log.dwells.iter().map(|d| (d.point_id, d.role.clone(), d.row, d.col)).collect()
+    };
+    let imported = read_run_log(&dir.join(word_after(&recipe[0], "--out"))).unwrap();
+    assert_eq!(cells(&imported), cells(&read_run_log(&measurement.join("run")).unwrap()));
+    // Every beam recovered: the cell under the tie point is a map pixel, not a hole.
+    let out = dir.join(word_after(&recipe[1], "--out"));
+    let fits = hotspot::beam::results::read_coadd_fits(&out.join("fits.csv")).unwrap();
+    assert_eq!(fits.len(), 4);
+    for fit in &fits {
+        let c = fit.comparison().expect("a prediction");
+        assert_eq!(fit.fit.status, hotspot::beam::fit::FitStatus::Converged, "{fit:?}");
+        assert!(c.offset.norm() < 1e-3 && (c.fwhm_major_ratio - 1.0).abs() < 0.03, "{fit:?}");
+    }
+}
+
+#[test]
+fn the_readmes_recipe_runs_verbatim_on_the_committed_reference_run() {
+    // The committed measurement's profile visits its tie point after every row, on the
+    // grid's centre cell, which the raster also visits as a grid point.
+    let dir = tempfile::tempdir().unwrap();
+    run_readme_recipe(dir.path(), &logs(), &profile(), &fixture("netcdf/measurement"));
+    let run = read_run_log(&dir.path().join("runs/K1")).unwrap();
+    assert_eq!(run.dwells.iter().filter(|d| d.role == "tie").count(), 5);
+    assert!(run.dwells.iter().any(|d| d.role == "grid" && (d.row, d.col) == (2, 2)));
+}
+
+#[test]
+fn the_readmes_recipe_runs_verbatim_on_a_tie_point_profile_written_by_the_reference_tools() {
+    // A reference-shaped run made by the independent tools: the tie point first and after
+    // every row, on the centre cell; the archive from netCDF4, the logs from h5py.
+    let test = "the_readmes_recipe_runs_verbatim_on_a_tie_point_profile_written_by_the_reference_tools";
+    let Some(mut python) = common::python3_with(test, &["h5py", "numpy", "netCDF4"]) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let made = dir.path().join("made");
+    let independent = common::repo_file("tests/independent");
+    let output = python
+        .current_dir(&independent)
+        .arg("beam_map_truth.py")
+        .arg(fixture("mce/time_iteration_1.run"))
+        .arg(&made)
+        .args(["--snr", "20", "--seed", "3", "--side", "5", "--no-drops", "--tie-first", "--netcdf"])
+        .arg(made.join("archive"))
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", stderr(&output));
+    let logged = made.join("logs");
+    let output = std::process::Command::new("python3")
+        .current_dir(&independent)
+        .arg("hotspot_log.py")
+        .arg(made.join("run"))
+        .arg(fixture("hotspot/geometry_K1.csv"))
+        .arg(&logged)
+        .args(["--split", "16"])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", stderr(&output));
+    let mut logs: Vec<PathBuf> = std::fs::read_dir(&logged)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "hdf5"))
+        .collect();
+    logs.sort();
+    let recipe = dir.path().join("recipe");
+    std::fs::create_dir_all(&recipe).unwrap();
+    run_readme_recipe(&recipe, &logs, &logged.join("profile.csv"), &made);
+    let run = read_run_log(&recipe.join("runs/K1")).unwrap();
+    let ties: Vec<usize> = run.dwells.iter().enumerate().filter(|(_, d)| d.role == "tie").map(|(i, _)| i).collect();
+    assert_eq!(ties, vec![0, 6, 12, 18, 24, 30]);
+}

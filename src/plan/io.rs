@@ -2,8 +2,11 @@
 //!
 //! Columns: hotspot's `flasher_cmds,pos_cmd_0s,pos_cmd_1s` first, then this planner's
 //! `point_id,role,row,col`. A reference profile with only the first three loads too:
-//! point ids follow line order, positions visited more than once become tie points, and
-//! the rest get row/col when they form a complete rectangular grid (else -1).
+//! point ids follow line order, positions visited more than once become tie points (the
+//! reference's tie-point profiles open with the tie and return to it between rows) except
+//! the one visit the raster passes through when a grid point lies at the tie position,
+//! and the grid points get row/col from the raster's regular pitch when they form a
+//! complete grid (else -1).
 
 use std::collections::HashSet;
 use std::path::Path;
@@ -11,6 +14,7 @@ use std::path::Path;
 use crate::csvio::{fmt_f64, write_csv, CsvRow, CsvTable};
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use crate::plan::lattice::Lattice;
 use crate::plan::{Plan, PlanPoint, Role};
 
 pub const PLAN_COLUMNS: [&str; 7] = ["flasher_cmds", "pos_cmd_0s", "pos_cmd_1s", "point_id", "role", "row", "col"];
@@ -85,7 +89,7 @@ pub fn parse_plan(table: &CsvTable) -> Result<Plan> {
         mark_repeated_as_tie(&mut plan);
     }
     if row_col.is_none() || col_col.is_none() {
-        infer_grid_indices(&mut plan);
+        infer_grid_indices(&mut plan, role_col.is_none());
     } else {
         refuse_shared_cells(table, &plan, row_col.unwrap_or(0))?;
     }
@@ -148,38 +152,33 @@ fn mark_repeated_as_tie(plan: &mut Plan) {
     }
 }
 
-/// Distinct values of a coordinate, sorted, merging values closer than the tolerance.
-fn distinct(mut values: Vec<f64>) -> Vec<f64> {
-    values.sort_by(f64::total_cmp);
-    values.dedup_by(|a, b| (*a - *b).abs() < SAME_POSITION_M);
-    values
-}
-
-/// Gives grid points row/col when they form a complete nx × ny grid (nx, ny ≥ 2).
-fn infer_grid_indices(plan: &mut Plan) {
-    let grid: Vec<usize> = (0..plan.points.len()).filter(|&i| plan.points[i].role == Role::Grid).collect();
-    let xs = distinct(grid.iter().map(|&i| plan.points[i].position.x).collect());
-    let ys = distinct(grid.iter().map(|&i| plan.points[i].position.y).collect());
-    let complete = xs.len() >= 2 && ys.len() >= 2 && xs.len() * ys.len() == grid.len();
-    let find = |values: &[f64], v: f64| {
-        let i = values.partition_point(|&u| u < v - SAME_POSITION_M);
-        (i < values.len() && (values[i] - v).abs() < SAME_POSITION_M).then_some(i)
+/// Gives grid points row/col when they form a complete regular nx × ny grid (nx, ny ≥ 2),
+/// from the raster's pitch; everything else gets -1. With `roles_inferred` (a profile
+/// without a `role` column) a position visited more than once is a tie point except for
+/// one visit: when the grid lacks exactly the cell that position lies on, a grid point
+/// happens to coincide with the tie position, and the visit the raster passes through is
+/// that grid point (see [`grid_visit`]).
+fn infer_grid_indices(plan: &mut Plan, roles_inferred: bool) {
+    let grid_points = |plan: &Plan| -> Vec<usize> {
+        (0..plan.points.len()).filter(|&i| plan.points[i].role == Role::Grid).collect()
     };
-    let mut cells = HashSet::new();
-    let mut indices = Vec::with_capacity(grid.len());
-    for &i in &grid {
-        let p = plan.points[i].position;
-        match (find(&ys, p.y), find(&xs, p.x)) {
-            (Some(r), Some(c)) if complete && cells.insert((r, c)) => indices.push((r as i32, c as i32)),
-            _ => {
-                indices.clear();
-                break;
+    let positions = |plan: &Plan, indices: &[usize]| -> Vec<Point> {
+        indices.iter().map(|&i| plan.points[i].position).collect()
+    };
+    let mut grid = grid_points(plan);
+    let mut lattice = Lattice::infer(&positions(plan, &grid));
+    if let (true, Some(l)) = (roles_inferred, &lattice) {
+        if l.len() == grid.len() + 1 {
+            if let Some(visit) = grid_visit(plan, l, &grid) {
+                plan.points[visit].role = Role::Grid;
+                grid = grid_points(plan);
+                lattice = Lattice::infer(&positions(plan, &grid));
             }
         }
     }
-    let assign = complete && indices.len() == grid.len();
+    let complete = lattice.filter(|l| l.x.count >= 2 && l.y.count >= 2 && l.len() == grid.len());
     for (k, &i) in grid.iter().enumerate() {
-        let (r, c) = if assign { indices[k] } else { (-1, -1) };
+        let (r, c) = complete.as_ref().map_or((-1, -1), |l| l.cells[k]);
         plan.points[i].row = r;
         plan.points[i].col = c;
     }
@@ -187,6 +186,68 @@ fn infer_grid_indices(plan: &mut Plan) {
         point.row = -1;
         point.col = -1;
     }
+}
+
+/// The tie visit that is really the grid point of the one cell the grid lacks, if the
+/// sequence says which: the raster passes through it, so its neighbours in visiting order
+/// are that cell's neighbours along the scan direction (rows along x or along y, whichever
+/// the grid's own consecutive steps follow). A tie visit sits at a row boundary instead,
+/// between a row's end and the next row's start. Visits of one position in a row (the tie
+/// visited just before or after its own grid point) count as one run; of such a run the
+/// visit on the side the raster comes from or goes to is the grid point.
+fn grid_visit(plan: &Plan, lattice: &Lattice, grid: &[usize]) -> Option<usize> {
+    let mut cell_of = vec![None; plan.points.len()];
+    for (k, &i) in grid.iter().enumerate() {
+        cell_of[i] = Some(lattice.cells[k]);
+    }
+    let taken: HashSet<(i32, i32)> = lattice.cells.iter().copied().collect();
+    let missing = (0..lattice.y.count as i32)
+        .flat_map(|r| (0..lattice.x.count as i32).map(move |c| (r, c)))
+        .find(|cell| !taken.contains(cell))?;
+    let occurrences: Vec<usize> = (0..plan.points.len())
+        .filter(|&i| plan.points[i].role == Role::Tie && lattice.cell(plan.points[i].position) == Some(missing))
+        .collect();
+    // The scan direction: along x when successive grid points (tie visits between them
+    // skipped) step along rows more often than along columns.
+    let (mut along_x, mut along_y) = (0, 0);
+    for w in lattice.cells.windows(2) {
+        along_x += usize::from(w[0].0 == w[1].0 && (w[0].1 - w[1].1).abs() == 1);
+        along_y += usize::from(w[0].1 == w[1].1 && (w[0].0 - w[1].0).abs() == 1);
+    }
+    let scan_neighbour = |i: Option<usize>| {
+        i.and_then(|i| cell_of.get(i).copied().flatten()).is_some_and(|(r, c)| {
+            if along_x >= along_y {
+                r == missing.0 && (c - missing.1).abs() == 1
+            } else {
+                c == missing.1 && (r - missing.0).abs() == 1
+            }
+        })
+    };
+    // Runs of consecutive visits, scored by how many of their two ends the raster meets.
+    let mut runs: Vec<(usize, usize, bool, bool)> = Vec::new();
+    for &i in &occurrences {
+        match runs.last_mut() {
+            Some(run) if run.1 + 1 == i => run.1 = i,
+            _ => runs.push((i, i, false, false)),
+        }
+    }
+    for run in &mut runs {
+        run.2 = scan_neighbour(run.0.checked_sub(1));
+        run.3 = scan_neighbour(Some(run.1 + 1));
+    }
+    let score = |run: &(usize, usize, bool, bool)| usize::from(run.2) + usize::from(run.3);
+    let best = runs.iter().map(score).max().filter(|&s| s > 0)?;
+    let mut best_runs = runs.iter().filter(|r| score(r) == best);
+    let &(first, last, before, after) = best_runs.next()?;
+    if best_runs.next().is_some() {
+        // Two places the raster could pass through the cell: nothing says which.
+        return None;
+    }
+    Some(match (before, after) {
+        (true, false) => first,
+        (false, true) => last,
+        _ => first + (last - first) / 2,
+    })
 }
 
 /// Writes the plan CSV contract (atomically), with the target columns when present.

@@ -7,6 +7,7 @@
 
 pub mod check;
 pub mod io;
+pub mod lattice;
 pub mod patterns;
 pub mod request;
 pub mod timing;

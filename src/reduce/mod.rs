@@ -31,6 +31,7 @@ use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
 use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::stream::StreamSet;
+use crate::plan::lattice::index_by_pitch;
 use crate::progress::{Progress, Timings};
 use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles, RunLog};
 use bands::{SpecBinning, SpectralBand};
@@ -242,7 +243,12 @@ struct Selection {
 fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
     let run_files = RunFiles::new(&inputs.run);
     let log = read_run_log(&inputs.run)?;
-    let windows = dwell_windows(&log);
+    let mut windows = dwell_windows(&log);
+    if config.pixel.is_none() {
+        // A run whose log carries no grid indices (a hand-written or imported profile) maps
+        // as it is when its grid points lie on a regular lattice: the pitch gives them.
+        index_by_pitch(windows.iter_mut().filter(|w| w.role != "tie").map(|w| (w.position, &mut w.row, &mut w.col)));
+    }
     let ungridded = windows.iter().any(|w| w.role != "tie" && (w.row < 0 || w.col < 0));
     if config.pixel.is_none() && ungridded {
         return Err(Error::input(

@@ -5,6 +5,7 @@ pub mod mutate;
 pub mod reduction;
 pub mod schema;
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -13,15 +14,35 @@ pub fn fixture(relative: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(relative)
 }
 
+/// Says on the console that `test` did not run (or not all of it) and why, as one line
+/// `SKIPPED: <test>: <why>` that `.ci/run` counts. Written to the process's standard error
+/// directly: the test harness captures `eprintln!` (and shows it only for failing tests),
+/// so a skip reported that way would pass unseen.
+pub fn skipped(test: &str, why: &str) {
+    let _ = writeln!(std::io::stderr(), "SKIPPED: {test}: {why}");
+}
+
 /// A `python3` command for the independent implementations in `tests/independent/`
-/// (standard library only), or None — with a message saying which test skipped — on a
-/// machine without Python, so the suite still runs there.
+/// (standard library only), or None — saying which test skipped — on a machine without
+/// Python, so the suite still runs there.
 pub fn python3(test: &str) -> Option<Command> {
-    let found = Command::new("python3").arg("--version").output().is_ok_and(|o| o.status.success());
-    if !found {
-        eprintln!("skipping {test}: python3 is not installed (the independent implementation needs it)");
+    python3_with(test, &[])
+}
+
+/// A `python3` command that can import every one of `packages`, or None — saying which
+/// test skipped and what was missing — where python3 or a package is missing.
+pub fn python3_with(test: &str, packages: &[&str]) -> Option<Command> {
+    let runs = |args: &[&str]| Command::new("python3").args(args).output().is_ok_and(|o| o.status.success());
+    if !runs(&["--version"]) {
+        skipped(test, "python3 is not installed (the independent implementation needs it)");
+        return None;
     }
-    found.then(|| Command::new("python3"))
+    let missing: Vec<&str> = packages.iter().copied().filter(|p| !runs(&["-c", &format!("import {p}")])).collect();
+    if !missing.is_empty() {
+        skipped(test, &format!("python3 lacks the package(s) {} (pip install {})", missing.join(", "), missing.join(" ")));
+        return None;
+    }
+    Some(Command::new("python3"))
 }
 
 pub fn repo_file(relative: &str) -> PathBuf {

@@ -3,7 +3,7 @@ only; shares nothing with hotspot but the file contracts of docs/formats.md and 
 flat-file layout of mce_tool.py).
 
 usage:
-  beam_map_truth.py FIXTURE_RUNFILE OUTDIR [--snr S] [--seed N] [--side N] [--no-drops]
+  beam_map_truth.py FIXTURE_RUNFILE OUTDIR [--snr S] [--seed N] [--side N] [--tie-first] [--no-drops]
                     [--netcdf DIR [--drop-record K] [--records-per-file N]]
 
 writes into OUTDIR:
@@ -13,7 +13,8 @@ writes into OUTDIR:
   truth.csv                            the true beams (predicted-beam table)
   truth.txt                            clock offset and the bad channels, key=value
 
---side N makes the snake N x N (default 9); --no-drops writes every frame (the length is
+--side N makes the snake N x N (default 9); --tie-first visits the tie point first too, as
+the reference's tie-point profiles do; --no-drops writes every frame (the length is
 then a whole number of seconds). --netcdf DIR also writes the same measurement as TIME's
 netCDF archive (needs the netCDF4 package; see time_netcdf.py), where --drop-record K
 leaves record K as the writer's all-zero fallback and the flat file without those frames.
@@ -65,9 +66,9 @@ def response(beam, x, y):
     return math.exp(-0.5 * ((along / sa) ** 2 + (across / sb) ** 2))
 
 
-def plan(side):
+def plan(side, tie_first=False):
     """(point_id, role, row, col, x, y) in the order visited."""
-    points = []
+    points = [("tie", -1, -1, CENTRE[0], CENTRE[1])] if tie_first else []
     for row in range(side):
         cols = range(side) if row % 2 == 0 else reversed(range(side))
         for col in cols:
@@ -176,7 +177,7 @@ def main():
         c["red"] = [0.0, 0.0, 0.0]
     peak = snr * noise  # signal of the peak at unit gain (counts)
 
-    points = plan(side)
+    points = plan(side, "--tie-first" in args)
     t_first_mapper = CTIME - CLOCK_OFFSET + 1.0
     flashes, t_last_mapper = write_run(os.path.join(out, "run"), points, t_first_mapper)
     frames = int((t_last_mapper + CLOCK_OFFSET - CTIME) * RATE)
