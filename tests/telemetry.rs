@@ -260,3 +260,68 @@ fn the_readmes_recipe_runs_verbatim_on_a_tie_point_profile_written_by_the_refere
     let ties: Vec<usize> = run.dwells.iter().enumerate().filter(|(_, d)| d.role == "tie").map(|(i, _)| i).collect();
     assert_eq!(ties, vec![0, 6, 12, 18, 24, 30]);
 }
+
+/// A copy of the archive measurement's run directory whose dwells.csv is edited row by
+/// row (fields split at commas; the header left alone).
+fn edited_run(dir: &Path, name: &str, edit: impl Fn(usize, &mut Vec<String>)) -> PathBuf {
+    let from = fixture("netcdf/measurement/run");
+    let run = dir.join(name);
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::copy(from.join("chop_edges.csv"), run.join("chop_edges.csv")).unwrap();
+    let text = std::fs::read_to_string(from.join("dwells.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    for (k, line) in lines.iter_mut().enumerate().skip(1) {
+        let mut fields: Vec<String> = line.split(',').map(str::to_string).collect();
+        edit(k - 1, &mut fields);
+        *line = fields.join(",");
+    }
+    std::fs::write(run.join("dwells.csv"), lines.join("\n") + "\n").unwrap();
+    run
+}
+
+fn reduce_archive(run: &Path, out: &Path) -> std::process::Output {
+    let m = fixture("netcdf/measurement");
+    hotspot(&[
+        "reduce",
+        "--timestreams",
+        path_str(&m.join("archive")),
+        "--channels",
+        path_str(&m.join("channels.csv")),
+        "--run",
+        path_str(run),
+        "--clock-offset",
+        "0.37",
+        "--out",
+        path_str(out),
+    ])
+}
+
+#[test]
+fn a_run_log_without_grid_indices_maps_from_its_lattice_and_scattered_points_still_need_a_pixel() {
+    let dir = tempfile::tempdir().unwrap();
+    // Every row/col erased: the 5 × 5 lattice (14 mm pitch) gives them back.
+    let bare = edited_run(dir.path(), "bare", |_, f| {
+        f[2] = "-1".into();
+        f[3] = "-1".into();
+    });
+    let (from_bare, from_indexed) = (dir.path().join("bare_out"), dir.path().join("indexed_out"));
+    let output = reduce_archive(&bare, &from_bare);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let output = reduce_archive(&fixture("netcdf/measurement/run"), &from_indexed);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let maps = |out: &Path| hotspot::reduce::products::Maps::read(&out.join("maps.parquet")).unwrap().rows;
+    let (bare_maps, indexed_maps) = (maps(&from_bare), maps(&from_indexed));
+    assert_eq!(bare_maps.len(), indexed_maps.len());
+    assert!(bare_maps.len() >= 4 * 25);
+    assert_eq!(bare_maps, indexed_maps, "the same cells, positions and values as with the plan's own indices");
+    // One grid dwell 3 mm off the lattice: nothing to infer, so the pixel size is asked for.
+    let scattered = edited_run(dir.path(), "scattered", |k, f| {
+        f[2] = "-1".into();
+        f[3] = "-1".into();
+        if k == 7 {
+            f[4] = format!("{}", f[4].parse::<f64>().unwrap() + 0.003);
+        }
+    });
+    let output = reduce_archive(&scattered, &dir.path().join("scattered_out"));
+    common::assert_exit(&output, 2, "give a pixel size");
+}
