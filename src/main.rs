@@ -405,7 +405,14 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
                 .map_err(|e| hotspot::Error::Runtime(format!("simulator: {e}")))?;
         }
         Command::Demo { out, full } => println!("{}", demo::demo(&out, full, &TerminalProgress)?),
-        Command::Batch { job } => println!("{}", beams::batch(&job, &TerminalProgress)?),
+        Command::Batch { job } => {
+            // The jobs that ran are reported even when others failed; then the failures.
+            let (report, failures) = beams::batch(&job, &TerminalProgress)?;
+            println!("{report}");
+            if let Some(failures) = failures {
+                return Err(failures);
+            }
+        }
         Command::Workspace { setup, step, out } => {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;
             println!("{}", plan::workspace_map(&setup, &out, step)?);

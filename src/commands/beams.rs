@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::pipeline::{self, FitSet, PipelineOutcome, ReportOutcome};
 use crate::progress::Progress;
 use crate::publish::report::diagnose;
@@ -248,9 +248,18 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
     pipeline::publish(reduced, run, target, channels)
 }
 
-/// `hotspot batch JOB.toml`.
-pub fn batch(job: &Path, progress: &dyn Progress) -> Result<String> {
-    pipeline::batch::run_batch(job, progress)
+/// `hotspot batch JOB.toml`: the batch's report, and the error to end with when any job
+/// failed (naming each and why): bad input (exit 2) when every failure was, else a runtime
+/// failure (1).
+pub fn batch(job: &Path, progress: &dyn Progress) -> Result<(String, Option<Error>)> {
+    let outcome = pipeline::batch::run_batch(job, progress)?;
+    if outcome.failed.is_empty() {
+        return Ok((outcome.text, None));
+    }
+    let reasons: Vec<String> = outcome.failed.iter().map(|(name, e)| format!("job {name:?} failed: {e}")).collect();
+    let message = format!("{} of the batch's jobs failed\n{}", outcome.failed.len(), reasons.join("\n"));
+    let all_input = outcome.failed.iter().all(|(_, e)| e.exit_code() == 2);
+    Ok((outcome.text, Some(if all_input { Error::Rejected(message) } else { Error::Runtime(message) })))
 }
 
 #[cfg(test)]
