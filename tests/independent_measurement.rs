@@ -36,7 +36,12 @@ fn an_independently_generated_mce_measurement_reduces_to_its_true_beams() {
     // dead, noisy and flux-jumping channels; per-sample SNR 20 at the peak.
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("measured");
-    if !independent_measurement("an_independently_generated_mce_measurement_reduces_to_its_true_beams", &data, "20", "1") {
+    if !independent_measurement(
+        "an_independently_generated_mce_measurement_reduces_to_its_true_beams",
+        &data,
+        "20",
+        "1",
+    ) {
         return;
     }
     let (out, stdout) = reduce_independent(&data);
@@ -85,7 +90,8 @@ fn at_the_papers_snr_an_independent_measurement_has_honest_errors() {
     let (mut centroid, mut pixels) = (Vec::new(), Vec::new());
     for seed in ["11", "12", "13"] {
         let data = dir.path().join(format!("measured{seed}"));
-        if !independent_measurement("at_the_papers_snr_an_independent_measurement_has_honest_errors", &data, "1", seed) {
+        if !independent_measurement("at_the_papers_snr_an_independent_measurement_has_honest_errors", &data, "1", seed)
+        {
             return;
         }
         let (out, _) = reduce_independent(&data);

@@ -434,7 +434,19 @@ fn demo_raster_with_its_tie_on_the_centre_grid_point_reads_back_as_planned() {
     let centre = plain.points.iter().find(|p| (p.row, p.col) == (12, 12)).unwrap().position;
     let tie = format!("{},{}", centre.x, centre.y);
     let (_dir, _out, planned) = plan_cli(&[
-        "snake", "--geometry", "K1", "--nx", "25", "--ny", "25", "--span", "max", "--tie", &tie, "--tie-every", "row",
+        "snake",
+        "--geometry",
+        "K1",
+        "--nx",
+        "25",
+        "--ny",
+        "25",
+        "--span",
+        "max",
+        "--tie",
+        &tie,
+        "--tie-every",
+        "row",
     ]);
     assert_eq!((planned.count(Role::Grid), planned.count(Role::Tie)), (625, 26));
     let read = as_three_column(&planned);

@@ -147,7 +147,11 @@ fn readme_recipe() -> Vec<Vec<String>> {
     let section = readme.split("## Reducing an existing observation").nth(1).expect("the README's recipe section");
     let block = section.split("```sh\n").nth(1).and_then(|b| b.split("```").next()).expect("its sh block");
     let joined = block.replace("\\\n", " ");
-    joined.lines().filter(|l| !l.trim().is_empty()).map(|l| l.split_whitespace().map(str::to_string).collect()).collect()
+    joined
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().map(str::to_string).collect())
+        .collect()
 }
 
 /// A profile as the reference writes its profiles: the three columns only.
@@ -184,8 +188,11 @@ fn run_readme_recipe(dir: &Path, logs: &[PathBuf], profile: &Path, measurement: 
     std::fs::copy(measurement.join("truth.csv"), dir.join(word_after(&recipe[1], "--predicted"))).unwrap();
     for command in &recipe {
         assert_eq!(command[0], "hotspot");
-        let output =
-            std::process::Command::new(env!("CARGO_BIN_EXE_hotspot")).args(&command[1..]).current_dir(dir).output().unwrap();
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_hotspot"))
+            .args(&command[1..])
+            .current_dir(dir)
+            .output()
+            .unwrap();
         assert!(output.status.success(), "{}: {}", command.join(" "), stderr(&output));
     }
     let cells = |log: &hotspot::rundir::RunLog| -> Vec<(u32, String, i32, i32)> {

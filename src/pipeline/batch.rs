@@ -87,9 +87,8 @@ impl Job {
     /// The reduction settings the job asks for, the rest the defaults; a setting no
     /// reduction can use is refused naming the job and its key.
     pub fn config(&self) -> Result<ReduceConfig> {
-        let refuse = |key: &str, problem: &str| {
-            Error::Rejected(format!("job {:?}: the setting {key} {problem}", self.name))
-        };
+        let refuse =
+            |key: &str, problem: &str| Error::Rejected(format!("job {:?}: the setting {key} {problem}", self.name));
         let default = ReduceConfig::default();
         let clock_offset = match &self.clock_offset {
             None => default.clock_offset,
@@ -223,8 +222,13 @@ fn run_job(job: &Job, progress: &dyn Progress) -> Result<(Vec<FeedResult>, Strin
         let results = read_coadd_fits(&ReductionPaths::new(&job.out).fits())?;
         return Ok((results, format!("{}: skipped (up to date)", job.name)));
     }
-    let outcome =
-        reduce_report_publish_logging(&job.inputs(), &config, job.predicted.as_deref(), &job.channels_to_log, progress)?;
+    let outcome = reduce_report_publish_logging(
+        &job.inputs(),
+        &config,
+        job.predicted.as_deref(),
+        &job.channels_to_log,
+        progress,
+    )?;
     write_atomically(&stamp_path, |w| w.write_all(stamp.as_bytes()))?;
     Ok((outcome.fits.results, format!("{}: reduced into {}", job.name, job.out.display())))
 }

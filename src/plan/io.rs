@@ -159,12 +159,10 @@ fn mark_repeated_as_tie(plan: &mut Plan) {
 /// happens to coincide with the tie position, and the visit the raster passes through is
 /// that grid point (see [`grid_visit`]).
 fn infer_grid_indices(plan: &mut Plan, roles_inferred: bool) {
-    let grid_points = |plan: &Plan| -> Vec<usize> {
-        (0..plan.points.len()).filter(|&i| plan.points[i].role == Role::Grid).collect()
-    };
-    let positions = |plan: &Plan, indices: &[usize]| -> Vec<Point> {
-        indices.iter().map(|&i| plan.points[i].position).collect()
-    };
+    let grid_points =
+        |plan: &Plan| -> Vec<usize> { (0..plan.points.len()).filter(|&i| plan.points[i].role == Role::Grid).collect() };
+    let positions =
+        |plan: &Plan, indices: &[usize]| -> Vec<Point> { indices.iter().map(|&i| plan.points[i].position).collect() };
     let mut grid = grid_points(plan);
     let mut lattice = Lattice::infer(&positions(plan, &grid));
     if let (true, Some(l)) = (roles_inferred, &lattice) {

@@ -36,7 +36,12 @@ impl Axis {
         let gap = sorted.windows(2).map(|w| w[1] - w[0]).filter(|&d| d > SAME_LINE_M).fold(f64::INFINITY, f64::min);
         if !gap.is_finite() {
             // Every value on one line (within the tolerance of the extremes).
-            return (max - min <= SAME_LINE_M).then_some(Axis { origin: min, pitch: 0.0, count: 1, tolerance: SAME_LINE_M });
+            return (max - min <= SAME_LINE_M).then_some(Axis {
+                origin: min,
+                pitch: 0.0,
+                count: 1,
+                tolerance: SAME_LINE_M,
+            });
         }
         // The pitch from the whole extent, so the noise of one gap does not add up over
         // the lattice's length.
@@ -45,7 +50,12 @@ impl Axis {
             return None;
         }
         let pitch = (max - min) / steps;
-        let axis = Axis { origin: min, pitch, count: steps as usize + 1, tolerance: (PITCH_FRACTION * pitch).max(SAME_LINE_M) };
+        let axis = Axis {
+            origin: min,
+            pitch,
+            count: steps as usize + 1,
+            tolerance: (PITCH_FRACTION * pitch).max(SAME_LINE_M),
+        };
         if axis.tolerance * 4.0 >= pitch {
             return None;
         }

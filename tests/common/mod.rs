@@ -39,7 +39,10 @@ pub fn python3_with(test: &str, packages: &[&str]) -> Option<Command> {
     }
     let missing: Vec<&str> = packages.iter().copied().filter(|p| !runs(&["-c", &format!("import {p}")])).collect();
     if !missing.is_empty() {
-        skipped(test, &format!("python3 lacks the package(s) {} (pip install {})", missing.join(", "), missing.join(" ")));
+        skipped(
+            test,
+            &format!("python3 lacks the package(s) {} (pip install {})", missing.join(", "), missing.join(" ")),
+        );
         return None;
     }
     Some(Command::new("python3"))
