@@ -454,8 +454,14 @@ fn plans_without_a_grid_are_binned_to_the_pixel_size() {
         text.push('\n');
     }
     std::fs::write(free.join("dwells.csv"), text).unwrap();
-    let refused = reduce(&free, &data, &dir.path().join("refused"), &["--clock-offset", "0", "--no-drift"]);
-    common::assert_exit(&refused, 2, "pixel size");
+    // Without --pixel the grid comes back from the plan's regular pitch: the same map.
+    let inferred = dir.path().join("inferred");
+    let output = reduce(&free, &data, &inferred, &["--clock-offset", "0", "--no-drift"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert_eq!(
+        pixels_by_position(&read_frame(&inferred.join("maps.parquet")), 0, 0),
+        pixels_by_position(&read_frame(&gridded.join("maps.parquet")), 0, 0)
+    );
     // At the plan's own 40 mm spacing every dwell is its own pixel, as in the gridded map.
     let fine = dir.path().join("fine");
     let output = reduce(&free, &data, &fine, &["--clock-offset", "0", "--no-drift", "--pixel", "0.04,0.04"]);
