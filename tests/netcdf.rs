@@ -298,3 +298,42 @@ fn at_the_papers_snr_archives_written_by_netcdf4_have_honest_errors() {
     assert!(centroid.iter().all(|p| p.abs() < 4.0), "centroid pulls {centroid:?}");
     assert_pulls_are_honest(&[("map pixel", &pixels)]);
 }
+
+#[test]
+fn records_whose_chunks_were_never_written_are_gaps_not_fill_values() {
+    // `time_netcdf.py unallocated`: records 1 and 3 have no chunk of mce0's raw data
+    // (stored plainly, read in place; record 3 past the variable's HDF5 extent), record 2
+    // none of mce1's (compressed, decoded whole). HDF5 answers the fill value 9.97e36 for
+    // them; none may reach the samples.
+    let files = fixture("netcdf/unallocated");
+    let archive = Archive::open(std::slice::from_ref(&files), None).unwrap();
+    assert_eq!(archive.channels, ["m0r00c00", "m0r00c01", "m1r00c00", "m1r00c01"]);
+    assert!(archive.describe_files()[0].contains("mce0 records read in place, mce1 records decoded whole"));
+    // Only record 0 has both MCEs' data: sync numbers 300..400.
+    assert_eq!(archive.times.len(), 100);
+    assert_eq!(archive.times[99], 1_780_000_000.0 + 3.99);
+    let gaps: Vec<(usize, u64, &str)> = archive.gaps.iter().map(|g| (g.record, g.frames, g.reason.as_str())).collect();
+    assert_eq!(gaps.iter().map(|g| (g.0, g.1)).collect::<Vec<_>>(), [(1, 100), (2, 100), (3, 100)], "{gaps:?}");
+    for (gap, mce) in gaps.iter().zip([0, 1, 0]) {
+        assert!(gap.2.contains(&format!("mce{mce} raw data chunk unallocated")), "{gaps:?}");
+    }
+    let mut out = vec![f32::NAN; 4 * 100];
+    archive.read_into(0..100, &[0, 1, 2, 3], &mut out).unwrap();
+    for (j, (mce, col)) in [(0, 0), (0, 1), (1, 0), (1, 1)].into_iter().enumerate() {
+        for k in 0..100 {
+            assert_eq!(out[j * 100 + k], place_value(mce, 0, 0, col, k), "channel {j} frame {k}");
+        }
+    }
+    // The reduction's list of timestream gaps is the archive's.
+    let gaps = hotspot::instrument::stream::StreamSet::from_archive(archive).gaps();
+    assert_eq!(gaps.len(), 3, "{gaps:?}");
+    assert!(gaps[0].starts_with("raw_mce_2026-05-28T20:26:40.nc record 1: record never written"), "{gaps:?}");
+    // inspect reports them, and the frames it counts are the ones with data.
+    let output = hotspot(&["inspect", path_str(&files)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = stdout(&output);
+    assert!(text.contains("100 frames") && text.contains("100 of 100 frames present"), "{text}");
+    assert!(text.contains("record 1: record never written (mce0 raw data chunk unallocated"), "{text}");
+    assert!(text.contains("record 2: record never written (mce1 raw data chunk unallocated"), "{text}");
+    assert!(!text.contains("e36"), "no fill value in the channel statistics: {text}");
+}

@@ -23,7 +23,15 @@ writes two records with the same sync numbers (a header that does not increase);
 writes two records of both MCEs, every row and column read out, each sample's value telling
 where it is (`place_value`): mce0's raw data, headers and on_off flags stored plainly (no
 filters, as netCDF4-python writes without zlib), mce1's compressed, so one file holds both
-ways of storing records.
+ways of storing records;
+
+  time_netcdf.py unallocated OUTDIR
+
+writes four records of both MCEs (two channels each, mce0 stored plainly, mce1 compressed)
+whose raw data the writer never wrote for mce0 in records 1 and 3 and for mce1 in record 2:
+HDF5 allocates no chunk for them (mce0's extent even stops at 3 records, as the unlimited
+dimension grew with the other variables), and a reader that asks gets the fill value
+(9.97e36) back.
 """
 import datetime
 import math
@@ -192,6 +200,33 @@ def two_storages(directory):
     nc.close()
 
 
+def unallocated(directory):
+    """Four records of two MCEs; records 1 and 3 lack mce0's raw data chunk, record 2 mce1's."""
+    os.makedirs(directory, exist_ok=True)
+    ctime, rate = 1780000000.0, 100.0
+    nc = new_file(os.path.join(directory, "raw_mce_%s.nc" % iso(ctime)), plain=(0,))
+    nc.variables["datetime"][:] = netCDF4.stringtoarr(iso(ctime), 64)
+    row, col, k = np.meshgrid(np.arange(RAW_ROWS), np.arange(RAW_COLS), np.arange(RAW_NUM), indexing="ij")
+    on_off = np.zeros((RAW_ROWS, RAW_COLS), dtype="i4")
+    on_off[0, :2] = 1
+    skipped = {(0, 1), (1, 2), (0, 3)}
+    for record in range(4):
+        first = 300 + record * RAW_NUM
+        for mce in (0, 1):
+            if (mce, record) not in skipped:
+                # Values only where on_off reports (the rest zero, as a real MCE leaves it).
+                values = np.where((row == 0) & (col < 2), place_value(mce, record, row, col, k), 0.0)
+                nc.variables["mce%d_raw_data_all" % mce][record] = values
+            nc.variables["mce%d_on_off" % mce][record] = on_off
+            nc.variables["mce%d_header" % mce][record] = header_block(first, True, 1, 100, 1250)
+        sync = np.arange(first, first + RAW_NUM, dtype="f8")
+        nc.variables["hk_time"][record] = np.stack([ctime + sync / rate, sync])
+        nc.variables["time"][record] = np.stack([ctime + sync / rate, sync], axis=1)
+        for name, size in (("tel", 20), ("kms", 4), ("hk_data", 8), ("status", 4)):
+            nc.variables[name][record] = np.zeros(size)
+    nc.close()
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["hk-only"]:
         hk_only(sys.argv[2])
@@ -201,5 +236,7 @@ if __name__ == "__main__":
         bad_sync(sys.argv[2])
     elif sys.argv[1:2] == ["two-storages"]:
         two_storages(sys.argv[2])
+    elif sys.argv[1:2] == ["unallocated"]:
+        unallocated(sys.argv[2])
     else:
         sys.exit(__doc__)

@@ -6,8 +6,10 @@
 //! are `offset + sync / 100 Hz`; each file's offset comes from its `time` variable where
 //! that holds real stamps, else from `hk_time` (the median of NTP − sync/100, its spread
 //! reported), else from a given start time. Records the writer left all zero (its "frame
-//! size changed" fallback), sync jumps and frame-counter jumps are reported as gaps; the
-//! missing frames are absent from the time axis — gaps in time, never interpolated.
+//! size changed" fallback), records whose chunks it never wrote (unallocated: HDF5 gives
+//! the fill value 9.97e36 for them, which is not data), sync jumps and frame-counter jumps
+//! are reported as gaps; the missing frames are absent from the time axis — gaps in time,
+//! never interpolated.
 //! An MCE whose variables are all zero is simply absent; channels are named
 //! `m{mce}r{row:02}c{col:02}` for every row/column that reported (`mce{m}_on_off`).
 
@@ -213,8 +215,9 @@ fn spread(values: &mut [f64]) -> f64 {
 /// What one file holds, before the set is assembled.
 struct Scanned {
     file: ArchiveFile,
-    /// Per record and frame: sync number and frame counter; None for an all-zero record.
-    frames: Vec<Option<Vec<(f64, f64)>>>,
+    /// Per record and frame: sync number and frame counter; for a record with no data
+    /// (all zero, or chunks never written), why.
+    frames: Vec<std::result::Result<Vec<(f64, f64)>, String>>,
     /// `offset` of t = offset + sync/100 (None: no time in the file).
     offset: Option<f64>,
     present: [bool; 2],
@@ -242,6 +245,8 @@ fn scan(path: &Path) -> Result<Scanned> {
     let mut present = [false; 2];
     let mut reported = [vec![false; RAW_ROWS * RAW_COLS], vec![false; RAW_ROWS * RAW_COLS]];
     let mut headers: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    // Per MCE and record: which of its variables' chunks were never written.
+    let mut unwritten: [Vec<Vec<&str>>; 2] = [Vec::new(), Vec::new()];
     for mce in 0..2 {
         let raw = format!("mce{mce}_raw_data_all");
         if nc.variable(&raw).is_err() {
@@ -256,14 +261,29 @@ fn scan(path: &Path) -> Result<Scanned> {
             return Err(Error::input(Location::file(path).at_column(raw), "the two MCEs hold different record counts"));
         }
         records = Some(n);
+        // A record without its chunk reads as the fill value: unknown storage counts as written.
+        let written = |name: &str| chunks::allocated_records(&hdf5, name, n).unwrap_or_else(|| vec![true; n]);
+        let (raw_written, header_written, flags_written) = (written(&raw), written(&header), written(&on_off));
+        unwritten[mce] = (0..n)
+            .map(|r| {
+                [("raw data", raw_written[r]), ("header", header_written[r]), ("on_off", flags_written[r])]
+                    .into_iter()
+                    .filter_map(|(what, ok)| (!ok).then_some(what))
+                    .collect()
+            })
+            .collect();
         let flags = read_records(&nc, &hdf5, path, &on_off, n, &[RAW_ROWS, RAW_COLS], Element::I32)?;
         for (k, &flag) in flags.iter().enumerate() {
-            if flag != 0.0 {
+            if flag != 0.0 && flags_written[k / (RAW_ROWS * RAW_COLS)] {
                 reported[mce][k % (RAW_ROWS * RAW_COLS)] = true;
             }
         }
-        headers[mce] =
-            read_records(&nc, &hdf5, path, &header, n, &[HEADER_VALUES * FRAMES_PER_RECORD, 1], Element::F64)?;
+        let per_record = HEADER_VALUES * FRAMES_PER_RECORD;
+        headers[mce] = read_records(&nc, &hdf5, path, &header, n, &[per_record, 1], Element::F64)?;
+        // An unwritten header is no frames (its fill values are not sync numbers).
+        for (block, _) in headers[mce].chunks_mut(per_record).zip(&header_written).filter(|(_, &w)| !w) {
+            block.fill(0.0);
+        }
         present[mce] = reported[mce].iter().any(|&r| r) && headers[mce].iter().any(|&v| v != 0.0);
     }
     let records = records.ok_or_else(|| {
@@ -277,7 +297,7 @@ fn scan(path: &Path) -> Result<Scanned> {
     let per_record = HEADER_VALUES * FRAMES_PER_RECORD;
     let frame_values = |mce: usize, record: usize| -> Option<Vec<(f64, f64)>> {
         let block = &headers[mce][record * per_record..(record + 1) * per_record];
-        if block.iter().all(|&v| v == 0.0) {
+        if block.iter().all(|&v| v == 0.0) || !unwritten[mce][record].is_empty() {
             return None;
         }
         Some(
@@ -299,7 +319,19 @@ fn scan(path: &Path) -> Result<Scanned> {
                 ));
             }
         }
-        frames.push(mine);
+        // A record some MCE read out did not write is off the time axis for all channels:
+        // the fill values are not data, and a gap in time is how the set marks lost frames.
+        let lost: Vec<String> = (0..2)
+            .filter(|&m| present[m] && !unwritten[m][record].is_empty())
+            .map(|m| format!("mce{m} {}", unwritten[m][record].join(", ")))
+            .collect();
+        frames.push(match mine {
+            _ if !lost.is_empty() => {
+                Err(format!("record never written ({} chunk unallocated: fill values, not data)", lost.join("; ")))
+            }
+            Some(values) => Ok(values),
+            None => Err("record of all zeros (the writer's fallback)".into()),
+        });
     }
     // The time offset: `time` when it holds real stamps, else hk_time.
     let valid = |t: f64| crate::clock::UNIX_TIMES.contains(&t);
@@ -404,15 +436,18 @@ impl Archive {
                 ));
             };
             for (record, values) in s.frames.iter().enumerate() {
-                let Some(values) = values else {
-                    gaps.push(Gap {
-                        file: path.clone(),
-                        record,
-                        frames: FRAMES_PER_RECORD as u64,
-                        reason: "record of all zeros (the writer's fallback)".into(),
-                    });
-                    explained += FRAMES_PER_RECORD as f64;
-                    continue;
+                let values = match values {
+                    Ok(values) => values,
+                    Err(reason) => {
+                        gaps.push(Gap {
+                            file: path.clone(),
+                            record,
+                            frames: FRAMES_PER_RECORD as u64,
+                            reason: reason.clone(),
+                        });
+                        explained += FRAMES_PER_RECORD as f64;
+                        continue;
+                    }
                 };
                 for (k, &(sync, counter)) in values.iter().enumerate() {
                     if let Some((previous_sync, previous_counter)) = last {
@@ -597,10 +632,12 @@ fn read_in_place(
     while start < frames.len() {
         let record = frames[start].record;
         let n = frames[start..].iter().take_while(|f| f.record == record).count();
-        let (at, len) = chunks.record(record as usize);
-        let chunk = storage.read_range(at, len).map_err(|e| {
-            nc_error(&file.path, &format!("mce{}_raw_data_all", wanted[0].1.mce), format!("record {record}: {e}"))
-        })?;
+        let name = || format!("mce{}_raw_data_all", wanted[0].1.mce);
+        let (at, len) = chunks
+            .record(record as usize)
+            .ok_or_else(|| nc_error(&file.path, &name(), format!("record {record} has no chunk")))?;
+        let chunk =
+            storage.read_range(at, len).map_err(|e| nc_error(&file.path, &name(), format!("record {record}: {e}")))?;
         records.push((start, n, chunk));
         start += n;
     }
@@ -645,8 +682,15 @@ mod tests {
                 assert_eq!(located.is_some(), mce == 0, "{name}");
                 let general = read_f64(&nc, path, &name).unwrap();
                 assert_eq!(read_records(&nc, &hdf5, path, &name, 2, &record, element).unwrap(), general, "{name}");
-                // The wrong record count, shape or type finds no map (the general read then serves).
-                assert!(RecordChunks::locate(&hdf5, &name, 3, &record, element).is_none());
+                // Fewer records than stored, the wrong shape or type finds no map (the general
+                // read then serves); more (an extent the writer stopped short of) leaves the
+                // extra record without a chunk.
+                assert!(RecordChunks::locate(&hdf5, &name, 1, &record, element).is_none());
+                if mce == 0 {
+                    let longer = RecordChunks::locate(&hdf5, &name, 3, &record, element).unwrap();
+                    assert!(longer.record(1).is_some() && longer.record(2).is_none());
+                    assert_eq!(chunks::allocated_records(&hdf5, &name, 3), Some(vec![true, true, false]));
+                }
                 assert!(RecordChunks::locate(&hdf5, &name, 2, &record[..1], element).is_none());
                 let other = if element == Element::F64 { Element::I32 } else { Element::F64 };
                 assert!(RecordChunks::locate(&hdf5, &name, 2, &record, other).is_none());
