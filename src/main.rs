@@ -7,6 +7,14 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+/// `println!`/`eprintln!` for the binary: a closed pipe is not a panic (`cli::output`).
+macro_rules! println {
+    ($($arg:tt)*) => { $crate::cli::output::out_line(format_args!($($arg)*)) };
+}
+macro_rules! eprintln {
+    ($($arg:tt)*) => { $crate::cli::output::err_line(format_args!($($arg)*)) };
+}
+
 mod cli;
 
 use clap::{Parser, Subcommand};
@@ -463,11 +471,15 @@ fn run_plan(command: PlanCommand) -> hotspot::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
+    let code = match run(cli) {
         Ok(code) => code,
         Err(error) => {
             eprintln!("error: {error}");
             ExitCode::from(error.exit_code() as u8)
         }
+    };
+    if cli::output::stdout_lost() && code == ExitCode::SUCCESS {
+        return ExitCode::from(1);
     }
+    code
 }

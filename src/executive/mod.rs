@@ -9,6 +9,7 @@ pub mod console;
 pub mod homing;
 pub mod runner;
 
+use std::io::Write as _;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -61,7 +62,8 @@ pub struct StderrEvents;
 
 impl EventSink for StderrEvents {
     fn event(&mut self, t: f64, message: &str) {
-        eprintln!("{} {message}", crate::rundir::utc_string(t));
+        // Not eprintln!: a closed stderr must not stop the robot mid-run.
+        let _ = writeln!(std::io::stderr(), "{} {message}", crate::rundir::utc_string(t));
     }
 }
 

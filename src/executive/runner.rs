@@ -3,6 +3,7 @@
 //! current dwell when asked to.
 
 use std::collections::BTreeSet;
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -62,7 +63,8 @@ struct RunEvents<'a> {
 impl EventSink for RunEvents<'_> {
     fn event(&mut self, t: f64, message: &str) {
         if let Err(e) = self.dir.log(t, message) {
-            eprintln!("{} {message} (events.log: {e})", utc_string(t));
+            // Not eprintln!: a closed stderr must not stop the robot mid-run.
+            let _ = writeln!(std::io::stderr(), "{} {message} (events.log: {e})", utc_string(t));
         }
     }
 }
