@@ -1,5 +1,9 @@
 //! Rendering plotters drawings to PNG files with an embedded font.
 //!
+//! Every figure's colours and axis ranges go through [`colour`] and [`axis_range`]: plotters
+//! panics on a NaN colour-map value and on non-finite axis ranges, and a figure of data
+//! that holds a NaN or ±∞ (no detection, an input at the edge of f64) must still be drawn.
+//!
 //! Figures are drawn into memory and encoded to a temporary file that is renamed into
 //! place, so a failed render never leaves a truncated PNG. The DejaVu Sans font comes
 //! from the `dejavu` crate and is registered with plotters once; no system font is read.
@@ -15,6 +19,40 @@ use plotters::prelude::*;
 
 use crate::csvio::write_atomically;
 use crate::error::{Error, Result};
+
+/// What a non-finite value is drawn in: mid grey, outside the colour map.
+pub const NO_VALUE: RGBColor = RGBColor(160, 160, 160);
+
+/// `value`'s viridis colour on the scale `lo..hi`: clamped into it, [`NO_VALUE`] for a NaN
+/// or ±∞ value, the scale's middle when the scale itself is not a finite, non-empty range.
+pub fn colour(value: f64, lo: f64, hi: f64) -> RGBColor {
+    use plotters::style::colors::colormaps::ViridisRGB;
+    if !value.is_finite() {
+        return NO_VALUE;
+    }
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+        return ViridisRGB.get_color_normalized(0.5, 0.0, 1.0);
+    }
+    ViridisRGB.get_color_normalized(value.clamp(lo, hi), lo, hi)
+}
+
+/// An axis range plotters can draw: finite and not empty. A non-finite end is replaced
+/// from the other (or the range becomes 0..1), an empty one is widened about its value.
+pub fn axis_range(range: std::ops::Range<f64>) -> std::ops::Range<f64> {
+    // Ends beyond ±1e300 are as good as infinite: their span overflows.
+    let usable = |v: f64| v.is_finite() && v.abs() < 1e300;
+    let (a, b) = match (usable(range.start), usable(range.end)) {
+        (true, true) => (range.start, range.end),
+        (true, false) => (range.start, range.start + 1.0),
+        (false, true) => (range.end - 1.0, range.end),
+        (false, false) => (0.0, 1.0),
+    };
+    if a == b {
+        let half = (a.abs() * 1e-6).max(1e-9);
+        return (a - half)..(a + half);
+    }
+    a..b
+}
 
 /// Font family name every figure uses.
 pub const FONT: &str = "sans-serif";
@@ -87,6 +125,7 @@ pub fn equal_aspect(
     (width, height): (u32, u32),
 ) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
     let (w, h) = (f64::from(width.max(1)), f64::from(height.max(1)));
+    let (x, y) = (axis_range(x), axis_range(y));
     let (xs, ys) = ((x.end - x.start).abs().max(1e-9), (y.end - y.start).abs().max(1e-9));
     let per_pixel = (xs / w).max(ys / h);
     let widen = |r: std::ops::Range<f64>, span: f64| {
@@ -132,4 +171,39 @@ pub fn mm_chart<'a, DB: DrawingBackend + 'a>(
 /// Converts any drawing error into the string `render_png` callbacks return.
 pub fn drawing_error<E: std::fmt::Display>(error: E) -> String {
     error.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_values_and_ranges_draw_instead_of_panicking() {
+        assert_eq!(colour(f64::NAN, 0.0, 1.0), NO_VALUE);
+        assert_eq!(colour(f64::INFINITY, 0.0, 1.0), NO_VALUE);
+        // A scale that is not a range gives one colour, the middle of the map.
+        let middle = colour(0.5, 0.0, 1.0);
+        for (lo, hi) in [(f64::NAN, 1.0), (0.0, f64::INFINITY), (1.0, 1.0), (2.0, 1.0)] {
+            assert_eq!(colour(0.3, lo, hi), middle, "{lo}..{hi}");
+        }
+        // Values beyond the scale take its end colours.
+        assert_eq!(colour(-5.0, 0.0, 1.0), colour(0.0, 0.0, 1.0));
+        assert_eq!(axis_range(f64::NAN..f64::NAN), 0.0..1.0);
+        assert_eq!(axis_range(2.0..f64::INFINITY), 2.0..3.0);
+        assert_eq!(axis_range(-1e308..5.0), 4.0..5.0);
+        let empty = axis_range(3.0..3.0);
+        assert!(empty.start < 3.0 && empty.end > 3.0);
+        // A whole figure of such values: an mm chart with NaN and infinite ranges, cells
+        // coloured from NaN, points at ±∞ — drawn, not a panic.
+        let png = draw_png(Path::new("nan.png"), (300, 200), |root| {
+            let mut chart = mm_chart(root, "NaN", f64::NAN..f64::INFINITY, -f64::INFINITY..1e308)?;
+            let cells = [f64::NAN, 1.0, f64::INFINITY]
+                .map(|v| Rectangle::new([(0.0, 0.0), (1.0, 1.0)], colour(v, v, 2.0).filled()));
+            chart.draw_series(cells).map_err(drawing_error)?;
+            chart.draw_series([Circle::new((f64::INFINITY, f64::NAN), 3, BLACK.filled())]).map_err(drawing_error)?;
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
 }

@@ -195,6 +195,21 @@ fn accuracy_command_writes_tables_figures_and_the_requirement_table() {
     // A stricter requirement fails, and says so.
     let strict = accuracy(&["--fwhm-min", "0.01"]);
     assert!(stdout(&strict).contains("FAIL"));
+    // A non-finite origin is refused at the flag (it made every error NaN and the figures
+    // panicked in the colour map), leaving the earlier results as they were.
+    let before = std::fs::read(out.join("accuracy.json")).unwrap();
+    for origin in ["nan,nan,nan", "0,inf,0", "1e308,0,0"] {
+        let mut args = vec!["accuracy", "--plan", path_str(&plan_path), "--measured", path_str(&measured_path)];
+        args.extend_from_slice(&["--origin-measured", origin, "--out", path_str(&out)]);
+        let output = hotspot(&args);
+        assert_eq!(output.status.code(), Some(2), "{origin}: {}", stderr(&output));
+        assert!(
+            stderr(&output).contains("--origin-measured") && !stderr(&output).contains("panicked"),
+            "{}",
+            stderr(&output)
+        );
+    }
+    assert_eq!(std::fs::read(out.join("accuracy.json")).unwrap(), before);
 }
 
 #[test]

@@ -359,6 +359,31 @@ fn predict_refuses_bad_surfaces_with_exit_code_2() {
     assert_exit(&run(&base.replace("pitch_m", "pitch_mm")), 2, "s.toml");
     assert_exit(&run(&base.replace("[0.0, 0.0, 0.3]", "[0.0, 0.0, -0.3]")), 2, "behind the source plane");
     assert_exit(&run(&base.replace("[5, 5]", "[1, 5]")), 2, "target.points");
+    // A conic the grid does not lie on: a radius so small it has no aperture (its sag would
+    // be NaN or 1e296 m, and 960 of 961 intensities NaN), or a sphere smaller than the grid.
+    for sag in ["{ kind = \"conic\", radius = 1e-300 }", "{ kind = \"conic\", radius = 0.01 }"] {
+        let curved = base.replace("pitch_m = [0.01, 0.01]\n", &format!("pitch_m = [0.01, 0.01]\nsag = {sag}\n"));
+        for png in [false, true] {
+            let mut args = vec!["predict", "--source", path_str(&source), "--surface", path_str(&surface)];
+            args.extend(["--out", path_str(&out)]);
+            if png {
+                args.push("--png");
+            }
+            std::fs::write(&surface, &curved).unwrap();
+            let output = hotspot(&args);
+            assert_exit(&output, 2, "target.sag");
+            assert!(
+                stderr(&output).contains("s.toml") && stderr(&output).contains("not on this surface"),
+                "{}",
+                stderr(&output)
+            );
+        }
+    }
+    // A sphere that holds the grid is predicted.
+    let sphere =
+        base.replace("pitch_m = [0.01, 0.01]\n", "pitch_m = [0.01, 0.01]\nsag = { kind = \"conic\", radius = 1.0 }\n");
+    assert!(run(&sphere).status.success());
+    std::fs::remove_file(&out).unwrap();
     assert!(!out.exists(), "nothing written on refusal");
 }
 

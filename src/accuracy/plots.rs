@@ -6,7 +6,6 @@ use std::path::Path;
 
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
-use plotters::style::colors::colormaps::ViridisRGB;
 
 use crate::accuracy::AccuracyReport;
 use crate::error::Result;
@@ -67,7 +66,7 @@ pub fn scalar_map(
         let (main, bar) = root.split_horizontally(860);
         let mut chart = mirror_chart(&main, report, title)?;
         let squares = report.points.iter().zip(&values).map(|(p, v)| {
-            let color = ViridisRGB.get_color_normalized(*v, lo, hi);
+            let color = crate::plot::colour(*v, lo, hi);
             Circle::new((p.target.x * 1e3, p.target.y * 1e3), 7, color.filled())
         });
         chart.draw_series(squares).map_err(drawing_error)?;
@@ -76,7 +75,7 @@ pub fn scalar_map(
             .margin_bottom(52)
             .margin_right(10)
             .y_label_area_size(70)
-            .build_cartesian_2d(0.0..1.0, lo..hi)
+            .build_cartesian_2d(0.0..1.0, crate::plot::axis_range(lo..hi))
             .map_err(drawing_error)?;
         scale
             .configure_mesh()
@@ -89,7 +88,7 @@ pub fn scalar_map(
         let steps = 100;
         let cells = (0..steps).map(|k| {
             let (a, b) = (lo + (hi - lo) * k as f64 / steps as f64, lo + (hi - lo) * (k + 1) as f64 / steps as f64);
-            Rectangle::new([(0.0, a), (1.0, b)], ViridisRGB.get_color_normalized(a, lo, hi).filled())
+            Rectangle::new([(0.0, a), (1.0, b)], crate::plot::colour(a, lo, hi).filled())
         });
         scale.draw_series(cells).map_err(drawing_error)?;
         Ok(())
@@ -132,7 +131,7 @@ pub fn corner(path: &Path, report: &AccuracyReport, title: &str) -> Result<()> {
                     .margin(8)
                     .x_label_area_size(30)
                     .y_label_area_size(35)
-                    .build_cartesian_2d(xlo..xhi, 0.0..top)
+                    .build_cartesian_2d(crate::plot::axis_range(xlo..xhi), crate::plot::axis_range(0.0..top))
                     .map_err(drawing_error)?;
                 chart.configure_mesh().x_desc(*xl).label_style((FONT, 11)).draw().map_err(drawing_error)?;
                 let bars = counts.iter().enumerate().map(|(k, c)| {
@@ -147,7 +146,7 @@ pub fn corner(path: &Path, report: &AccuracyReport, title: &str) -> Result<()> {
                     .margin(8)
                     .x_label_area_size(30)
                     .y_label_area_size(35)
-                    .build_cartesian_2d(xlo..xhi, ylo..yhi)
+                    .build_cartesian_2d(crate::plot::axis_range(xlo..xhi), crate::plot::axis_range(ylo..yhi))
                     .map_err(drawing_error)?;
                 chart.configure_mesh().x_desc(*xl).y_desc(*yl).label_style((FONT, 11)).draw().map_err(drawing_error)?;
                 let dots = xv.iter().zip(yv).map(|(x, y)| Circle::new((*x, *y), 2, BLACK.filled()));

@@ -364,8 +364,17 @@ pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {
         .map(|v| v.trim().parse::<f64>())
         .collect::<Result<_, _>>()
         .map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
-    <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))
+    let values = <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
+    // A position in the mapper frame: NaN or a value past the edge of f64 poisons every
+    // error computed from it (and every figure drawn from those).
+    if values.iter().any(|v| !(v.abs() <= MAX_POSITION_M)) {
+        return Err(format!("expected X,Y,Z in metres, each finite and within ±{MAX_POSITION_M} m, found {text:?}"));
+    }
+    Ok(values)
 }
+
+/// Largest coordinate (m) a position flag takes: far beyond any mapper frame.
+const MAX_POSITION_M: f64 = 1000.0;
 
 /// `hotspot photo …`: photogrammetry of the raft.
 #[derive(clap::Subcommand)]

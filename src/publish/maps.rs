@@ -7,7 +7,6 @@ use std::path::Path;
 
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
-use plotters::style::colors::colormaps::ViridisRGB;
 
 use crate::beam::results::FeedResult;
 use crate::beam::GaussianBeam;
@@ -119,7 +118,7 @@ fn draw_map<DB: DrawingBackend>(
         let v = map.values[r * map.cols + c];
         v.is_finite().then(|| {
             let (x, y) = ((map.x0 + c as f64 * map.dx) * 1e3, (map.y0 + r as f64 * map.dy) * 1e3);
-            Rectangle::new([(x - hx, y - hy), (x + hx, y + hy)], ViridisRGB.get_color_normalized(v, lo, hi).filled())
+            Rectangle::new([(x - hx, y - hy), (x + hx, y + hy)], crate::plot::colour(v, lo, hi).filled())
         })
     });
     chart.draw_series(cells).map_err(drawing_error)?;
@@ -221,7 +220,7 @@ pub fn map_png(
             .margin_bottom(48)
             .margin_right(8)
             .y_label_area_size(62)
-            .build_cartesian_2d(0.0..1.0, range.0..range.1)
+            .build_cartesian_2d(0.0..1.0, crate::plot::axis_range(range.0..range.1))
             .map_err(drawing_error)?;
         scale
             .configure_mesh()
@@ -235,7 +234,7 @@ pub fn map_png(
         let cells = (0..steps).map(|k| {
             let a = range.0 + (range.1 - range.0) * f64::from(k) / f64::from(steps);
             let b = range.0 + (range.1 - range.0) * f64::from(k + 1) / f64::from(steps);
-            Rectangle::new([(0.0, a), (1.0, b)], ViridisRGB.get_color_normalized(a, range.0, range.1).filled())
+            Rectangle::new([(0.0, a), (1.0, b)], crate::plot::colour(a, range.0, range.1).filled())
         });
         scale.draw_series(cells).map_err(drawing_error)?;
         Ok(())
@@ -279,7 +278,10 @@ pub fn plot_panel(
             // Every tile at equal scale on both axes (its own millimetres per pixel).
             let (w, h) = tile.dim_in_pixel();
             let (x, y) = crate::plot::equal_aspect(x0..x1, y0..y1, (w.saturating_sub(8), h.saturating_sub(8)));
-            let mut chart = ChartBuilder::on(&tile).margin(4).build_cartesian_2d(x, y).map_err(drawing_error)?;
+            let mut chart = ChartBuilder::on(&tile)
+                .margin(4)
+                .build_cartesian_2d(crate::plot::axis_range(x), crate::plot::axis_range(y))
+                .map_err(drawing_error)?;
             let result = results.iter().find(|r| r.feed == map.feed && r.pol == map.pol);
             draw_map(&mut chart, map, result, value_range(map), footprint)?;
         }

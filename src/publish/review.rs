@@ -65,7 +65,10 @@ fn feed_panel<DB: DrawingBackend>(
         .margin(10)
         .x_label_area_size(38)
         .y_label_area_size(52)
-        .build_cartesian_2d(-0.5..last_feed + 0.5, (lo - margin)..(hi + margin))
+        .build_cartesian_2d(
+            crate::plot::axis_range(-0.5..last_feed + 0.5),
+            crate::plot::axis_range((lo - margin)..(hi + margin)),
+        )
         .map_err(drawing_error)?;
     chart
         .configure_mesh()
@@ -225,7 +228,10 @@ pub fn residuals_png(path: &Path, map: &MapImage, result: &FeedResult, mirror: &
                 .margin(10)
                 .x_label_area_size(38)
                 .y_label_area_size(60)
-                .build_cartesian_2d((lo_c - span * 0.05)..(hi_c + span * 0.05), (lo_v - pad)..(hi_v + pad))
+                .build_cartesian_2d(
+                    crate::plot::axis_range((lo_c - span * 0.05)..(hi_c + span * 0.05)),
+                    crate::plot::axis_range((lo_v - pad)..(hi_v + pad)),
+                )
                 .map_err(drawing_error)?;
             cut.configure_mesh()
                 .disable_mesh()
@@ -362,7 +368,7 @@ pub fn plot_band_sizes(path: &Path, series: &[BandSeries<'_>], mirror: &str) -> 
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(f0..f1, (lo - margin)..(hi + margin))
+            .build_cartesian_2d(crate::plot::axis_range(f0..f1), crate::plot::axis_range((lo - margin)..(hi + margin)))
             .map_err(drawing_error)?;
         chart
             .configure_mesh()

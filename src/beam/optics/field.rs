@@ -91,6 +91,20 @@ pub enum Sag {
 }
 
 impl Sag {
+    /// The sag at (u, v), or None where the surface does not exist there (beyond a conic's
+    /// aperture, where (1 + k)·c²·r² > 1) or is not a finite height.
+    pub fn height(&self, u: f64, v: f64) -> Option<f64> {
+        if let Sag::Conic { radius, conic } = *self {
+            let c = 1.0 / radius;
+            // Written so that an overflowing c² counts as beyond the aperture, not as NaN.
+            let reach = (1.0 + conic) * (c * c) * (u * u + v * v);
+            if reach > 1.0 || reach.is_nan() {
+                return None;
+            }
+        }
+        Some(self.at(u, v)).filter(|z| z.is_finite())
+    }
+
     pub fn at(&self, u: f64, v: f64) -> f64 {
         match *self {
             Sag::Plane => 0.0,

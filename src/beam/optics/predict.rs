@@ -34,7 +34,6 @@ use std::time::Instant;
 
 use ndarray::Array2;
 use plotters::prelude::*;
-use plotters::style::colors::colormaps::ViridisRGB;
 use serde::Deserialize;
 
 use crate::beam::optics::contour::contour_segments;
@@ -138,6 +137,23 @@ impl SurfaceSpec {
                 ));
             }
         }
+        // The grid must lie on the surface: a conic exists only within its aperture (and
+        // a radius as small as 1e-300 has none), and its sag must be a height a bench
+        // has. Both grow with the distance from the vertex, so the corners decide.
+        let grid = spec.grid();
+        let corners = [(0, 0), (grid.nu - 1, 0), (0, grid.nv - 1), (grid.nu - 1, grid.nv - 1)];
+        for (iu, iv) in corners {
+            let (u, v) = grid.local(iu, iv);
+            let largest = crate::geometry::LARGEST_M * 10.0;
+            if !grid.sag.height(u, v).is_some_and(|z| z.abs() <= largest) {
+                return Err(Error::input(
+                    at("target.sag"),
+                    format!(
+                        "the grid's corner (u, v) = ({u:.4}, {v:.4}) m is not on this surface (beyond the conic's aperture, or a sag beyond ±{largest} m): use a larger radius or a smaller grid"
+                    ),
+                ));
+            }
+        }
         // Every length and angle finite and of a size an optical bench can have: a NaN
         // or 1e308 here would propagate into a grid no figure or fit can use.
         let lengths: [(&str, &[f64]); 6] = [
@@ -228,6 +244,17 @@ pub fn predict_intensity(
             *slot += value.norm_sqr();
         }
     }
+    // A NaN or ±∞ intensity is no prediction: refused, never written as if it were one.
+    let bad = intensity.iter().filter(|v| !v.is_finite()).count();
+    if bad > 0 {
+        return Err(Error::input(
+            Location::file(source).at_column("target"),
+            format!(
+                "{bad} of {} predicted intensities are not finite: the grid or its placement is degenerate",
+                intensity.len()
+            ),
+        ));
+    }
     let peak = intensity.iter().copied().fold(0.0, f64::max);
     if peak.is_nan() || peak <= 0.0 {
         return Err(Error::Rejected("the propagated field is zero everywhere on the target grid".into()));
@@ -270,7 +297,7 @@ pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec)
         let mut chart = mm_chart(root, &title, x0..x1, y0..y1)?;
         let cells = prediction.intensity.indexed_iter().map(|((iv, iu), &value)| {
             let (a, b) = (mm(iu as f64 - 0.5, iv as f64 - 0.5), mm(iu as f64 + 0.5, iv as f64 + 0.5));
-            Rectangle::new([a, b], ViridisRGB.get_color_normalized(value, 0.0, 1.0).filled())
+            Rectangle::new([a, b], crate::plot::colour(value, 0.0, 1.0).filled())
         });
         chart.draw_series(cells).map_err(drawing_error)?;
         for [a, b] in &segments {
