@@ -55,7 +55,12 @@ pub struct BeamEntry {
 
 pub const BEAM_COLUMNS: [&str; 7] = ["feed", "pol", "x0_m", "y0_m", "fwhm_major_m", "fwhm_minor_m", "theta_rad"];
 
+/// Narrowest beam (FWHM, m) a beam table may give: a micrometre, far below any beam a
+/// millimetre-wave feed makes on a mirror.
+pub const MIN_FWHM_M: f64 = 1e-6;
+
 /// Reads `feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad` (pol may be `*`).
+
 pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
     let table = CsvTable::read(path)?;
     let c: Vec<usize> = BEAM_COLUMNS.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
@@ -74,11 +79,36 @@ pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
                     format!("need fwhm_major >= fwhm_minor > 0, found {major}, {minor}"),
                 ));
             }
+            // A beam on a mirror: a centre at 1e308 or a width of 1e-300 is no beam, and
+            // every figure and grid scaled by it (drawn, sampled, fitted) stops making sense.
+            for (k, value) in [(c[4], major), (c[5], minor)] {
+                if !(MIN_FWHM_M..=crate::geometry::LARGEST_M).contains(&value) {
+                    return Err(Error::input(
+                        r.location(k),
+                        format!(
+                            "{value} m: expected a beam width from {MIN_FWHM_M} to {} m",
+                            crate::geometry::LARGEST_M
+                        ),
+                    ));
+                }
+            }
+            let (x, y) = (r.f64(c[2])?, r.f64(c[3])?);
+            for (k, value) in [(c[2], x), (c[3], y)] {
+                if value.abs() > crate::geometry::LARGEST_M {
+                    return Err(Error::input(
+                        r.location(k),
+                        format!(
+                            "{value} m: expected a centre within ±{} m of the mapper origin",
+                            crate::geometry::LARGEST_M
+                        ),
+                    ));
+                }
+            }
             Ok(BeamEntry {
                 feed: r.parse(c[0], "a feed index")?,
                 pol,
                 beam: GaussianBeam {
-                    center: Point::new(r.f64(c[2])?, r.f64(c[3])?),
+                    center: Point::new(x, y),
                     fwhm_major: major,
                     fwhm_minor: minor,
                     theta: r.f64(c[6])?,
