@@ -44,10 +44,22 @@ fn batch_runs_two_jobs_then_skips_both() {
     let text = String::from_utf8_lossy(&second.stdout).into_owned();
     assert!(text.contains("low: skipped (up to date)") && text.contains("high: skipped (up to date)"), "{text}");
     assert_eq!(std::fs::read_to_string(d.join("batch_summary.csv")).unwrap(), summary);
-    // A changed input makes the job run again.
+    // The prediction is a hashed input of the reduction (its fits depend on it), in
+    // provenance.json and so in summary.json; sha256 as the independent one computes it.
+    let hashed = |name: &str| {
+        let provenance = hotspot::reduce::products::Provenance::read(&d.join("reduced/low/provenance.json")).unwrap();
+        provenance.inputs.iter().find(|i| i.path.ends_with(name)).map(|i| i.sha256.clone())
+    };
+    assert!(hashed("beams.csv").is_some(), "the prediction among the inputs");
+    common::assert_provenance_hashes(&d.join("reduced/low/provenance.json"), "batch_runs_two_jobs_then_skips_both");
+    let summary_json = std::fs::read_to_string(d.join("reduced/low/summary.json")).unwrap();
+    assert!(summary_json.contains("beams.csv"), "{summary_json}");
+    // A changed prediction makes the job run again, and its new hash is recorded.
+    let before = hashed("beams.csv");
     std::fs::write(&beams, BEAMS.replace("0.27,", "0.271,")).unwrap();
     let third = String::from_utf8_lossy(&hotspot(&["batch", path_str(&job)]).stdout).into_owned();
     assert!(third.contains("low: reduced"), "{third}");
+    assert_ne!(hashed("beams.csv"), before);
 }
 
 #[test]

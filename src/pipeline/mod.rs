@@ -21,8 +21,9 @@ use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, Rer
 use crate::publish::review::{band_series, plot_alignment, plot_band_sizes, residuals_png};
 use crate::publish::summary::Summary;
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
-use crate::reduce::products::{MapImage, Maps, Provenance, ReductionPaths};
+use crate::reduce::products::{InputFile, MapImage, Maps, Provenance, ReductionPaths};
 use crate::reduce::{reduce_with, ReduceConfig, ReduceInputs, Reduction};
+use crate::rundir::sha256_file;
 
 /// Peak SNR below which a map counts as no detection.
 pub const DETECTION_SNR: f64 = 5.0;
@@ -77,13 +78,29 @@ pub struct PipelineOutcome {
 }
 
 /// The prediction to compare with: the one given, else the one kept with the reduction.
-/// Returns the beams and, when a new one was given, its path (to keep once it is used).
-fn prediction(paths: &ReductionPaths, given: Option<&Path>) -> Result<(Vec<BeamEntry>, Option<PathBuf>)> {
+/// Returns the beams, when a new one was given its path (to keep once it is used), and the
+/// file read with its SHA-256 (an input of the reduction like any other).
+fn prediction(
+    paths: &ReductionPaths,
+    given: Option<&Path>,
+) -> Result<(Vec<BeamEntry>, Option<PathBuf>, Option<InputFile>)> {
     let kept = paths.predicted();
     let given = given.filter(|p| *p != kept);
     let source = given.map(Path::to_path_buf).or_else(|| kept.exists().then(|| kept.clone()));
     let beams = source.as_deref().map(read_predicted).transpose()?.unwrap_or_default();
-    Ok((beams, given.map(Path::to_path_buf)))
+    let hashed = source.map(|p| Ok::<_, Error>(InputFile::located(&p, sha256_file(&p)?))).transpose()?;
+    Ok((beams, given.map(Path::to_path_buf), hashed))
+}
+
+/// Adds the prediction to the reduction's hashed inputs and rewrites `provenance.json`
+/// (written by the reduction, which does not read predictions): a changed prediction
+/// changes the fits, so a reduction's record of what it was made from must name it.
+fn record_prediction(paths: &ReductionPaths, reduction: &mut Reduction, hashed: Option<InputFile>) -> Result<()> {
+    if let Some(input) = hashed {
+        reduction.provenance.inputs.push(input);
+        reduction.provenance.write(&paths.provenance())?;
+    }
+    Ok(())
 }
 
 /// Keeps a prediction with the reduction, so later `publish`/`report` runs see it too. It
@@ -350,8 +367,9 @@ pub fn reduce_report_publish_logging(
     let paths = ReductionPaths::new(&inputs.out);
     let set = OutputSet::lock(&inputs.out)?;
     // The prediction is read before anything is reduced, so a bad file costs nothing.
-    let (beams, given) = prediction(&paths, predicted)?;
-    let (reduction, opened) = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
+    let (beams, given, hashed) = prediction(&paths, predicted)?;
+    let (mut reduction, opened) = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
+    record_prediction(&paths, &mut reduction, hashed)?;
     set.finish(Stage::Reduce, &paths.reduction_files())?;
     let mut timings = reduction.outcome.timings.clone();
     let fits = timings.time("fit", || fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits()))?;
@@ -397,9 +415,15 @@ pub fn report(
     let set = OutputSet::lock(reduced)?;
     require_complete(reduced, Stage::Reduce)?;
     let maps = Maps::read(&paths.maps())?;
-    let (beams, given) = prediction(&paths, predicted)?;
+    let (beams, given, hashed) = prediction(&paths, predicted)?;
     set.begin(Stage::Report)?;
-    let provenance = existing_provenance(&paths);
+    // The report's inputs (summary.json) name the prediction these fits were made against.
+    let provenance = existing_provenance(&paths).map(|mut p| {
+        if let Some(input) = hashed.filter(|h| !p.inputs.iter().any(|i| i.sha256 == h.sha256)) {
+            p.inputs.push(input);
+        }
+        p
+    });
     // The stages known here: the reduction's (from its provenance) and this fit.
     let mut timings = provenance.as_ref().map(|p| p.results.stage_seconds.clone()).unwrap_or_default();
     let fits = timings.time("fit", || fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits()))?;
@@ -423,7 +447,7 @@ fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>>
     if is_complete(&paths.dir, Stage::Report)? {
         return read_coadd_fits(&paths.fits());
     }
-    let (beams, _) = prediction(paths, None)?;
+    let (beams, _, _) = prediction(paths, None)?;
     Ok(fit_all(&maps.samples(), &beams, DETECTION_SNR))
 }
 
