@@ -258,7 +258,14 @@ fn write_line(file: &mut File, path: &Path, line: &str) -> Result<()> {
 
 /// Formats a UNIX time as RFC 3339 UTC with milliseconds.
 pub fn utc_string(t: f64) -> String {
-    let time = std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(t.max(0.0));
+    // RFC 3339 covers the years 0001-9999; the epoch's side of it is what a UNIX time in
+    // seconds can name. Anything else (NaN, ±∞, 1e300, before 1970) is shown as the number
+    // it is: formatting a time must never fail or panic.
+    const LAST: f64 = 253_402_300_799.0; // 9999-12-31T23:59:59Z
+    if !(0.0..=LAST).contains(&t) {
+        return format!("{t} s (UNIX; not a date from 1970 to 9999)");
+    }
+    let time = std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(t);
     humantime::format_rfc3339_millis(time).to_string()
 }
 
@@ -612,6 +619,16 @@ pub fn read_truth(dir: &Path) -> Result<Vec<(u32, Point)>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn utc_strings_are_total() {
+        assert_eq!(utc_string(1_780_000_000.0), "2026-05-28T20:26:40.000Z");
+        // Beyond RFC 3339's years, or no time at all: the number, never a panic.
+        for t in [f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300, 1e12, -1.0] {
+            assert!(utc_string(t).contains("not a date"), "{t}: {}", utc_string(t));
+        }
+        assert_eq!(utc_string(253_402_300_799.0), "9999-12-31T23:59:59.000Z");
+    }
 
     #[test]
     fn file_hashes_match_the_nist_vectors_and_the_whole_buffer_digest_mapped_or_streamed() {

@@ -337,3 +337,45 @@ fn records_whose_chunks_were_never_written_are_gaps_not_fill_values() {
     assert!(text.contains("record 2: record never written (mce1 raw data chunk unallocated"), "{text}");
     assert!(!text.contains("e36"), "no fill value in the channel statistics: {text}");
 }
+
+#[test]
+fn start_times_no_measurement_has_are_refused_at_the_flag() {
+    let files = fixture("netcdf/no_time");
+    // ∞ and 1e300 panicked converting to a Duration; 1e12 failed formatting the date.
+    for t0 in ["inf", "1e300", "1e12", "nan", "5"] {
+        let output = hotspot(&["inspect", path_str(&files), "--t0", t0]);
+        common::assert_exit(&output, 2, "--t0");
+        assert!(!stderr(&output).contains("panicked"), "{}", stderr(&output));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("reduced");
+    common::assert_exit(&reduce(&[&files], &out, &["--t0", "1e300"]), 2, "--t0");
+    assert!(!out.exists());
+    // The library refuses the same start time, naming the file.
+    let error = Archive::open(&[files], Some(1e300)).err().unwrap().to_string();
+    assert!(error.contains("raw_mce_") && error.contains("start time"), "{error}");
+}
+
+#[test]
+fn only_regular_files_are_archive_members() {
+    // A FIFO named *.nc blocked inspect and reduce forever (opening it waits for a writer).
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("archive");
+    std::fs::create_dir(&folder).unwrap();
+    let source = std::fs::read_dir(fixture("netcdf/hk_only")).unwrap().next().unwrap().unwrap().path();
+    std::fs::copy(&source, folder.join(source.file_name().unwrap())).unwrap();
+    let fifo = folder.join("raw_mce_fifo.nc");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    if !made.is_ok_and(|s| s.success()) {
+        eprintln!("skipping only_regular_files_are_archive_members: mkfifo is not available");
+        return;
+    }
+    for target in [&folder, &fifo] {
+        let output = hotspot(&["inspect", path_str(target)]);
+        common::assert_exit(&output, 2, "raw_mce_fifo.nc");
+        assert!(stderr(&output).contains("not a regular file"), "{}", stderr(&output));
+    }
+    let out = dir.path().join("reduced");
+    common::assert_exit(&reduce(&[&folder], &out, &[]), 2, "raw_mce_fifo.nc");
+    assert!(!out.exists());
+}

@@ -25,7 +25,7 @@ pub(crate) struct SourceArgs {
     #[arg(long)]
     pub(crate) runfile: Option<PathBuf>,
     /// UNIX time of the first frame (default: the runfile's CTIME).
-    #[arg(long, conflicts_with = "sync")]
+    #[arg(long, conflicts_with = "sync", value_parser = parse_unix_time)]
     pub(crate) t0: Option<f64>,
     /// Sync table CSV `sync,t` giving the time of each sync-box number.
     #[arg(long)]
@@ -120,7 +120,7 @@ pub(crate) struct ReduceArgs {
     #[arg(long)]
     pub(crate) runfile: Option<PathBuf>,
     /// UNIX time of the first frame, for netCDF archives whose `time` and `hk_time` hold none.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_unix_time)]
     pub(crate) t0: Option<f64>,
     /// Channel map (channels.csv).
     #[arg(long)]
@@ -356,6 +356,18 @@ pub(crate) fn parse_list(text: &str) -> Result<IndexList, String> {
         }
     }
     Ok(IndexList(values))
+}
+
+/// A UNIX time (s) a measurement can carry: finite, within `clock::UNIX_TIMES`.
+pub(crate) fn parse_unix_time(text: &str) -> Result<f64, String> {
+    let range = hotspot::clock::UNIX_TIMES;
+    text.trim().parse::<f64>().ok().filter(|t| range.contains(t)).ok_or_else(|| {
+        format!(
+            "expected a UNIX time in seconds from {:.0} to {:.0} (2001 to 5138), found {text:?}",
+            range.start(),
+            range.end()
+        )
+    })
 }
 
 pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {

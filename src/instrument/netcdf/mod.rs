@@ -142,6 +142,14 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
             out.push(path.clone());
         }
     }
+    // Only regular files are archive members: opening a FIFO named `*.nc` waits for a
+    // writer forever, and a device or socket is no archive either.
+    if let Some(odd) = out.iter().find(|p| std::fs::metadata(p).is_ok_and(|m| !m.is_file())) {
+        return Err(Error::input(
+            Location::file(odd),
+            "not a regular file (a FIFO, device, socket or folder): archive members must be regular .nc files",
+        ));
+    }
     Ok(out)
 }
 
@@ -404,6 +412,12 @@ impl Archive {
     /// Opens a file set; `t0` (UNIX s of the first frame) stands in for files without time.
     pub fn open(paths: &[PathBuf], t0: Option<f64>) -> Result<Archive> {
         let paths = expand(paths)?;
+        if let Some(t) = t0.filter(|t| !crate::clock::UNIX_TIMES.contains(t)) {
+            return Err(Error::input(
+                Location::file(paths.first().map_or(Path::new(""), PathBuf::as_path)).at_column("time"),
+                format!("start time {t}: not a UNIX time a measurement can carry (2001 to 5138)"),
+            ));
+        }
         let scanned: Vec<Result<Scanned>> =
             paths.par_iter().map(|p| crate::error::guard_decoder(p, "netCDF", || scan(p))).collect();
         let mut scanned: Vec<Scanned> = scanned.into_iter().collect::<Result<_>>()?;
