@@ -183,3 +183,16 @@ fn synthesis_is_deterministic_for_a_seed_and_shifts_with_the_clock_offset() {
         streams.times.iter().enumerate().filter(|(i, _)| streams.data[[*i, 0]] != 0.0).map(|(_, t)| *t).collect();
     assert!((lit[0] - first_on).abs() <= dt, "first lit sample {} vs first ON edge + offset {first_on}", lit[0]);
 }
+
+#[test]
+fn a_spike_probability_outside_0_to_1_is_refused_at_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, beams) = small_run(dir.path());
+    let out = dir.path().join("synth");
+    for p in ["2", "nan", "inf", "1.0000001"] {
+        let args = ["synth", "--run", path_str(&run), "--beams", path_str(&beams), "--out", path_str(&out)];
+        let output = hotspot(&[&args[..], &["--spikes", p]].concat());
+        common::assert_exit(&output, 2, "--spikes");
+        assert!(!stderr(&output).contains("panicked") && !out.exists(), "{}", stderr(&output));
+    }
+}

@@ -285,7 +285,7 @@ pub(crate) struct SynthArgs {
     #[arg(long, default_value_t = 0.0)]
     pub(crate) drift: f64,
     /// Spike probability per sample.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
     pub(crate) spikes: f64,
     /// Frames to drop.
     #[arg(long, default_value_t = 0)]
@@ -356,6 +356,15 @@ pub(crate) fn parse_list(text: &str) -> Result<IndexList, String> {
         }
     }
     Ok(IndexList(values))
+}
+
+/// A probability: a number from 0 to 1.
+pub(crate) fn parse_probability(text: &str) -> Result<f64, String> {
+    text.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|p| (0.0..=1.0).contains(p))
+        .ok_or_else(|| format!("expected a probability from 0 to 1, found {text:?}"))
 }
 
 /// A UNIX time (s) a measurement can carry: finite, within `clock::UNIX_TIMES`.

@@ -166,6 +166,13 @@ pub fn synthesize_with(
     config: &SynthConfig,
     progress: &dyn crate::progress::Progress,
 ) -> Result<String> {
+    // A probability outside [0, 1] made the sampler panic mid-write.
+    if !(0.0..=1.0).contains(&config.spikes) {
+        return Err(Error::Rejected(format!(
+            "spike probability {}: expected a probability from 0 to 1",
+            config.spikes
+        )));
+    }
     let log = read_run_log(run)?;
     let table = read_beam_table(beams)?;
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
