@@ -60,7 +60,6 @@ pub const BEAM_COLUMNS: [&str; 7] = ["feed", "pol", "x0_m", "y0_m", "fwhm_major_
 pub const MIN_FWHM_M: f64 = 1e-6;
 
 /// Reads `feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad` (pol may be `*`).
-
 pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
     let table = CsvTable::read(path)?;
     let c: Vec<usize> = BEAM_COLUMNS.iter().map(|n| table.column(n)).collect::<Result<_>>()?;

@@ -388,7 +388,7 @@ pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {
     let values = <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
     // A position in the mapper frame: NaN or a value past the edge of f64 poisons every
     // error computed from it (and every figure drawn from those).
-    if values.iter().any(|v| !(v.abs() <= MAX_POSITION_M)) {
+    if !values.iter().all(|v| v.is_finite() && v.abs() <= MAX_POSITION_M) {
         return Err(format!("expected X,Y,Z in metres, each finite and within ±{MAX_POSITION_M} m, found {text:?}"));
     }
     Ok(values)

@@ -314,6 +314,14 @@ fn scan(path: &Path) -> Result<Scanned> {
                 .collect(),
         )
     };
+    // A record some MCE read out did not write is off the time axis for all channels: the
+    // fill values are not data, and a gap in time is how the set marks lost frames.
+    let lost_in = |record: usize| -> Vec<String> {
+        (0..2)
+            .filter(|&m| present[m] && !unwritten[m][record].is_empty())
+            .map(|m| format!("mce{m} {}", unwritten[m][record].join(", ")))
+            .collect()
+    };
     let mut frames = Vec::with_capacity(records);
     for record in 0..records {
         let mine = frame_values(first, record);
@@ -327,12 +335,7 @@ fn scan(path: &Path) -> Result<Scanned> {
                 ));
             }
         }
-        // A record some MCE read out did not write is off the time axis for all channels:
-        // the fill values are not data, and a gap in time is how the set marks lost frames.
-        let lost: Vec<String> = (0..2)
-            .filter(|&m| present[m] && !unwritten[m][record].is_empty())
-            .map(|m| format!("mce{m} {}", unwritten[m][record].join(", ")))
-            .collect();
+        let lost = lost_in(record);
         frames.push(match mine {
             _ if !lost.is_empty() => {
                 Err(format!("record never written ({} chunk unallocated: fill values, not data)", lost.join("; ")))
