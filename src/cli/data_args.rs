@@ -25,7 +25,7 @@ pub(crate) struct SourceArgs {
     #[arg(long)]
     pub(crate) runfile: Option<PathBuf>,
     /// UNIX time of the first frame (default: the runfile's CTIME).
-    #[arg(long, conflicts_with = "sync")]
+    #[arg(long, conflicts_with = "sync", value_parser = parse_unix_time)]
     pub(crate) t0: Option<f64>,
     /// Sync table CSV `sync,t` giving the time of each sync-box number.
     #[arg(long)]
@@ -120,7 +120,7 @@ pub(crate) struct ReduceArgs {
     #[arg(long)]
     pub(crate) runfile: Option<PathBuf>,
     /// UNIX time of the first frame, for netCDF archives whose `time` and `hk_time` hold none.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_unix_time)]
     pub(crate) t0: Option<f64>,
     /// Channel map (channels.csv).
     #[arg(long)]
@@ -285,7 +285,7 @@ pub(crate) struct SynthArgs {
     #[arg(long, default_value_t = 0.0)]
     pub(crate) drift: f64,
     /// Spike probability per sample.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
     pub(crate) spikes: f64,
     /// Frames to drop.
     #[arg(long, default_value_t = 0)]
@@ -358,14 +358,44 @@ pub(crate) fn parse_list(text: &str) -> Result<IndexList, String> {
     Ok(IndexList(values))
 }
 
+/// A probability: a number from 0 to 1.
+pub(crate) fn parse_probability(text: &str) -> Result<f64, String> {
+    text.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|p| (0.0..=1.0).contains(p))
+        .ok_or_else(|| format!("expected a probability from 0 to 1, found {text:?}"))
+}
+
+/// A UNIX time (s) a measurement can carry: finite, within `clock::UNIX_TIMES`.
+pub(crate) fn parse_unix_time(text: &str) -> Result<f64, String> {
+    let range = hotspot::clock::UNIX_TIMES;
+    text.trim().parse::<f64>().ok().filter(|t| range.contains(t)).ok_or_else(|| {
+        format!(
+            "expected a UNIX time in seconds from {:.0} to {:.0} (2001 to 5138), found {text:?}",
+            range.start(),
+            range.end()
+        )
+    })
+}
+
 pub(crate) fn parse_triple(text: &str) -> Result<[f64; 3], String> {
     let values: Vec<f64> = text
         .split(',')
         .map(|v| v.trim().parse::<f64>())
         .collect::<Result<_, _>>()
         .map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
-    <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))
+    let values = <[f64; 3]>::try_from(values).map_err(|_| format!("expected X,Y,Z in metres, found {text:?}"))?;
+    // A position in the mapper frame: NaN or a value past the edge of f64 poisons every
+    // error computed from it (and every figure drawn from those).
+    if !values.iter().all(|v| v.is_finite() && v.abs() <= MAX_POSITION_M) {
+        return Err(format!("expected X,Y,Z in metres, each finite and within ±{MAX_POSITION_M} m, found {text:?}"));
+    }
+    Ok(values)
 }
+
+/// Largest coordinate (m) a position flag takes: far beyond any mapper frame.
+const MAX_POSITION_M: f64 = 1000.0;
 
 /// `hotspot photo …`: photogrammetry of the raft.
 #[derive(clap::Subcommand)]
