@@ -232,7 +232,8 @@ fn tie_name(tie: Tie) -> &'static str {
 
 /// Welch estimate of a one-sided PSD at frequency `f` (Hann segments of `len`, half overlap).
 fn psd_at(samples: &[f64], fs: f64, f: f64, len: usize) -> f64 {
-    let window: Vec<f64> = (0..len).map(|k| 0.5 - 0.5 * (std::f64::consts::TAU * k as f64 / len as f64).cos()).collect();
+    let window: Vec<f64> =
+        (0..len).map(|k| 0.5 - 0.5 * (std::f64::consts::TAU * k as f64 / len as f64).cos()).collect();
     let norm: f64 = window.iter().map(|w| w * w).sum();
     let (mut total, mut segments) = (0.0, 0);
     let mut start = 0;
@@ -274,11 +275,11 @@ fn generator_truth_is_self_consistent() {
     assert!(m.dwells[0].role == Role::Tie && m.dwells[10].role == Role::Tie && m.dwells[90].role == Role::Tie);
     // Dwells: 8 whole periods starting OFF; moves irregular, longer to and from the tie.
     let gaps: Vec<f64> = m.dwells.windows(2).map(|p| p[1].window().0 - p[0].window().1).collect();
-    let (tie_gaps, grid_gaps): (Vec<(usize, f64)>, Vec<(usize, f64)>) =
-        gaps.iter().copied().enumerate().partition(|(k, _)| m.dwells[*k].role == Role::Tie || m.dwells[k + 1].role == Role::Tie);
-    let grid_gaps: Vec<f64> = grid_gaps.into_iter().map(|(_, g)| g).collect();
-    let tie_gaps: Vec<f64> = tie_gaps.into_iter().map(|(_, g)| g).collect();
-    let spread = grid_gaps.iter().cloned().fold(f64::MIN, f64::max) - grid_gaps.iter().cloned().fold(f64::MAX, f64::min);
+    let touches_tie = |k: usize| m.dwells[k].role == Role::Tie || m.dwells[k + 1].role == Role::Tie;
+    let grid_gaps: Vec<f64> = gaps.iter().enumerate().filter(|(k, _)| !touches_tie(*k)).map(|(_, g)| *g).collect();
+    let tie_gaps: Vec<f64> = gaps.iter().enumerate().filter(|(k, _)| touches_tie(*k)).map(|(_, g)| *g).collect();
+    let spread =
+        grid_gaps.iter().cloned().fold(f64::MIN, f64::max) - grid_gaps.iter().cloned().fold(f64::MAX, f64::min);
     say(format!(
         "generator: {} samples at {fs:.2} Hz × {} channels; moves between grid points {:.2} s (spread {spread:.2} s), to/from the tie {:.2} s",
         n,
@@ -307,7 +308,8 @@ fn generator_truth_is_self_consistent() {
             assert!(data.iter().all(|&v| v == data[0]), "{} is dead but not constant", channel.name);
             continue;
         }
-        let diffs: Vec<f64> = (1..n).filter(|&k| off[k] && off[k - 1]).map(|k| f64::from(data[k] - data[k - 1])).collect();
+        let diffs: Vec<f64> =
+            (1..n).filter(|&k| off[k] && off[k - 1]).map(|k| f64::from(data[k] - data[k - 1])).collect();
         let sigma = rms(&diffs) / 2f64.sqrt();
         worst = worst.max((sigma / channel.sigma - 1.0).abs());
     }
@@ -328,8 +330,8 @@ fn generator_truth_is_self_consistent() {
     // Signal: per dwell, the settled ON − OFF difference is amplitude × gain × drift × beam.
     let half = 0.5 / cfg.chop_hz;
     let settle = 8; // samples (≥ 6 τ at the slowest lag)
-    // The least-squares scale of the measured steps on the modelled ones, per channel, and
-    // its error from the white noise alone (1/f adds a little at 5 Hz).
+                    // The least-squares scale of the measured steps on the modelled ones, per channel, and
+                    // its error from the white noise alone (1/f adds a little at 5 Hz).
     let (mut slopes, mut pulls) = (Vec::new(), Vec::new());
     for (c, channel) in m.channels.iter().enumerate().filter(|(_, c)| !c.dead) {
         let beam = cfg.beams.iter().find(|b| b.feed == channel.feed && b.pol == channel.pol).unwrap();
@@ -376,10 +378,9 @@ fn generator_truth_is_self_consistent() {
         }
     }
     let mut worst: f64 = 0.0;
-    for c in 0..m.channels.len() {
-        for k in 0..n {
-            let diff = f64::from(glitchy.data[c][k] - m.data[c][k]);
-            worst = worst.max((diff - expected[c][k]).abs());
+    for ((glitched, clean), added) in glitchy.data.iter().zip(&m.data).zip(&expected) {
+        for ((g, c), a) in glitched.iter().zip(clean).zip(added) {
+            worst = worst.max((f64::from(g - c) - a).abs());
         }
     }
     let bright = glitchy.glitches_in_windows().iter().filter(|(g, d)| glitchy.response(g.channel, *d) > 0.5).count();
@@ -394,7 +395,10 @@ fn generator_truth_is_self_consistent() {
     let shifted = Measurement::generate(&Config { clock_offset_s: 25.6, ..cfg.clone() });
     assert_eq!(shifted.data, m.data);
     assert!(shifted.t.iter().zip(&m.t).all(|(a, b)| (a - b - 25.6).abs() < 1e-6));
-    assert_eq!(shifted.dwells.iter().map(|d| d.edges.clone()).collect::<Vec<_>>(), m.dwells.iter().map(|d| d.edges.clone()).collect::<Vec<_>>());
+    assert_eq!(
+        shifted.dwells.iter().map(|d| d.edges.clone()).collect::<Vec<_>>(),
+        m.dwells.iter().map(|d| d.edges.clone()).collect::<Vec<_>>()
+    );
 
     // Channel map: K live channels under another feed, the rest under their own.
     let wrong = Measurement::generate(&Config { misassigned: 8, ..cfg.clone() });
@@ -432,7 +436,8 @@ fn drift_correction_defaults() {
     }
     let results = in_parallel(&cells, |&(snr, tie, drift, seed)| {
         let cfg = Config { gain_drift: drift, ..Config::small(seed, snr, tie) };
-        let cell = dir.join(format!("snr{snr}_{}_{}", seed % 100, if drift == GainDrift::None { "flat" } else { "drift" }));
+        let cell =
+            dir.join(format!("snr{snr}_{}_{}", seed % 100, if drift == GainDrift::None { "flat" } else { "drift" }));
         let (m, w) = generate(&cfg, &cell);
         let default = reduce(&m, &w, &w.channels, "default", Clock::Truth, &[]);
         let no_drift = reduce(&m, &w, &w.channels, "no_drift", Clock::Truth, &["--no-drift"]);
@@ -511,8 +516,11 @@ fn lockin_counts(out: &Path) -> BTreeMap<(u32, String), (u32, u32)> {
     (0..points.len()).map(|k| ((points[k] as u32, channels[k].clone()), (used[k] as u32, masked[k] as u32))).collect()
 }
 
-/// (feed, pol, band, row, col) → (value, σ) of every map pixel.
-fn map_pixels(out: &Path) -> BTreeMap<(i64, i64, i64, i64, i64), (f64, f64)> {
+/// A map pixel: (feed, pol, band, row, col).
+type PixelKey = (i64, i64, i64, i64, i64);
+
+/// Every map pixel's (value, σ).
+fn map_pixels(out: &Path) -> BTreeMap<PixelKey, (f64, f64)> {
     let maps = read_frame(&out.join("maps.parquet"));
     let keys: Vec<Vec<f64>> = ["feed", "pol", "band", "row", "col"].iter().map(|c| f64s(&maps, c)).collect();
     let (value, sigma) = (f64s(&maps, "value"), f64s(&maps, "sigma"));
@@ -578,7 +586,8 @@ fn glitches_are_masked() {
         100.0 * peak
     ));
     if peak >= 0.001 {
-        failures.push(format!("no glitches: {:.3} % of clean samples masked on the beam peaks (≥ 0.1 %)", 100.0 * peak));
+        failures
+            .push(format!("no glitches: {:.3} % of clean samples masked on the beam peaks (≥ 0.1 %)", 100.0 * peak));
     }
     for ((m, out), &width) in runs.iter().zip(&widths).skip(1) {
         let counts = lockin_counts(out);
@@ -626,10 +635,15 @@ fn glitches_are_masked() {
             failures.push(format!("width {width}: a map pixel moved {worst:.2} σ from the glitch-free map (> 0.3 σ)"));
         }
         if peak >= 0.001 {
-            failures.push(format!("width {width}: {:.3} % of clean samples on the peaks masked (≥ 0.1 %)", 100.0 * peak));
+            failures
+                .push(format!("width {width}: {:.3} % of clean samples on the peaks masked (≥ 0.1 %)", 100.0 * peak));
         }
         if glitched_maps.len() != clean_maps.len() {
-            failures.push(format!("width {width}: {} map pixels, the glitch-free maps have {}", glitched_maps.len(), clean_maps.len()));
+            failures.push(format!(
+                "width {width}: {} map pixels, the glitch-free maps have {}",
+                glitched_maps.len(),
+                clean_maps.len()
+            ));
         }
     }
     assert!(failures.is_empty(), "{} glitch failures:\n{}", failures.len(), failures.join("\n"));
@@ -643,7 +657,13 @@ fn clock_offsets_are_found_or_refused() {
     let (_keep, dir) = workdir("clock");
     let offsets = [0.0, 0.3, 2.5, 25.6, -40.0];
     let results = in_parallel(&offsets, |&offset| {
-        let cfg = Config { clock_offset_s: offset, ..Config::small(SEED + 3, 5.0, Tie::OnBeam { feed: 2 }) };
+        // Three spectral channels a feed/pol: the automatic search's cost grows with the
+        // channels it refines, and 22 live ones are plenty to find an offset.
+        let cfg = Config {
+            clock_offset_s: offset,
+            specs: vec![5, 28, 50],
+            ..Config::small(SEED + 3, 5.0, Tie::OnBeam { feed: 2 })
+        };
         let (m, w) = generate(&cfg, &dir.join(format!("offset{offset}")));
         reduce(&m, &w, &w.channels, "reduced", Clock::Default, &[])
     });
@@ -659,10 +679,13 @@ fn clock_offsets_are_found_or_refused() {
             }
             format!("exit 0, found {found:+.4} s ({:+.2} ms)", 1e3 * error)
         } else {
-            let message = format!("{}{}", reduced.stderr, reduced.stdout);
-            let line = message.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").to_string();
-            if !message.to_lowercase().contains("clock offset") {
-                failures.push(format!("offset {offset:+} s: exit {:?} without naming the clock offset: {line}", reduced.code));
+            // The error, not the progress lines or the summary that prints the offset found.
+            let line = reduced.stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").to_string();
+            if !line.to_lowercase().contains("clock offset") {
+                failures.push(format!(
+                    "offset {offset:+} s: exit {:?} without naming the clock offset: {line}",
+                    reduced.code
+                ));
             }
             format!("exit {:?}: {line}", reduced.code)
         };
@@ -678,10 +701,8 @@ fn qa_flags(out: &Path) -> BTreeMap<String, String> {
     let text = std::fs::read_to_string(out.join("qa.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let (name, flag) = (
-        header.iter().position(|h| *h == "channel").unwrap(),
-        header.iter().position(|h| *h == "flag").unwrap(),
-    );
+    let (name, flag) =
+        (header.iter().position(|h| *h == "channel").unwrap(), header.iter().position(|h| *h == "flag").unwrap());
     lines
         .map(|l| l.split(',').collect::<Vec<_>>())
         .filter(|f| !f.get(flag).unwrap_or(&"").is_empty())

@@ -50,9 +50,14 @@ pub enum Tie {
 pub enum GainDrift {
     None,
     /// g goes from 1 − total/2 to 1 + total/2 linearly.
-    Linear { total: f64 },
+    Linear {
+        total: f64,
+    },
     /// The linear drift plus `curvature` · (u² − 1/3), which averages to zero over the span.
-    Quadratic { total: f64, curvature: f64 },
+    Quadratic {
+        total: f64,
+        curvature: f64,
+    },
 }
 
 impl GainDrift {

@@ -184,7 +184,8 @@ pub fn pulses(cfg: &Config, dwells: &[Dwell]) -> Vec<Pulse> {
 /// the input is piecewise constant (the source is on or off), so the lag is integrated
 /// exactly across every edge, wherever it falls between samples.
 pub fn lagged_signal(channel: &Channel, beam: &Beam, dwells: &[Dwell], pulses: &[Pulse], t: &[f64]) -> Vec<f64> {
-    let level = |p: &Pulse| beam.amplitude * channel.gain * p.gain * beam.response(dwells[p.dwell].x, dwells[p.dwell].y);
+    let level =
+        |p: &Pulse| beam.amplitude * channel.gain * p.gain * beam.response(dwells[p.dwell].x, dwells[p.dwell].y);
     // Edges in time order: (time, input level after the edge).
     let mut edges = Vec::with_capacity(2 * pulses.len());
     for p in pulses {

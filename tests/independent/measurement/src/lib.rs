@@ -134,7 +134,8 @@ impl Measurement {
     pub fn window_samples(&self, dwell: usize) -> (usize, usize) {
         let (w0, w1) = self.dwells[dwell].window();
         let fs = self.config.sample_rate_hz;
-        let at = |t: f64| (((t + self.config.clock_offset_s - self.t[0]) * fs).ceil().max(0.0) as usize).min(self.t.len());
+        let at =
+            |t: f64| (((t + self.config.clock_offset_s - self.t[0]) * fs).ceil().max(0.0) as usize).min(self.t.len());
         (at(w0), at(w1))
     }
 
@@ -144,10 +145,7 @@ impl Measurement {
         self.glitches
             .iter()
             .filter_map(|g| {
-                windows
-                    .iter()
-                    .position(|&(a, b)| g.first_sample >= a && g.first_sample + g.width <= b)
-                    .map(|d| (g, d))
+                windows.iter().position(|&(a, b)| g.first_sample >= a && g.first_sample + g.width <= b).map(|d| (g, d))
             })
             .collect()
     }

@@ -66,7 +66,13 @@ fn visits(cfg: &Config) -> Vec<(Role, i32, i32, f64, f64)> {
         let row = cfg.ny - 1 - k;
         let cols: Vec<usize> = if k % 2 == 0 { (0..cfg.nx).collect() } else { (0..cfg.nx).rev().collect() };
         for col in cols {
-            out.push((Role::Grid, row as i32, col as i32, step(cfg.x_range, cfg.nx, col), step(cfg.y_range, cfg.ny, row)));
+            out.push((
+                Role::Grid,
+                row as i32,
+                col as i32,
+                step(cfg.x_range, cfg.nx, col),
+                step(cfg.y_range, cfg.ny, row),
+            ));
         }
         out.push((Role::Tie, -1, -1, tx, ty));
     }

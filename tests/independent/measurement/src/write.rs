@@ -108,7 +108,8 @@ impl Measurement {
         // Encoder counts are metadata the reduction does not use: cable lengths from the
         // corners of a 0.6 × 0.46 m frame at 40 000 ticks per 0.1 m of cable.
         let corners = [(0.0, 0.0), (0.0, 0.46), (0.6, 0.46), (0.6, 0.0)];
-        let mut events = format!("{} run started: {} points (hotspot-measurement)\n", utc(cfg.run_start_unix), self.dwells.len());
+        let mut events =
+            format!("{} run started: {} points (hotspot-measurement)\n", utc(cfg.run_start_unix), self.dwells.len());
         for d in &self.dwells {
             let enc: Vec<String> = corners
                 .iter()
@@ -203,7 +204,8 @@ impl Measurement {
         }
         atomic(&dir.join("dwell_truth.csv"), dwells.as_bytes())?;
 
-        let mut events = String::from("channel,first_sample,t_first,width,amplitude_adu,amplitude_sigma,tail_samples\n");
+        let mut events =
+            String::from("channel,first_sample,t_first,width,amplitude_adu,amplitude_sigma,tail_samples\n");
         let mut samples = String::from("channel,sample,t,added_adu,part\n");
         for g in &self.glitches {
             let name = &self.channels[g.channel].name;
