@@ -224,6 +224,7 @@ fn tie_name(tie: Tie) -> &'static str {
     match tie {
         Tie::OnBeam { .. } => "on a beam",
         Tie::MirrorCentre => "off beams",
+        Tie::At { .. } => "faint (15 %)",
     }
 }
 
@@ -423,6 +424,13 @@ fn generator_truth_is_self_consistent() {
 // ------------------------------------------------------------------------------------------
 // Drift: SNR × tie placement × gain drift, the default against --no-drift.
 
+/// A tie point at 15 % of feed 2's pol-0 peak, out along the beam's minor axis.
+fn faint_tie() -> Tie {
+    let beam = &hotspot_measurement::four_feed_beams()[0];
+    let r = (-2.0 * 0.15f64.ln()).sqrt() * beam.fwhm_minor / hotspot_measurement::config::FWHM_PER_SIGMA;
+    Tie::At { x: beam.x0 - r * beam.theta.sin(), y: beam.y0 + r * beam.theta.cos() }
+}
+
 #[test]
 fn drift_correction_defaults() {
     let (_keep, dir) = workdir("drift");
@@ -432,6 +440,11 @@ fn drift_correction_defaults() {
             for (k, drift) in [GainDrift::None, GainDrift::Linear { total: 0.10 }].into_iter().enumerate() {
                 cells.push((snr, tie, drift, SEED + 100 * i as u64 + 10 * j as u64 + k as u64));
             }
+        }
+        // Beyond the two placements: a faint tie on a beam's wing (the case), where
+        // a correction from a noisy reference must not cost more than it gains.
+        if (2.0..=5.0).contains(&snr) {
+            cells.push((snr, faint_tie(), GainDrift::None, SEED + 100 * i as u64 + 50));
         }
     }
     let results = in_parallel(&cells, |&(snr, tie, drift, seed)| {

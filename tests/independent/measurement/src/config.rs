@@ -41,6 +41,8 @@ pub enum Tie {
     OnBeam { feed: u32 },
     /// At the mirror centre, which the default beams leave dark (response < 1e-3 of every peak).
     MirrorCentre,
+    /// Anywhere else (m): e.g. on a beam's wing, a faint reference.
+    At { x: f64, y: f64 },
 }
 
 /// A multiplicative gain g(t) common to every channel, with mean 1 over the run's dwell span
@@ -185,6 +187,7 @@ impl Config {
     pub fn tie_position(&self) -> (f64, f64) {
         match self.tie {
             Tie::MirrorCentre => self.mirror_centre,
+            Tie::At { x, y } => (x, y),
             Tie::OnBeam { feed } => {
                 let beam = self.beams.iter().find(|b| b.feed == feed && b.pol == 0).expect("tie feed has a beam");
                 (beam.x0, beam.y0)

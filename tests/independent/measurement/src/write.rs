@@ -228,6 +228,7 @@ impl Measurement {
         let tie = match cfg.tie {
             Tie::OnBeam { feed } => format!("on_beam_of_feed_{feed}"),
             Tie::MirrorCentre => "mirror_centre".into(),
+            Tie::At { .. } => "given".into(),
         };
         let names = |pick: &dyn Fn(&crate::Channel) -> bool| {
             let list: Vec<String> =
