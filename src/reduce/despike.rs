@@ -207,23 +207,28 @@ pub fn spike_mask_within(series: &[f32], spans: &[MaskSpan], threshold: f64, dil
     let sigma = sigma_of_differences(series, if n > SUBSAMPLE_ABOVE { 4 } else { 1 });
     mask.fill(false);
     for MaskSpan { range: span, stride, period } in spans {
-        let mut mark = |k: usize| {
-            let i = span.start + k;
-            for m in &mut mask[i.saturating_sub(dilate).max(span.start)..(i + dilate + 1).min(span.end)] {
+        // The running medians look past the span's ends (the source is dark either side of
+        // a chop window, as in its first and last OFF stretches), so a glitch in a window's
+        // first or last samples has neighbours to be judged against.
+        let reach = 2 * HALF * stride + dilate;
+        let context = span.start.saturating_sub(reach)..(span.end + reach).min(n);
+        let mut mark = |i: usize| {
+            for m in &mut mask[i.saturating_sub(dilate).max(context.start)..(i + dilate + 1).min(context.end)] {
                 *m = true;
             }
         };
         let strides: &[usize] = if *stride > 1 { &[1, *stride] } else { &[1] };
         for &s in strides {
-            let r = residual_strided(&series[span.clone()], s);
+            let r = residual_strided(&series[context.clone()], s);
             for (k, &v) in r.iter().enumerate() {
                 if !v.is_finite() || (sigma > 0.0 && f64::from(v).abs() > threshold * sigma) {
-                    mark(k);
+                    mark(context.start + k);
                 }
             }
         }
+        // Same-phase samples exist only inside the chop window itself.
         if let Some(period) = period.filter(|_| sigma > 0.0) {
-            flag_against_period(&series[span.clone()], period, threshold * sigma, &mut mark);
+            flag_against_period(&series[span.clone()], period, threshold * sigma, |k| mark(span.start + k));
         }
     }
     sigma
@@ -308,6 +313,20 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_glitch_in_a_windows_first_samples_is_judged_against_what_lies_before_it() {
+        let half = 36;
+        let mut series = chopped(2000, half, 40.0, 4.0);
+        // The window opens with its OFF stretch at sample 144; the glitch is its first three.
+        for sample in &mut series[144..147] {
+            *sample += 30.0;
+        }
+        let span = MaskSpan { range: 144..1872, stride: glitch_stride(half as f64), period: Some(72.0) };
+        let mut mask = vec![false; series.len()];
+        spike_mask_within(&series, std::slice::from_ref(&span), 6.0, 1, &mut mask);
+        assert!(mask[144..147].iter().all(|&m| m), "{:?}", &mask[140..150]);
     }
 
     #[test]
