@@ -114,7 +114,7 @@ pub struct MaskSpan {
 /// Samples beyond `limit` from the median of the same-phase samples one and two `period`s
 /// (in samples) either side, less the signal's change over a sample either side; marks them
 /// in `bad` (relative to the series). Needs five periods; shorter series are left alone,
-/// and so is the first period (see below).
+/// and so is the first quarter period (see below).
 fn flag_against_period(series: &[f32], period: f64, limit: f64, mut bad: impl FnMut(usize)) {
     let n = series.len();
     let (one, two) = (period.round() as usize, (2.0 * period).round() as usize);
@@ -139,9 +139,9 @@ fn flag_against_period(series: &[f32], period: f64, limit: f64, mut bad: impl Fn
             bad(i);
         }
     }
-    // Not the first period: the window opens with the source dark after a move, so its
-    // first OFF stretch has no lagged fall from an ON before it, unlike every later one.
-    let ends = (one..two).chain(n - two..n);
+    // Not the first quarter period: the window opens with the source dark after a move, so
+    // its first OFF stretch has no lagged fall from an ON before it, unlike every later one.
+    let ends = (one / 4..two).chain(n - two..n);
     for i in ends {
         let steps = [0.0, period, 2.0 * period, 3.0 * period, 4.0 * period];
         let first = if i < two { i as f64 } else { i as f64 - 4.0 * period };
@@ -187,6 +187,9 @@ fn sigma_of_differences(series: &[f32], stride: usize) -> f64 {
     f64::from(median) * MAD_TO_SIGMA / std::f64::consts::SQRT_2
 }
 
+/// A flagged glitch's neighbours stay masked while their residual exceeds this many σ.
+const TAIL_SIGMA: f64 = 2.0;
+
 /// Differences sampled for a block's σ: every 4th once a block holds this many samples.
 const SUBSAMPLE_ABOVE: usize = 20_000;
 
@@ -220,10 +223,19 @@ pub fn spike_mask_within(series: &[f32], spans: &[MaskSpan], threshold: f64, dil
         let strides: &[usize] = if *stride > 1 { &[1, *stride] } else { &[1] };
         for &s in strides {
             let r = residual_strided(&series[context.clone()], s);
-            for (k, &v) in r.iter().enumerate() {
-                if !v.is_finite() || (sigma > 0.0 && f64::from(v).abs() > threshold * sigma) {
-                    mark(context.start + k);
-                }
+            let beyond = |v: f32, k: f64| !v.is_finite() || (sigma > 0.0 && f64::from(v).abs() > k * sigma);
+            let flagged: Vec<bool> = r.iter().map(|&v| beyond(v, threshold)).collect();
+            // Hysteresis: a glitch's decaying tail (and its rise) stays masked while it is
+            // still above TAIL_SIGMA, not only while above the threshold.
+            let mut held = flagged.clone();
+            for k in 1..r.len() {
+                held[k] |= held[k - 1] && beyond(r[k], TAIL_SIGMA);
+            }
+            for k in (0..r.len().saturating_sub(1)).rev() {
+                held[k] |= held[k + 1] && beyond(r[k], TAIL_SIGMA);
+            }
+            for (k, _) in held.iter().enumerate().filter(|(_, &h)| h) {
+                mark(context.start + k);
             }
         }
         // Same-phase samples exist only inside the chop window itself.
