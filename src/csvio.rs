@@ -270,6 +270,33 @@ pub fn partial_path(path: &Path) -> std::path::PathBuf {
     path.with_file_name(format!(".{file_name}.{}.{n}.partial", std::process::id()))
 }
 
+/// The process that staged `name`, when `name` is a temporary [`partial_path`] made
+/// (`.<output>.<pid>.<n>.partial`); `None` for any other file, so a cleanup of stale
+/// temporaries never touches a file hotspot did not write.
+pub fn partial_owner(name: &str) -> Option<u32> {
+    let inner = name.strip_prefix('.')?.strip_suffix(".partial")?;
+    let mut parts = inner.rsplitn(3, '.');
+    let (n, pid, output) = (parts.next()?, parts.next()?, parts.next()?);
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    (digits(n) && digits(pid) && !output.is_empty()).then(|| pid.parse().ok()).flatten()
+}
+
+/// Removes the temporaries [`partial_path`] left in `dir` (not below it) by processes
+/// that were killed while writing, keeping this process's own. The caller must hold
+/// whatever guarantees no other live process is writing `dir` (a reduction's lock).
+pub fn remove_stale_partials(dir: &Path) -> Result<()> {
+    let Ok(entries) = fs::read_dir(dir) else { return Ok(()) };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let is_file = entry.file_type().is_ok_and(|t| t.is_file());
+        if is_file && partial_owner(&name).is_some_and(|pid| pid != std::process::id()) {
+            let path = entry.path();
+            fs::remove_file(&path).map_err(|e| Error::writing(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
 /// Writes a CSV table (header + rows of already-formatted fields) atomically.
 pub fn write_csv(path: &Path, header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<()> {
     write_atomically(path, |out| {
@@ -322,6 +349,17 @@ mod tests {
             }
         }
         found
+    }
+
+    #[test]
+    fn only_the_temporaries_partial_path_makes_are_recognised() {
+        let staged = partial_path(Path::new("out/maps.parquet"));
+        let name = staged.file_name().unwrap().to_str().unwrap();
+        assert_eq!(partial_owner(name), Some(std::process::id()));
+        assert_eq!(partial_owner(".feed00_pol0.png.4242.17.partial"), Some(4242));
+        for other in ["notes.partial", ".notes.partial", ".x.12.partial", "maps.parquet.12.3.partial", "..12.3.partial", ".a.b.c.partial", ".a.1x.2.partial"] {
+            assert_eq!(partial_owner(other), None, "{other}");
+        }
     }
 
     #[test]

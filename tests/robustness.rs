@@ -391,6 +391,34 @@ fn assert_complete_or_refused(out: &Path, when: &str) -> bool {
 }
 
 #[test]
+fn a_rerun_removes_the_temporaries_a_killed_reduction_left_and_nothing_else() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, synth) = measurement(dir.path());
+    let out = dir.path().join("reduced");
+    // The clock given: this test is about the outputs, not the offset search.
+    let fixed = ["--clock-offset", "0"];
+    let first = reduce(&run, &synth, &out, &fixed);
+    assert!(first.status.success(), "{}", stderr(&first));
+    // What a kill -9 leaves: temporaries named by csvio::partial_path, of a process that
+    // is gone (a pid above Linux's largest, 2^22, was never alive), beside the outputs
+    // and among the maps; and files of the user's that merely look alike.
+    let maps = out.join("maps");
+    let stale = [out.join(".maps.parquet.4194999.0.partial"), maps.join(".feed00_pol0.png.4194999.7.partial")];
+    let kept = [out.join("notes.partial"), out.join(".draft.partial"), maps.join(".feed00_pol0.png.partial")];
+    for file in stale.iter().chain(&kept) {
+        std::fs::write(file, b"left over").unwrap();
+    }
+    let again = reduce(&run, &synth, &out, &fixed);
+    assert!(again.status.success(), "{}", stderr(&again));
+    for file in &stale {
+        assert!(!file.exists(), "{} survived the rerun", file.display());
+    }
+    for file in &kept {
+        assert_eq!(std::fs::read(file).unwrap(), b"left over", "{} is not hotspot's to remove", file.display());
+    }
+}
+
+#[test]
 fn a_second_writer_is_refused_and_an_interrupted_reduction_says_it_is_incomplete() {
     use hotspot::reduce::output_set::{is_complete, OutputSet, Stage};
     let dir = tempfile::tempdir().unwrap();

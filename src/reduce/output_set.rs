@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::csvio::write_atomically;
+use crate::csvio::{remove_stale_partials, write_atomically};
 use crate::error::{Error, Location, Result};
 
 /// The stages of a reduction directory, in the order each depends on the one before.
@@ -81,12 +81,14 @@ impl OutputSet {
             .open(&path)
             .map_err(|e| Error::writing(&path, e))?;
         match file.try_lock() {
-            Ok(()) => Ok(OutputSet {
-                dir: dir.to_path_buf(),
-                created,
-                finished_any: std::cell::Cell::new(false),
-                _lock: file,
-            }),
+            Ok(()) => {
+                // Holding the lock, no other hotspot process writes here: a temporary
+                // another process staged is one a killed run left, never to be renamed.
+                for folder in [dir.to_path_buf(), crate::reduce::products::ReductionPaths::new(dir).map_dir()] {
+                    remove_stale_partials(&folder)?;
+                }
+                Ok(OutputSet { dir: dir.to_path_buf(), created, finished_any: std::cell::Cell::new(false), _lock: file })
+            }
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(
                 Location::file(dir),
                 "another hotspot process is writing this reduction directory (it holds .hotspot.lock): \
