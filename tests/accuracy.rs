@@ -262,8 +262,50 @@ fn error_field_interpolates_its_samples_and_inverts() {
         assert!((field.error_at(*p) - e).norm() < 1e-12);
     }
     let target = Point::new(0.23, 0.17);
-    let command = field.command_for(target);
+    let command = field.command_for(target).unwrap();
     assert!((command + field.error_at(command) - target).norm() < 1e-10);
+}
+
+#[test]
+fn implausible_error_fields_are_refused_naming_the_line_and_nothing_is_planned() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let header = "x_m,y_m,dx_m,dy_m\n";
+    let corners = "0.15,0.12,0.001,0\n0.45,0.12,0,0.001\n0.15,0.36,-0.001,0\n0.45,0.36,0,-0.001\n";
+    // (the sample added on line 6, what the message must say)
+    for (added, needle) in [
+        // A metre of error: the pre-distortion diverged and the duration estimate asked
+        // for 5.9e14 bytes (an abort, not an error) before.
+        ("0.3,0.24,1,0\n", "line 6, column 'dx_m' (3): 1 m lies outside ±0.1 m"),
+        // Small, but 4 cm different from a sample 5 cm away: no command undoes that.
+        ("0.2,0.12,0.041,0\n", "line 6: the error changes by 0.0400 m over 0.0500 m from line 2's"),
+        ("0.15,0.12,0.002,0\n", "line 6: the error changes by 0.0010 m over 0.0000 m from line 2's"),
+    ] {
+        let field = d.join("error_field.csv");
+        std::fs::write(&field, format!("{header}{corners}{added}")).unwrap();
+        let out = d.join("plan.csv");
+        let output = hotspot(&[
+            "plan", "snake", "--geometry", "K1", "--nx", "5", "--ny", "5", "--span", "0.2,0.15", "--center", "0.3,0.24",
+            "--correction", path_str(&field), "--out", path_str(&out),
+        ]);
+        common::assert_exit(&output, 2, needle);
+        assert!(stderr(&output).contains(path_str(&field)), "{}", stderr(&output));
+        assert!(!out.exists(), "{added}: nothing planned");
+    }
+    // The same corners with sub-millimetre errors correct the plan.
+    std::fs::write(d.join("error_field.csv"), format!("{header}{corners}")).unwrap();
+    let output = hotspot(&[
+        "plan", "snake", "--geometry", "K1", "--nx", "5", "--ny", "5", "--span", "0.2,0.15", "--center", "0.3,0.24",
+        "--correction", path_str(&d.join("error_field.csv")), "--out", path_str(&d.join("plan.csv")),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    // A field fitted without those checks (from a run's samples) that is too steep for the
+    // fixed-point inversion is refused rather than answered with a wandering command.
+    let positions = vec![Point::new(0.2, 0.2), Point::new(0.21, 0.2), Point::new(0.2, 0.21), Point::new(0.21, 0.21)];
+    let errors = vec![Point::new(0.0, 0.0), Point::new(0.05, 0.0), Point::new(0.0, 0.05), Point::new(-0.05, 0.05)];
+    let steep = ErrorField::fit(&ErrorSamples { positions, errors }, 0.0).unwrap();
+    let refused = steep.command_for(Point::new(0.205, 0.205)).unwrap_err().to_string();
+    assert!(refused.contains("does not settle"), "{refused}");
 }
 
 #[test]

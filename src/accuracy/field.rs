@@ -20,6 +20,17 @@ use crate::plan::Plan;
 
 pub const FIELD_COLUMNS: [&str; 4] = ["x_m", "y_m", "dx_m", "dy_m"];
 
+/// Largest error component a correction accepts (m). The robot's errors are millimetres
+/// (the requirement is 10 mm); a tenth of a metre is a unit or column mistake, and a
+/// field that large cannot be inverted over a mirror's few-centimetre sample spacing.
+pub const LARGEST_ERROR_M: f64 = 0.1;
+
+/// Largest change of the error per metre between two samples. The pre-distortion solves
+/// c + f(c) = p by fixed-point iteration, which converges only where f changes by less
+/// than the distance moved (slope < 1); half of that leaves room for the spline's
+/// overshoot between samples. Measured sag fields change by well under 1 %.
+const LARGEST_SLOPE: f64 = 0.5;
+
 /// Measured errors at commanded positions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ErrorSamples {
@@ -48,18 +59,36 @@ impl ErrorSamples {
         let columns: Vec<usize> = FIELD_COLUMNS.iter().map(|c| table.column(c)).collect::<Result<_>>()?;
         table.require_rows("one measured error per row")?;
         let mut samples = ErrorSamples { positions: Vec::new(), errors: Vec::new() };
+        let mut lines = Vec::with_capacity(table.len());
         for row in table.rows() {
             let v: Vec<f64> = columns.iter().map(|&c| row.f64(c)).collect::<Result<_>>()?;
-            // Positions within the frame's reach, errors below a metre: anything else is a
-            // unit or column mistake, and would dominate the fitted field.
+            // Positions within the frame's reach, errors a robot can have: anything else
+            // is a unit or column mistake, and would dominate the fitted field.
             for (k, (&value, &column)) in v.iter().zip(&columns).enumerate() {
-                let limit = if k < 2 { crate::geometry::LARGEST_M } else { 1.0 };
+                let limit = if k < 2 { crate::geometry::LARGEST_M } else { LARGEST_ERROR_M };
                 if value.abs() > limit {
                     return Err(Error::input(row.location(column), format!("{value} m lies outside ±{limit} m")));
                 }
             }
-            samples.positions.push(Point::new(v[0], v[1]));
-            samples.errors.push(Point::new(v[2], v[3]));
+            let (position, error) = (Point::new(v[0], v[1]), Point::new(v[2], v[3]));
+            // Against every earlier sample (the field is fitted through all of them anyway,
+            // as an n × n system): a field steeper than this has no pre-distortion.
+            for (j, (p, e)) in samples.positions.iter().zip(&samples.errors).enumerate() {
+                let (apart, change) = ((position - p).norm(), (error - e).norm());
+                if change > LARGEST_SLOPE * apart {
+                    return Err(Error::input(
+                        Location::file(path).at_line(row.line()),
+                        format!(
+                            "the error changes by {change:.4} m over {apart:.4} m from line {}'s: steeper than \
+                             {LARGEST_SLOPE} m/m, no commanded position could undo it (a position or error mistyped?)",
+                            lines[j]
+                        ),
+                    ));
+                }
+            }
+            lines.push(row.line());
+            samples.positions.push(position);
+            samples.errors.push(error);
         }
         if samples.positions.len() < 3 {
             return Err(Error::input(Location::file(path), "an error field needs at least 3 samples"));
@@ -131,28 +160,40 @@ impl ErrorField {
         Point::new(value(&self.coefficients[0]), value(&self.coefficients[1]))
     }
 
-    /// The commanded position that lands on `target`: solves c + f(c) = target.
-    pub fn command_for(&self, target: Point) -> Point {
+    /// The commanded position that lands on `target`: solves c + f(c) = target. Refused
+    /// when the iteration does not settle (a field too steep there, e.g. far outside its
+    /// samples): a command it wandered off to could be anywhere.
+    pub fn command_for(&self, target: Point) -> Result<Point> {
         let mut command = target;
         for _ in 0..50 {
             let next = target - self.error_at(command);
             let step = (next - command).norm();
             command = next;
             if step < 1e-10 {
+                return Ok(command);
+            }
+            if !step.is_finite() || step > crate::geometry::LARGEST_M {
                 break;
             }
         }
-        command
+        Err(Error::Rejected(format!(
+            "the error field has no correction for ({:.4}, {:.4}) m: the commanded position does not settle \
+             (the field is too steep there; is the target inside the measured samples?)",
+            target.x, target.y
+        )))
     }
 
     /// Pre-distorts a plan: positions become commands, the originals become targets.
-    pub fn correct(&self, plan: &Plan) -> Plan {
+    pub fn correct(&self, plan: &Plan) -> Result<Plan> {
         let targets: Vec<Point> = (0..plan.len()).map(|i| plan.target(i)).collect();
         let mut corrected = plan.clone();
         for (point, target) in corrected.points.iter_mut().zip(&targets) {
-            point.position = self.command_for(*target);
+            point.position = self.command_for(*target).map_err(|e| match e {
+                Error::Rejected(m) => Error::Rejected(format!("point {}: {m}", point.id)),
+                other => other,
+            })?;
         }
         corrected.targets = Some(targets);
-        corrected
+        Ok(corrected)
     }
 }

@@ -26,7 +26,7 @@ pub fn make_plan(
 ) -> Result<CheckReport> {
     let mut plan = build_plan(setup, pattern, sources)?;
     if let Some(field) = correction {
-        plan = ErrorField::fit(&ErrorSamples::read(field)?, 0.0)?.correct(&plan);
+        plan = ErrorField::fit(&ErrorSamples::read(field)?, 0.0)?.correct(&plan)?;
     }
     let report = check_plan(&plan, &setup.kinematics(), &setup.rig).into_result()?;
     write_plan(out, &plan)?;
