@@ -357,7 +357,15 @@ mod tests {
         let name = staged.file_name().unwrap().to_str().unwrap();
         assert_eq!(partial_owner(name), Some(std::process::id()));
         assert_eq!(partial_owner(".feed00_pol0.png.4242.17.partial"), Some(4242));
-        for other in ["notes.partial", ".notes.partial", ".x.12.partial", "maps.parquet.12.3.partial", "..12.3.partial", ".a.b.c.partial", ".a.1x.2.partial"] {
+        for other in [
+            "notes.partial",
+            ".notes.partial",
+            ".x.12.partial",
+            "maps.parquet.12.3.partial",
+            "..12.3.partial",
+            ".a.b.c.partial",
+            ".a.1x.2.partial",
+        ] {
             assert_eq!(partial_owner(other), None, "{other}");
         }
     }

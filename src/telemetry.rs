@@ -44,14 +44,24 @@ fn h5_error(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
     Error::input(Location::file(path).at_column(what), format!("HDF5: {e}"))
 }
 
-/// A dataset as f64 values with its shape, whatever its numeric type.
+/// A dataset as f64 values with its shape, whatever its numeric type. Every value must be
+/// finite: a NaN command compares false with every tolerance (it slipped past the
+/// position check and became encoder 0), so it is refused here, naming the dataset and row.
 fn read_numbers(file: &Hdf5File, path: &Path, name: &str) -> Result<(Vec<f64>, Vec<u64>)> {
     let dataset = file.dataset(name).map_err(|e| h5_error(path, name, e))?;
     let shape = dataset.shape().to_vec();
-    let values = match dataset.read_array::<f64>() {
+    let values: Vec<f64> = match dataset.read_array::<f64>() {
         Ok(a) => a.iter().copied().collect(),
         Err(_) => dataset.read_array::<i64>().map_err(|e| h5_error(path, name, e))?.iter().map(|&v| v as f64).collect(),
     };
+    if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+        // Rows are the first dimension; a row holds the product of the others.
+        let per_row = shape.iter().skip(1).product::<u64>().max(1) as usize;
+        return Err(Error::input(
+            Location::file(path).at_column(name),
+            format!("row {}: {} is not a finite number", k / per_row, values[k]),
+        ));
+    }
     Ok((values, shape))
 }
 

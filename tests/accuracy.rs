@@ -285,8 +285,22 @@ fn implausible_error_fields_are_refused_naming_the_line_and_nothing_is_planned()
         std::fs::write(&field, format!("{header}{corners}{added}")).unwrap();
         let out = d.join("plan.csv");
         let output = hotspot(&[
-            "plan", "snake", "--geometry", "K1", "--nx", "5", "--ny", "5", "--span", "0.2,0.15", "--center", "0.3,0.24",
-            "--correction", path_str(&field), "--out", path_str(&out),
+            "plan",
+            "snake",
+            "--geometry",
+            "K1",
+            "--nx",
+            "5",
+            "--ny",
+            "5",
+            "--span",
+            "0.2,0.15",
+            "--center",
+            "0.3,0.24",
+            "--correction",
+            path_str(&field),
+            "--out",
+            path_str(&out),
         ]);
         common::assert_exit(&output, 2, needle);
         assert!(stderr(&output).contains(path_str(&field)), "{}", stderr(&output));
@@ -295,8 +309,22 @@ fn implausible_error_fields_are_refused_naming_the_line_and_nothing_is_planned()
     // The same corners with sub-millimetre errors correct the plan.
     std::fs::write(d.join("error_field.csv"), format!("{header}{corners}")).unwrap();
     let output = hotspot(&[
-        "plan", "snake", "--geometry", "K1", "--nx", "5", "--ny", "5", "--span", "0.2,0.15", "--center", "0.3,0.24",
-        "--correction", path_str(&d.join("error_field.csv")), "--out", path_str(&d.join("plan.csv")),
+        "plan",
+        "snake",
+        "--geometry",
+        "K1",
+        "--nx",
+        "5",
+        "--ny",
+        "5",
+        "--span",
+        "0.2,0.15",
+        "--center",
+        "0.3,0.24",
+        "--correction",
+        path_str(&d.join("error_field.csv")),
+        "--out",
+        path_str(&d.join("plan.csv")),
     ]);
     assert!(output.status.success(), "{}", stderr(&output));
     // A field fitted without those checks (from a run's samples) that is too steep for the

@@ -140,6 +140,35 @@ fn logs_from_before_the_driver_change_and_other_files_are_refused() {
     common::assert_exit(&import(&[junk], &profile(), &dir.path().join("r3")), 2, "hotspot_junk.hdf5");
 }
 
+#[test]
+fn non_finite_telemetry_is_refused_naming_the_dataset_and_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = &logs()[0];
+    let file = hdf5_reader::Hdf5File::open(first).unwrap();
+    let positions: Vec<f64> =
+        file.dataset("algorithm/Position Command (m)").unwrap().read_array::<f64>().unwrap().iter().copied().collect();
+    let bytes = std::fs::read(first).unwrap();
+    for (row, bad) in [(0usize, f64::NAN), (3, f64::INFINITY)] {
+        // The dataset's stored bytes (little-endian f64, contiguous, as h5py writes a
+        // small dataset): its row `row` found by value, its x replaced.
+        let pattern: Vec<u8> = positions[2 * row..2 * row + 4].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let at = bytes.windows(pattern.len()).position(|w| w == pattern).expect("the positions are stored as written");
+        let mut edited = bytes.clone();
+        edited[at..at + 8].copy_from_slice(&bad.to_le_bytes());
+        let log = dir.path().join(first.file_name().unwrap());
+        std::fs::write(&log, &edited).unwrap();
+        let out = dir.path().join(format!("run{row}"));
+        let output = import(&[log.clone(), logs()[1].clone()], &profile(), &out);
+        common::assert_exit(
+            &output,
+            2,
+            &format!("column algorithm/Position Command (m): row {row}: {bad} is not a finite number"),
+        );
+        assert!(stderr(&output).contains(path_str(&log)), "{}", stderr(&output));
+        assert!(!out.exists(), "nothing written");
+    }
+}
+
 /// The commands of the README's "Reducing an existing observation" recipe, as written
 /// (continuation lines joined), each split into its words.
 fn readme_recipe() -> Vec<Vec<String>> {

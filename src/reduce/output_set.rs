@@ -87,7 +87,12 @@ impl OutputSet {
                 for folder in [dir.to_path_buf(), crate::reduce::products::ReductionPaths::new(dir).map_dir()] {
                     remove_stale_partials(&folder)?;
                 }
-                Ok(OutputSet { dir: dir.to_path_buf(), created, finished_any: std::cell::Cell::new(false), _lock: file })
+                Ok(OutputSet {
+                    dir: dir.to_path_buf(),
+                    created,
+                    finished_any: std::cell::Cell::new(false),
+                    _lock: file,
+                })
             }
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(
                 Location::file(dir),
