@@ -19,7 +19,7 @@ use crate::geometry::{Geometry, Point};
 use crate::plan::io::read_plan;
 use crate::plan::Plan;
 use crate::rig::Rig;
-use crate::rundir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
+use crate::rundir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunFiles, RunMeta};
 
 /// The reference executive's flash schedule after a Hawkeye command.
 pub const SETTLE_S: f64 = 0.001;
@@ -260,6 +260,39 @@ fn check_against_profile(
     Ok(())
 }
 
+/// An import goes into a new or empty folder, or over an earlier import of the same logs
+/// and profile (the same `run.toml` but for the software version), whose run files it
+/// removes to write them again: an import is a function of its inputs, so redoing it is
+/// how an interrupted one is finished. Anything else in `out` — a run of the robot's, an
+/// import of other logs, unrelated files — is refused, as `run` refuses a folder that
+/// holds dwells, so two measurements never mix in one run directory.
+fn clear_earlier_import(out: &Path, meta: &RunMeta) -> Result<()> {
+    let Ok(mut entries) = std::fs::read_dir(out) else { return Ok(()) };
+    if entries.next().is_none() {
+        return Ok(());
+    }
+    let same = RunMeta::read(out).ok().is_some_and(|earlier| {
+        matches!(earlier.hardware, HardwareMeta::Imported { .. })
+            && RunMeta { software_version: meta.software_version.clone(), ..earlier } == *meta
+    });
+    if !same {
+        return Err(Error::input(
+            Location::file(out),
+            "the output directory is not empty and holds no earlier import of these logs and this profile: \
+             import into a new or empty directory",
+        ));
+    }
+    let files = RunFiles::new(out);
+    // The dwell file first: its absence marks the folder as not holding a started run.
+    for file in [files.dwells(), files.edges(), files.events(), files.meta()] {
+        match std::fs::remove_file(&file) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(Error::writing(&file, e)),
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 #[allow(clippy::too_many_arguments)] // one call site; the pieces are distinct
 fn write_run(
     plan: &Plan,
@@ -293,6 +326,7 @@ fn write_run(
         spool_correction: rig.drum.spool_correction,
         rig: rig.clone(),
     };
+    clear_earlier_import(out, &meta)?;
     let mut run = RunDir::create(out, &meta, false)?;
     run.log(start, &format!("imported from {}", log_names.join(", ")))?;
     run.log(start, "dwell windows and chop edges are reconstructed, not logged: the reference logs only each flash train's command")?;

@@ -141,6 +141,41 @@ fn logs_from_before_the_driver_change_and_other_files_are_refused() {
 }
 
 #[test]
+fn an_import_goes_into_an_empty_folder_or_over_an_earlier_import_of_the_same_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    common::assert_exit(&import(&logs(), &profile(), &out), 0, "");
+    let dwells = std::fs::read(out.join("dwells.csv")).unwrap();
+    // Again, the same inputs: the import is redone (an interrupted one is finished so),
+    // the same run, and a file of the user's beside it stays.
+    std::fs::write(out.join("notes.txt"), b"mine").unwrap();
+    std::fs::write(out.join("dwells.csv"), &dwells[..dwells.len() / 2]).unwrap();
+    common::assert_exit(&import(&logs(), &profile(), &out), 0, "");
+    assert_eq!(std::fs::read(out.join("dwells.csv")).unwrap(), dwells);
+    assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
+    // Other inputs (one log of the two: a shorter profile to match it) are refused and
+    // change nothing; so is a folder holding anything but an import.
+    let text = std::fs::read_to_string(profile()).unwrap();
+    let first_half: Vec<&str> = text.lines().take(16).collect();
+    let half = dir.path().join("half.csv");
+    std::fs::write(&half, first_half.join("\n") + "\n").unwrap();
+    let output = import(&logs()[..1], &half, &out);
+    common::assert_exit(&output, 2, "not empty and holds no earlier import of these logs");
+    assert!(stderr(&output).contains(path_str(&out)), "{}", stderr(&output));
+    assert_eq!(std::fs::read(out.join("dwells.csv")).unwrap(), dwells, "the earlier import is untouched");
+    let other = dir.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), b"mine").unwrap();
+    common::assert_exit(&import(&logs(), &profile(), &other), 2, "not empty");
+    assert_eq!(std::fs::read_dir(&other).unwrap().count(), 1, "nothing written beside the notes");
+    // An empty folder is as good as a new one.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    common::assert_exit(&import(&logs(), &profile(), &empty), 0, "");
+    assert_eq!(std::fs::read(empty.join("dwells.csv")).unwrap(), dwells);
+}
+
+#[test]
 fn non_finite_telemetry_is_refused_naming_the_dataset_and_row() {
     let dir = tempfile::tempdir().unwrap();
     let first = &logs()[0];
