@@ -59,7 +59,20 @@ impl Default for Motion {
     }
 }
 
+/// Operands the EZHR17EN boards accept for what the motion settings become at start-up
+/// (`L` acceleration factor, `aE` encoder ratio, `V` speed in encoder ticks/s once the
+/// ratio is set). A rig outside them would pass as input and fail at the boards, after
+/// homing began; the simulator's boards refuse the same operands.
+pub const BOARD_ACCELERATION: std::ops::RangeInclusive<u64> = 1..=65_000;
+pub const BOARD_ENCODER_RATIO: std::ops::RangeInclusive<u64> = 1..=1_000_000;
+pub const BOARD_VELOCITY: std::ops::RangeInclusive<u64> = 1..=2_000_000;
+
 impl Motion {
+    /// The boards' encoder ratio `aE`: microsteps per encoder tick × 1000.
+    pub fn encoder_ratio(&self) -> u64 {
+        1000 * u64::from(self.microsteps_per_rev) / u64::from(self.encoder_ticks_per_rev).max(1)
+    }
+
     /// Acceleration in encoder ticks/s^2 (the `L` factor counts microsteps).
     pub fn acceleration_ticks_per_s2(&self) -> f64 {
         let microsteps_per_s2 = f64::from(self.acceleration_factor) * 400e6 / 65536.0;
@@ -198,11 +211,11 @@ impl Rig {
             ("pitch_m", d.pitch_m, 1e-4, 0.05),
             ("minor_diameter_m", d.minor_diameter_m, 1e-3, 1.0),
             ("spool_span_m", d.spool_span_m, 1e-3, 10.0),
-            ("max_speed_ticks_per_s", m.max_speed_ticks_per_s, 1.0, 1e7),
+            ("max_speed_ticks_per_s", m.max_speed_ticks_per_s, 1.0, *BOARD_VELOCITY.end() as f64),
             ("segment_length_m", m.segment_length_m, 1e-4, 1.0),
             ("encoder_ticks_per_rev", f64::from(m.encoder_ticks_per_rev), 100.0, 1e6),
             ("microsteps_per_rev", f64::from(m.microsteps_per_rev), 1.0, 1e7),
-            ("acceleration_factor", f64::from(m.acceleration_factor), 1.0, 65535.0),
+            ("acceleration_factor", f64::from(m.acceleration_factor), 1.0, *BOARD_ACCELERATION.end() as f64),
             ("payload_kg", st.payload_kg, 0.0, 100.0),
             ("tension_max_n", st.tension_max_n, 1e-3, 1e4),
             ("tension_min_n", st.tension_min_n, 0.0, st.tension_max_n * (1.0 - 1e-9)),
@@ -221,6 +234,20 @@ impl Rig {
             if !(value.is_finite() && (low..=high).contains(&value)) {
                 return Err((name, format!("{name} = {value} lies outside {low} .. {high}")));
             }
+        }
+        let ratio = m.encoder_ratio();
+        if !BOARD_ENCODER_RATIO.contains(&ratio) {
+            return Err((
+                "microsteps_per_rev",
+                format!(
+                    "microsteps_per_rev = {} with encoder_ticks_per_rev = {} gives the boards an encoder ratio \
+                     aE{ratio} (1000 × microsteps per tick), outside the {}..{} they accept",
+                    m.microsteps_per_rev,
+                    m.encoder_ticks_per_rev,
+                    BOARD_ENCODER_RATIO.start(),
+                    BOARD_ENCODER_RATIO.end()
+                ),
+            ));
         }
         if let Some(g) = st.gravity.iter().find(|g| !(g.is_finite() && (-1.0..=1.0).contains(*g))) {
             return Err(("gravity", format!("gravity component {g} lies outside -1 .. 1 (fractions of g)")));

@@ -269,6 +269,41 @@ fn rig_values_outside_their_physical_range_are_refused_naming_the_key_and_line()
 }
 
 #[test]
+fn rig_values_the_boards_refuse_are_refused_as_input_naming_the_key_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = common::plan_file(dir.path(), "p.csv", &["point", "--geometry", "K1", "--at", "0.29,0.23"]);
+    // Each value is in its physical range but not an operand the EZHR17EN takes: the run
+    // failed at the boards' start-up (exit 1, after the folder was made) before.
+    for (lines, key, line) in [
+        ("microsteps_per_rev = 1", "microsteps_per_rev", 3),
+        ("encoder_ticks_per_rev = 100\nmicrosteps_per_rev = 10000000", "microsteps_per_rev", 4),
+        ("acceleration_factor = 65535", "acceleration_factor", 3),
+        ("max_speed_ticks_per_s = 3e6", "max_speed_ticks_per_s", 3),
+    ] {
+        let rig = dir.path().join("rig.toml");
+        std::fs::write(&rig, format!("# a rig\n[motion]\n{lines}\n")).unwrap();
+        let out = dir.path().join("run");
+        let output = hotspot(&[
+            "run",
+            "--geometry",
+            "K1",
+            "--plan",
+            path_str(&plan),
+            "--sim",
+            "--rig",
+            path_str(&rig),
+            "--out",
+            path_str(&out),
+        ]);
+        assert_eq!(output.status.code(), Some(2), "{lines}: {}", stderr(&output));
+        let message = stderr(&output);
+        let place = format!("{}, line {line}, column {key}", rig.display());
+        assert!(message.contains(&place) && message.contains("outside"), "{lines}: {message}");
+        assert!(!out.exists(), "{lines}: nothing written");
+    }
+}
+
+#[test]
 fn huge_coordinates_and_counts_are_refused_before_anything_is_allocated() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();

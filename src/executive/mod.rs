@@ -143,7 +143,7 @@ impl Executive {
             position: None,
             stop: Arc::new(AtomicBool::new(false)),
         };
-        let ratio = 1000 * u64::from(rig.motion.microsteps_per_rev) / u64::from(rig.motion.encoder_ticks_per_rev);
+        let ratio = rig.motion.encoder_ratio();
         let startup: std::result::Result<(), BusError> =
             executive.axes.connect().and_then(|()| executive.axes.configure(rig.motion.acceleration_factor, ratio));
         startup.map_err(|e| Error::Runtime(format!("start-up failed on {}: {e}", executive.axes.bus.describe())))?;

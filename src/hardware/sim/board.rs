@@ -8,6 +8,7 @@
 //! encoder ratio `aE` is set and microsteps before.
 
 use crate::hardware::protocol::{parse_commands, Command, DriverError, Reply, Status};
+use crate::rig::{BOARD_ACCELERATION, BOARD_ENCODER_RATIO, BOARD_VELOCITY};
 
 /// Microsteps per encoder tick of the reference motor/encoder (51200 / 40000).
 const MICROSTEPS_PER_TICK: f64 = 1.28;
@@ -250,12 +251,16 @@ impl SimBoard {
                 let sign = if matches!(command, Command::MoveForward(_)) { 1.0 } else { -1.0 };
                 self.start_move(count, count + sign * delta, t);
             }
-            Command::Velocity(n) => self.velocity_units = in_range(n, 1, 2_000_000)?,
-            Command::Acceleration(n) => self.accel_factor = in_range(n, 1, 65_000)?,
+            Command::Velocity(n) => self.velocity_units = in_range(n, *BOARD_VELOCITY.start(), *BOARD_VELOCITY.end())?,
+            Command::Acceleration(n) => {
+                self.accel_factor = in_range(n, *BOARD_ACCELERATION.start(), *BOARD_ACCELERATION.end())?
+            }
             Command::MoveCurrent(n) => self.move_current = in_range(u64::from(n), 0, 100)? as u8,
             Command::HoldCurrent(n) => self.hold_current = in_range(u64::from(n), 0, 100)? as u8,
             Command::Mode(n) => self.mode = n,
-            Command::EncoderRatio(n) => self.encoder_ratio = Some(in_range(n, 1, 1_000_000)?),
+            Command::EncoderRatio(n) => {
+                self.encoder_ratio = Some(in_range(n, *BOARD_ENCODER_RATIO.start(), *BOARD_ENCODER_RATIO.end())?)
+            }
             Command::CoarseDeadband(n) => self.coarse_deadband = in_range(n, 0, 65_000)?,
             Command::FineDeadband(n) | Command::StallRetries(n) => {
                 in_range(n, 0, 65_000)?;
