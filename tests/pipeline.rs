@@ -65,8 +65,8 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     assert_eq!(headline.mean_offset_m, [mirror.mean_offset.x, mirror.mean_offset.y]);
     assert_eq!(headline.mean_fwhm_ratio, mirror.mean_fwhm_ratio);
     assert_eq!(
-        (summary.maps, summary.dwells, summary.mirror.as_str()),
-        (4, read_run_log(&run).unwrap().dwells.len(), "K1")
+        (summary.maps, summary.dwells, summary.mirror.as_deref()),
+        (4, Some(read_run_log(&run).unwrap().dwells.len()), Some("K1"))
     );
     for (record, fit) in summary.beams.iter().zip(&result.fits.results) {
         assert_eq!(
@@ -105,7 +105,7 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
         common::schema::violations(&broken, &schema)
     );
     // Inputs are recorded relative to the summary's folder, so the folder can move with them.
-    assert!(summary.inputs.iter().any(|i| i.path == "../run/dwells.csv"), "{:?}", summary.inputs);
+    assert!(summary.inputs.iter().flatten().any(|i| i.path == "../run/dwells.csv"), "{:?}", summary.inputs);
     let lockins = read_lockin(&paths.lockin()).unwrap();
     let dwells = read_run_log(&run).unwrap().dwells.len();
     assert_eq!(lockins.len(), dwells * result.reduction.outcome.channels_used);
@@ -140,4 +140,56 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     .unwrap();
     assert!(text.contains("again.rrd"), "{text}");
     assert_eq!(fits_performed(), before, "publishing an existing reduction fits nothing");
+}
+
+#[test]
+fn fit_json_on_a_maps_file_alone_writes_null_for_what_it_cannot_know() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = common::simulated_run(
+        d,
+        &["snake", "--geometry", "K1", "--nx", "4", "--ny", "3", "--span", "0.12,0.08", "--center", "0.29,0.23"],
+    );
+    let beams = d.join("beams.csv");
+    std::fs::write(&beams, BEAMS).unwrap();
+    let synth = d.join("synth");
+    common::synthesize(&run, &beams, &synth, &["--feeds", "0", "--specs", "0-1", "--pols", "0", "--format", "parquet"]);
+    let out = d.join("reduced");
+    let inputs = ReduceInputs {
+        timestreams: vec![synth.join("timestreams.parquet")],
+        runfile: None,
+        archive_t0: None,
+        channels: synth.join("channels.csv"),
+        run,
+        out: out.clone(),
+    };
+    let config = ReduceConfig { clock_offset: ClockOffset::Fixed(0.0), ..Default::default() };
+    reduce_report_publish(&inputs, &config, Some(&beams), &Silent).unwrap();
+    let maps = ReductionPaths::new(&out).maps();
+    let fit = d.join("fit");
+    let output = common::hotspot(&[
+        "fit",
+        "--maps",
+        path_str(&maps),
+        "--predicted",
+        path_str(&beams),
+        "--out",
+        path_str(&fit),
+        "--json",
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    // No run, no inputs: null, not the empty list, empty names and 0 dwells a script
+    // could take for measured values; and the document is still valid.
+    let fitted: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    for key in ["inputs", "mirror", "run_dir", "dwells", "run_start_utc"] {
+        assert!(fitted[key].is_null(), "{key}: {}", fitted[key]);
+    }
+    assert_eq!(fitted["maps"], 1);
+    let schema: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(common::repo_file("docs/summary.schema.json")).unwrap()).unwrap();
+    assert_eq!(common::schema::violations(&fitted, &schema), Vec::<String>::new());
+    // The reduction's own summary knows them.
+    let summary = hotspot::publish::summary::Summary::read(&ReductionPaths::new(&out).summary()).unwrap();
+    assert_eq!((summary.mirror.as_deref(), summary.dwells), (Some("K1"), Some(12)));
+    assert!(summary.inputs.is_some_and(|i| !i.is_empty()));
 }

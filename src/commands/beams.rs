@@ -227,8 +227,8 @@ fn nothing_detected(fits: &FitSet, out: &Path, run: &Path) -> Option<String> {
 
 /// `hotspot fit`: fits every map, compares with predictions, writes `fits.csv`; returns
 /// a one-screen summary.
-/// With `json`, prints the fits as a `summary.json` document (its run fields empty: a maps
-/// file alone does not say which run it came from).
+/// With `json`, prints the fits as a `summary.json` document (its run fields and inputs
+/// null: a maps file alone does not say which run it came from).
 pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path, json: bool) -> Result<String> {
     let fits = pipeline::fit(maps, predicted, snr_min, out)?;
     if !json {

@@ -23,14 +23,19 @@ pub struct Summary {
     pub command: Vec<String>,
     pub created_utc: String,
     /// What was reduced: each input's path relative to this file's folder (when they
-    /// share a root), where it was when reduced, and its SHA-256.
+    /// share a root), where it was when reduced, and its SHA-256. `null` (as `mirror`,
+    /// `run_dir` and `dwells`) where it is not known — `hotspot fit` on a maps file alone —
+    /// so a script cannot take an empty value for a measured one.
     #[serde(default)]
-    pub inputs: Vec<crate::reduce::products::InputFile>,
-    pub mirror: String,
-    pub run_dir: String,
+    pub inputs: Option<Vec<crate::reduce::products::InputFile>>,
+    #[serde(default)]
+    pub mirror: Option<String>,
+    #[serde(default)]
+    pub run_dir: Option<String>,
     pub run_start_utc: Option<String>,
     pub run_end_utc: Option<String>,
-    pub dwells: usize,
+    #[serde(default)]
+    pub dwells: Option<usize>,
     /// Detector clock minus mapper clock (s).
     pub clock_offset_s: Option<f64>,
     pub maps: usize,
@@ -173,12 +178,13 @@ impl Summary {
             version: env!("CARGO_PKG_VERSION").into(),
             command: std::env::args().collect(),
             created_utc: utc_string(crate::clock::unix_now()),
-            inputs: context.inputs.clone(),
-            mirror: context.mirror.clone(),
-            run_dir: context.run_dir.clone(),
+            // The report's context leaves what it does not know empty (a run has dwells).
+            inputs: (!context.inputs.is_empty()).then(|| context.inputs.clone()),
+            mirror: (!context.mirror.is_empty()).then(|| context.mirror.clone()),
+            run_dir: (!context.run_dir.is_empty()).then(|| context.run_dir.clone()),
             run_start_utc: context.start.map(utc_string),
             run_end_utc: context.end.map(utc_string),
-            dwells: context.dwells,
+            dwells: (context.dwells > 0).then_some(context.dwells),
             clock_offset_s: context.clock_offset.and_then(number),
             maps: results.len(),
             converged: results.iter().filter(|r| r.fit.status == FitStatus::Converged).count(),
