@@ -651,3 +651,42 @@ fn a_run_directory_from_another_measurement_is_not_a_result() {
     assert!(summary.warnings.iter().any(|w| w.contains("does not belong")), "{:?}", summary.warnings);
     assert!(summary.beams.iter().all(|b| b.status != "converged" || b.x0_m.is_some()));
 }
+
+#[test]
+fn a_selection_that_keeps_no_channel_is_refused_naming_the_flag_and_what_the_map_holds() {
+    use hotspot::instrument::channels::{index_ranges, ChannelMap};
+    let dir = tempfile::tempdir().unwrap();
+    let run = common::simulated_run(dir.path(), &["point", "--geometry", "K1", "--at", "0.29,0.23"]);
+    let beams = dir.path().join("beams.csv");
+    std::fs::write(&beams, "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.29,0.23,0.1,0.08,0.4\n")
+        .unwrap();
+    let synth = dir.path().join("synth");
+    common::synthesize(&run, &beams, &synth, &["--feeds", "0", "--specs", "0-3", "--format", "parquet"]);
+    let channels = synth.join("channels.csv");
+    let reduce = |selection: &[&str]| {
+        let out = dir.path().join("reduced");
+        let timestreams = synth.join("timestreams.parquet");
+        let mut args = vec!["reduce", "--timestreams", path_str(&timestreams), "--channels", path_str(&channels)];
+        args.extend(["--run", path_str(&run), "--out", path_str(&out)]);
+        args.extend_from_slice(selection);
+        let output = common::hotspot(&args);
+        assert!(!out.exists(), "{selection:?}: nothing written");
+        output
+    };
+    let holds = "the channel map holds specs 0-3 and pols 0-1";
+    for (selection, said) in [
+        (vec!["--specs", "60-70"], format!("--specs 60-70 selects no channel: {holds}")),
+        (vec!["--pols", "2-3"], format!("--pols 2-3 selects no channel: {holds}")),
+        (vec!["--specs", "2-5,9", "--pols", "7"], format!("--pols 7 selects no channel: {holds}")),
+    ] {
+        let output = reduce(&selection);
+        common::assert_exit(&output, 2, &said);
+        assert!(stderr(&output).contains(path_str(&channels)), "{}", stderr(&output));
+    }
+    // The library (batch jobs) refuses it too, naming the map's column.
+    let map = ChannelMap::read(&channels).unwrap();
+    let (key, problem) = map.selection_problem(Some(&[60, 61]), None).unwrap();
+    assert_eq!((key, problem.as_str()), ("specs", format!("60-61 selects no channel: {holds}").as_str()));
+    assert!(map.selection_problem(Some(&[3, 60]), Some(&[1])).is_none(), "spec 3 of pol 1 is there");
+    assert_eq!(index_ranges([9, 0, 1, 2, 5, 6, 2].into_iter()), "0-2,5-6,9");
+}

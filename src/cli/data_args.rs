@@ -230,6 +230,12 @@ impl ReduceArgs {
             let flag = name.replace('_', "-");
             return Err(hotspot::Error::Rejected(format!("--{flag} {problem}")));
         }
+        // And for a selection that keeps no channel of the map (the reduction would refuse
+        // it naming the map's column; here it is the flag that is wrong).
+        let map = hotspot::instrument::channels::ChannelMap::read(&self.channels)?;
+        if let Some((name, problem)) = map.selection_problem(config.specs.as_deref(), config.pols.as_deref()) {
+            return Err(hotspot::Error::Rejected(format!("--{name} {problem} ({})", self.channels.display())));
+        }
         let inputs = ReduceInputs {
             timestreams: self.timestreams.clone(),
             runfile: self.runfile.clone(),

@@ -209,6 +209,38 @@ impl ChannelMap {
         ))
     }
 
+    /// The channels a spectral-channel and polarisation selection keeps (`None`: all).
+    pub fn selected(&self, specs: Option<&[u32]>, pols: Option<&[u32]>) -> ChannelMap {
+        let keeps = |list: Option<&[u32]>, value: u32| list.is_none_or(|l| l.contains(&value));
+        let channels = self.channels.iter().filter(|c| keeps(specs, c.spec) && keeps(pols, c.pol)).cloned().collect();
+        ChannelMap { channels }
+    }
+
+    /// Why a selection keeps no channel, as (the selection it comes from, `specs` or
+    /// `pols`, and what is wrong, with the ranges this map holds); `None` when it keeps one.
+    /// Callers name the selection their way (a flag, a batch key).
+    pub fn selection_problem(&self, specs: Option<&[u32]>, pols: Option<&[u32]>) -> Option<(&'static str, String)> {
+        if self.channels.is_empty() || !self.selected(specs, pols).channels.is_empty() {
+            return None;
+        }
+        let holds = format!(
+            "the channel map holds specs {} and pols {}",
+            index_ranges(self.channels.iter().map(|c| c.spec)),
+            index_ranges(self.channels.iter().map(|c| c.pol))
+        );
+        // The selection that is empty on its own is the one to name; else the two together.
+        let empty_alone = |specs, pols| self.selected(specs, pols).channels.is_empty();
+        let shown = |list: &[u32]| index_ranges(list.iter().copied());
+        Some(match (specs, pols) {
+            (Some(s), _) if empty_alone(Some(s), None) => {
+                ("specs", format!("{} selects no channel: {holds}", shown(s)))
+            }
+            (_, Some(p)) if empty_alone(None, Some(p)) => ("pols", format!("{} selects no channel: {holds}", shown(p))),
+            (Some(s), Some(p)) => ("specs", format!("{} with pols {} selects no channel: {holds}", shown(s), shown(p))),
+            _ => return None,
+        })
+    }
+
     /// Channels per (feed, pol).
     pub fn by_feed_pol(&self) -> BTreeMap<(u32, u32), Vec<&ChannelInfo>> {
         let mut groups: BTreeMap<(u32, u32), Vec<&ChannelInfo>> = BTreeMap::new();
@@ -217,4 +249,25 @@ impl ChannelMap {
         }
         groups
     }
+}
+
+/// Indices as compact ranges, `0-59` or `0-3,7,9-10`, for messages.
+pub fn index_ranges(values: impl Iterator<Item = u32>) -> String {
+    let set: std::collections::BTreeSet<u32> = values.collect();
+    let mut parts: Vec<String> = Vec::new();
+    let mut run: Option<(u32, u32)> = None;
+    for v in set {
+        run = match run {
+            Some((a, b)) if v == b + 1 => Some((a, v)),
+            Some((a, b)) => {
+                parts.push(if a == b { a.to_string() } else { format!("{a}-{b}") });
+                Some((v, v))
+            }
+            None => Some((v, v)),
+        };
+    }
+    if let Some((a, b)) = run {
+        parts.push(if a == b { a.to_string() } else { format!("{a}-{b}") });
+    }
+    parts.join(",")
 }

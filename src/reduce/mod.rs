@@ -290,14 +290,11 @@ fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
     let map = ChannelMap::read(&inputs.channels)?;
     let set = StreamSet::open_with_start(&inputs.timestreams, inputs.runfile.as_deref(), inputs.archive_t0)?;
     let source = inputs.timestreams.first().cloned().unwrap_or_default();
-    let selected: Vec<ChannelInfo> = map
-        .channels
-        .iter()
-        .filter(|c| config.specs.as_ref().is_none_or(|s| s.contains(&c.spec)))
-        .filter(|c| config.pols.as_ref().is_none_or(|p| p.contains(&c.pol)))
-        .cloned()
-        .collect();
-    let subset = ChannelMap { channels: selected };
+    let (specs, pols) = (config.specs.as_deref(), config.pols.as_deref());
+    if let Some((key, problem)) = map.selection_problem(specs, pols) {
+        return Err(Error::input(Location::file(&inputs.channels).at_column(key), problem));
+    }
+    let subset = map.selected(specs, pols);
     subset.check_against(&set.channels, &inputs.channels, &source)?;
     if set.frames() < 2 {
         return Err(Error::input(Location::file(&source), "fewer than two samples: nothing to reduce"));
