@@ -315,3 +315,37 @@ fn a_damaged_parquet_page_is_refused_with_its_column_and_row_group() {
     // Rows beyond the file are a caller's error, said as such.
     assert!(file.read_into(0..3001, &VARIANT_CHANNELS[..1], &mut vec![0f32; 3001]).is_err());
 }
+
+#[test]
+fn a_missing_flat_file_is_reported_as_itself_not_as_its_runfile() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let missing = d.join("mce2.dat");
+    // A real run and channel map, so the reduction gets as far as its timestreams.
+    let run = common::simulated_run(d, &["point", "--geometry", "K1", "--at", "0.29,0.23"]);
+    let channels = d.join("channels.csv");
+    std::fs::write(&channels, "channel,mce,mux_row,mux_col,feed,pol,spec,good\nm2r00c00,2,0,0,0,0,0,1\n").unwrap();
+    let (out, to) = (d.join("reduced"), d.join("out.parquet"));
+    // Neither mce2.dat nor mce2.dat.run exists: the one asked for is the one to name.
+    for args in [
+        vec!["inspect", path_str(&missing)],
+        vec!["convert", path_str(&missing), "--t0", "1780000000", "--to", path_str(&to)],
+        vec![
+            "reduce",
+            "--timestreams",
+            path_str(&missing),
+            "--channels",
+            path_str(&channels),
+            "--run",
+            path_str(&run),
+            "--out",
+            path_str(&out),
+        ],
+    ] {
+        let output = hotspot(&args);
+        assert_eq!(output.status.code(), Some(2), "{args:?}: {}", stderr(&output));
+        let said = format!("{}: No such file", missing.display());
+        assert!(stderr(&output).contains(&said), "{args:?}: {}", stderr(&output));
+        assert!(!stderr(&output).contains("mce2.dat.run"), "{args:?}: {}", stderr(&output));
+    }
+}

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::Result;
 use crate::instrument::channels::ChannelMap;
-use crate::instrument::inspect::{describe, runfile_beside};
+use crate::instrument::inspect::describe;
 use crate::instrument::netcdf::{is_archive, Archive};
 use crate::instrument::parquet::write_parquet;
 use crate::instrument::runfile::Runfile;
@@ -23,7 +23,7 @@ pub struct TimestreamSource {
 
 impl TimestreamSource {
     fn runfile(&self) -> Result<Runfile> {
-        Runfile::read(&self.runfile.clone().unwrap_or_else(|| runfile_beside(&self.file)))
+        Runfile::for_flat_file(&self.file, self.runfile.as_deref())
     }
 }
 

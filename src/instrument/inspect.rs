@@ -2,7 +2,7 @@
 //! flat file its frames, layout, data modes, sample rate and bad frames; for any file its
 //! span, channels and channel health.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::error::Result;
 use crate::instrument::mce::{is_raw_mode, FlatFile};
@@ -16,13 +16,6 @@ use crate::rundir::utc_string;
 /// Whether a timestream file is Parquet (else an MCE flat file).
 pub fn is_parquet(path: &Path) -> bool {
     path.extension().is_some_and(|e| e == "parquet")
-}
-
-/// The runfile MCE writes beside a flat file: `FILE.run`.
-pub fn runfile_beside(path: &Path) -> PathBuf {
-    let mut p = path.as_os_str().to_owned();
-    p.push(".run");
-    PathBuf::from(p)
 }
 
 /// The archive's files, time sources, rate, gaps and MCEs.
@@ -76,7 +69,7 @@ pub fn describe(file_path: &Path, runfile: Option<&Path>, timing: Option<&FrameT
         text.push_str(&describe_archive(file_path, &archive));
         (StreamSet::from_archive(archive).read_all()?, None)
     } else {
-        let runfile = Runfile::read(&runfile.map_or_else(|| runfile_beside(file_path), Path::to_path_buf))?;
+        let runfile = Runfile::for_flat_file(file_path, runfile)?;
         let file = FlatFile::open(file_path, &runfile)?;
         let (good, bad) = file.scan();
         let rate = runfile.sample_rate()?;

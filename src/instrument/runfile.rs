@@ -27,6 +27,14 @@ impl Runfile {
         Runfile::parse(path, &text)
     }
 
+    /// The runfile of the flat file `data`: `given`, else the one MCE writes beside it.
+    /// The data file is looked for first: a missing `mce2.dat` must be reported as
+    /// itself, not as the `mce2.dat.run` that is missing with it.
+    pub fn for_flat_file(data: &Path, given: Option<&Path>) -> Result<Runfile> {
+        std::fs::metadata(data).map_err(|e| Error::reading(data, e))?;
+        Runfile::read(&given.map_or_else(|| runfile_beside(data), Path::to_path_buf))
+    }
+
     pub fn parse(source: &Path, text: &str) -> Result<Runfile> {
         let mut runfile = Runfile { source: source.to_path_buf(), ..Default::default() };
         let mut block: Option<(String, BTreeMap<String, String>)> = None;
@@ -147,4 +155,11 @@ impl Runfile {
     pub fn data_mode(&self, rc: usize) -> Result<i64> {
         self.require_rb(&format!("rc{rc}"), "data_mode")
     }
+}
+
+/// The runfile MCE writes beside a flat file: `FILE.run`.
+pub fn runfile_beside(path: &Path) -> PathBuf {
+    let mut p = path.as_os_str().to_owned();
+    p.push(".run");
+    PathBuf::from(p)
 }

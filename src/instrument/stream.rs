@@ -121,9 +121,7 @@ impl StreamSet {
                     let (times, channels) = (file.times()?, file.channels());
                     Ok((Backing::Parquet(Box::new(file)), times, channels, None))
                 } else {
-                    let runfile_path =
-                        runfile.map_or_else(|| PathBuf::from(format!("{}.run", path.display())), Path::to_path_buf);
-                    let runfile = Runfile::read(&runfile_path)?;
+                    let runfile = Runfile::for_flat_file(path, runfile)?;
                     let opened = open_mce(path, &runfile, &FrameTiming::Ctime, mce_index(path, k))?;
                     let (times, channels, sha256) =
                         (opened.times.clone(), opened.channels.clone(), Some(opened.sha256.clone()));
