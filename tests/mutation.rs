@@ -1,10 +1,11 @@
-//! The mutation suite: every parser's entry point (photographs and camera files included), fed thousands of broken versions of a
-//! valid input (`common::mutate`), must return `Ok` or `Err` — never panic, hang, or ask
-//! for absurd memory. Cases run in-process under `catch_unwind`, with an allocation cap
-//! (a refused allocation aborts the binary, naming the case) and a watchdog (a case over
-//! its time budget aborts likewise). Fixed seeds make `cargo test` run the same cases every
-//! time; `HOTSPOT_MUTATIONS=N` multiplies their number and `HOTSPOT_MUTATION_SEED` changes
-//! them, for longer sweeps.
+//! The mutation suite: every parser's entry point (photographs and camera files included),
+//! fed thousands of broken versions of a valid input (`common::mutate`), must return `Ok`
+//! or an `Err` naming the mutated file — never panic, hang, ask for absurd memory, or
+//! refuse without saying which file. Cases run in-process under `catch_unwind`, with an
+//! allocation cap (a refused allocation aborts the binary, naming the case) and a watchdog
+//! (a case over its time budget aborts likewise). Fixed seeds make `cargo test` run the
+//! same cases every time; `HOTSPOT_MUTATIONS=N` multiplies their number and
+//! `HOTSPOT_MUTATION_SEED` changes them, for longer sweeps.
 
 mod common;
 
@@ -181,10 +182,14 @@ fn sweep(slot: usize, targets: Vec<Target>) -> (usize, Vec<String>, Vec<String>)
             let file = lay_out(&dir, target, &mutant.bytes);
             let case =
                 format!("{} case {k} (seed {seed:#x}) in {}: {}", target.name, dir.display(), mutant.description);
-            let mut ok = false;
-            if let Some(failure) = run_case(slot, case, || ok = (target.entry)(&file, &dir).is_ok()) {
+            let mut result: Outcome = Ok(());
+            if let Some(failure) = run_case(slot, case.clone(), || result = (target.entry)(&file, &dir)) {
                 failures.push(failure);
             }
+            if let Some(problem) = unlocated(target.file, &result) {
+                failures.push(format!("{case}: {problem}"));
+            }
+            let ok = result.is_ok();
             accepted += usize::from(ok);
             ran += 1;
             if std::env::var_os("HOTSPOT_MUTATION_KEEP").is_none() {
@@ -196,18 +201,40 @@ fn sweep(slot: usize, targets: Vec<Target>) -> (usize, Vec<String>, Vec<String>)
     (ran, failures, lines)
 }
 
+/// A refusal must say which file it is about: the mutated one, by name (any path to it
+/// will do). Returns what is wrong with an outcome that does not.
+fn unlocated(file: &str, outcome: &Outcome) -> Option<String> {
+    match outcome {
+        Err(message) if !message.contains(file) => Some(format!("refused without naming {file}: {message}")),
+        _ => None,
+    }
+}
+
+#[test]
+fn a_refusal_that_does_not_name_its_file_is_a_failure() {
+    assert!(unlocated("plan.csv", &Err("expected a number, found \"x\"".into())).is_some());
+    assert!(unlocated("plan.csv", &Err("/tmp/case-3/profile.csv, line 2: bad".into())).is_some(), "another file");
+    assert!(unlocated("plan.csv", &Err("/tmp/case-3/plan.csv, line 2, column 'x': bad".into())).is_none());
+    assert!(unlocated("plan.csv", &Ok(())).is_none());
+}
+
 /// Prints the count past the test harness's capture (so `cargo test` shows it) and fails
 /// on any panic.
 fn report(suite: &str, started: Instant, (ran, failures, lines): (usize, Vec<String>, Vec<String>)) {
     let line = format!(
-        "mutation suite, {suite}: {ran} cases in {:.1} s, {} panicked\n{}\n",
+        "mutation suite, {suite}: {ran} cases in {:.1} s, {} failed (panicked or unlocated)\n{}\n",
         started.elapsed().as_secs_f64(),
         failures.len(),
         lines.join("\n")
     );
     let _ = std::io::stderr().write_all(line.as_bytes());
     assert!(ran > 0);
-    assert!(failures.is_empty(), "{} of {ran} cases panicked:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} of {ran} cases panicked or were refused without naming their file:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
 
 fn read(path: impl AsRef<Path>) -> Vec<u8> {
@@ -249,6 +276,9 @@ fn made() -> &'static Made {
             path_str(&reduced),
             "--predicted",
             path_str(&beams),
+            // The synthetic clock is exact: the products are what is mutated, not the search.
+            "--clock-offset",
+            "0",
         ]);
         assert!(output.status.success(), "{}", common::stderr(&output));
         Made { run, synth, reduced, _dir: dir }
@@ -349,7 +379,7 @@ fn set_up_files_and_plans_never_panic() {
                     let _ = hotspot::hardware::emitter::parse_command(line);
                     all &= split_frame(line).is_some_and(|(_, command)| parse_commands(command).is_ok());
                 }
-                if all { Ok(()) } else { Err("a command line refused".into()) }
+                if all { Ok(()) } else { Err(format!("{}: a command line refused", file.display())) }
             },
         },
     ];
