@@ -269,6 +269,41 @@ fn rig_values_outside_their_physical_range_are_refused_naming_the_key_and_line()
 }
 
 #[test]
+fn rig_values_the_boards_refuse_are_refused_as_input_naming_the_key_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = common::plan_file(dir.path(), "p.csv", &["point", "--geometry", "K1", "--at", "0.29,0.23"]);
+    // Each value is in its physical range but not an operand the EZHR17EN takes: the run
+    // failed at the boards' start-up (exit 1, after the folder was made) before.
+    for (lines, key, line) in [
+        ("microsteps_per_rev = 1", "microsteps_per_rev", 3),
+        ("encoder_ticks_per_rev = 100\nmicrosteps_per_rev = 10000000", "microsteps_per_rev", 4),
+        ("acceleration_factor = 65535", "acceleration_factor", 3),
+        ("max_speed_ticks_per_s = 3e6", "max_speed_ticks_per_s", 3),
+    ] {
+        let rig = dir.path().join("rig.toml");
+        std::fs::write(&rig, format!("# a rig\n[motion]\n{lines}\n")).unwrap();
+        let out = dir.path().join("run");
+        let output = hotspot(&[
+            "run",
+            "--geometry",
+            "K1",
+            "--plan",
+            path_str(&plan),
+            "--sim",
+            "--rig",
+            path_str(&rig),
+            "--out",
+            path_str(&out),
+        ]);
+        assert_eq!(output.status.code(), Some(2), "{lines}: {}", stderr(&output));
+        let message = stderr(&output);
+        let place = format!("{}, line {line}, column {key}", rig.display());
+        assert!(message.contains(&place) && message.contains("outside"), "{lines}: {message}");
+        assert!(!out.exists(), "{lines}: nothing written");
+    }
+}
+
+#[test]
 fn huge_coordinates_and_counts_are_refused_before_anything_is_allocated() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
@@ -388,6 +423,34 @@ fn assert_complete_or_refused(out: &Path, when: &str) -> bool {
     }
     assert_eq!(report.status.success(), publish.status.success(), "{when}: {}{}", stderr(&report), stderr(&publish));
     report.status.success()
+}
+
+#[test]
+fn a_rerun_removes_the_temporaries_a_killed_reduction_left_and_nothing_else() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, synth) = measurement(dir.path());
+    let out = dir.path().join("reduced");
+    // The clock given: this test is about the outputs, not the offset search.
+    let fixed = ["--clock-offset", "0"];
+    let first = reduce(&run, &synth, &out, &fixed);
+    assert!(first.status.success(), "{}", stderr(&first));
+    // What a kill -9 leaves: temporaries named by csvio::partial_path, of a process that
+    // is gone (a pid above Linux's largest, 2^22, was never alive), beside the outputs
+    // and among the maps; and files of the user's that merely look alike.
+    let maps = out.join("maps");
+    let stale = [out.join(".maps.parquet.4194999.0.partial"), maps.join(".feed00_pol0.png.4194999.7.partial")];
+    let kept = [out.join("notes.partial"), out.join(".draft.partial"), maps.join(".feed00_pol0.png.partial")];
+    for file in stale.iter().chain(&kept) {
+        std::fs::write(file, b"left over").unwrap();
+    }
+    let again = reduce(&run, &synth, &out, &fixed);
+    assert!(again.status.success(), "{}", stderr(&again));
+    for file in &stale {
+        assert!(!file.exists(), "{} survived the rerun", file.display());
+    }
+    for file in &kept {
+        assert_eq!(std::fs::read(file).unwrap(), b"left over", "{} is not hotspot's to remove", file.display());
+    }
 }
 
 #[test]
