@@ -637,7 +637,9 @@ fn glitches_are_masked() {
         let worst = differences.iter().map(|d| d.0).fold(0.0, f64::max);
         let spread = rms(&differences.iter().map(|d| d.0).collect::<Vec<_>>());
         let at = differences.iter().copied().max_by(|a, b| a.0.total_cmp(&b.0)).map_or(0.0, |d| d.1);
-        say(format!("glitches: width {width:>2}: map differences rms {spread:.3} σ; the worst pixel is at {at:.0} σ of signal"));
+        say(format!(
+            "glitches: width {width:>2}: map differences rms {spread:.3} σ; the worst pixel is at {at:.0} σ of signal"
+        ));
         say(format!(
             "glitches: width {width:>2}, 10–50 σ: {masked}/{events} events in chop windows masked ({:.1} %; on beam peaks {bright_masked}/{bright_events}); clean samples masked {:.4} % (on peaks {:.4} %); maps differ from the glitch-free ones by ≤ {worst:.3} σ{}",
             100.0 * fraction,

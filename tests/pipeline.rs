@@ -79,7 +79,8 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     }
     // Where the time went: every stage, in order (no clock pass with a fixed offset).
     let stages: Vec<&str> = result.timings.0.iter().map(|s| s.stage.as_str()).collect();
-    let expected = ["read", "lock-in", "QA", "calibration", "co-add", "write", "fit", "report", "publish"];
+    let expected =
+        ["read", "lock-in", "QA", "calibration", "channel map", "co-add", "write", "fit", "report", "publish"];
     assert_eq!(stages, expected);
     assert!(result.timings.0.iter().all(|s| s.seconds >= 0.0) && result.timings.total() > 0.0);
     let recorded: Vec<&str> = summary.stage_seconds.0.iter().map(|s| s.stage.as_str()).collect();

@@ -131,13 +131,11 @@ pub fn reduction_summary(result: &PipelineOutcome, out: &Path) -> String {
     } else {
         format!("\ntimestream gaps (masked, {}): {}", outcome.timestream_gaps.len(), outcome.timestream_gaps.join("; "))
     };
-    let misassigned: String = outcome.misassigned.iter().map(|m| format!("\nwarning: {}", m.warning())).collect();
-    let drift = outcome.drift.as_ref().map_or_else(String::new, |d| {
-        let warning = if d.too_faint() { "warning: " } else { "" };
-        format!("\n{warning}drift: {}", d.verdict)
-    });
+    // What was applied and why; a tie point too faint to trust, and channels of the wrong
+    // feed, come again among the report's warnings below.
+    let drift = outcome.drift.as_ref().map_or_else(String::new, |d| format!("\ndrift: {}", d.verdict));
     format!(
-        "reduced {} dwells ({} flagged) with {} channels ({} flagged) in {} blocks; clock offset {:+.4} s{}; {} maps{gaps}{drift}{misassigned}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
+        "reduced {} dwells ({} flagged) with {} channels ({} flagged) in {} blocks; clock offset {:+.4} s{}; {} maps{gaps}{drift}\nwrote {}/lockin.parquet, maps.parquet, qa.csv, phases.csv, provenance.json\n{fits}\n{published}",
         outcome.dwells,
         outcome.dwells_flagged,
         outcome.channels_used,

@@ -38,6 +38,9 @@ pub struct Summary {
     pub dwells: Option<usize>,
     /// Detector clock minus mapper clock (s).
     pub clock_offset_s: Option<f64>,
+    /// What the tie-point drift test found and applied (older summaries have none).
+    #[serde(default)]
+    pub drift: Option<String>,
     pub maps: usize,
     pub converged: usize,
     /// Over converged beams with a prediction; absent without one.
@@ -186,6 +189,7 @@ impl Summary {
             run_end_utc: context.end.map(utc_string),
             dwells: (context.dwells > 0).then_some(context.dwells),
             clock_offset_s: context.clock_offset.and_then(number),
+            drift: context.drift.clone(),
             maps: results.len(),
             converged: results.iter().filter(|r| r.fit.status == FitStatus::Converged).count(),
             headline: summary.map(|s| Headline {

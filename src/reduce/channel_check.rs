@@ -31,7 +31,7 @@ pub fn channel_beam(values: &[Option<(f64, f64)>], positions: &[Point], pixel: f
         .iter()
         .filter_map(|v| v.filter(|v| v.1 > 0.0 && v.0.is_finite()))
         .fold((f64::NEG_INFINITY, f64::NEG_INFINITY), |(p, s), (v, sigma)| (p.max(v), s.max(v / sigma)));
-    if !(peak_snr >= SNR_MIN) {
+    if peak_snr.is_nan() || peak_snr < SNR_MIN {
         return None;
     }
     let (mut sum, mut weight, mut count) = (Point::new(0.0, 0.0), 0.0, 0usize);

@@ -112,6 +112,9 @@ impl Demodulated {
     }
 }
 
+/// One channel's prefix sums of its sub-block sums and sample counts, and its noise σ.
+type Prefixed = (Vec<(f64, f64)>, Vec<u64>, f64);
+
 /// What the wide search found.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WideSearch {
@@ -146,7 +149,7 @@ pub fn search(demodulated: &Demodulated, windows: &[DwellWindow], range: f64) ->
     let directions = ScanDirections::of(windows);
     let reach = (range / step).floor() as i64;
     // Per channel: prefix sums of the sub-block sums and counts, and its noise σ.
-    let channels: Vec<(Vec<(f64, f64)>, Vec<u64>, f64)> = demodulated
+    let channels: Vec<Prefixed> = demodulated
         .sums
         .par_iter()
         .zip(&demodulated.counts)
@@ -334,7 +337,7 @@ impl ScanDirections {
             }
             let (total, variance) = bins.values().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
             // Too little chop in this direction to place anything.
-            if !(total > 5.0 * variance.sqrt()) {
+            if total.is_nan() || total <= 5.0 * variance.sqrt() {
                 return None;
             }
             Some(bins.into_iter().map(|(k, (p, v))| (k, (p / total, v / (total * total)))).collect())
@@ -369,8 +372,8 @@ mod tests {
             windows.push(DwellWindow {
                 point_id: k as u32,
                 role: "grid".into(),
-                row: row as i32,
-                col: col as i32,
+                row,
+                col,
                 position: Point::new(0.01 * col as f64, 0.01 * row as f64),
                 start: t,
                 end: t + 4.0,

@@ -495,7 +495,7 @@ fn check_channel_map(
     let grid_dwells: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
     let positions: Vec<Point> = grid_dwells.iter().map(|&d| windows[d].position).collect();
     let pitch = channel_check::pitch(&positions);
-    if !(pitch > 0.0) {
+    if pitch.is_nan() || pitch <= 0.0 {
         return Vec::new();
     }
     let mut feeds: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
