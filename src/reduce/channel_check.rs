@@ -10,7 +10,14 @@
 //! beam's half-maximum radius (and two pixels) is flagged. A faint channel cannot be judged
 //! and is left alone, so correct data are not flagged at any SNR.
 
+use std::collections::BTreeMap;
+
+use rayon::prelude::*;
+
 use crate::geometry::Point;
+use crate::instrument::channels::ChannelInfo;
+use crate::reduce::coadd::ChannelValues;
+use crate::reduce::DwellWindow;
 
 /// A channel must peak at this many σ in one dwell for its position to be judged.
 pub const SNR_MIN: f64 = 10.0;
@@ -110,6 +117,71 @@ pub fn pitch(positions: &[Point]) -> f64 {
     }
     let middle = nearest.len() / 2;
     *nearest.select_nth_unstable_by(middle, f64::total_cmp).1
+}
+
+/// A channel whose beam lies away from its feed's (flagged `beam_elsewhere`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MisassignedChannel {
+    pub channel: String,
+    pub feed: u32,
+    pub pol: u32,
+    /// Distance from its centroid to the feed's (m).
+    pub distance_m: f64,
+    #[serde(skip)]
+    pub(crate) index: usize,
+}
+
+impl MisassignedChannel {
+    /// The warning printed and reported for it.
+    pub fn warning(&self) -> String {
+        format!(
+            "{} sees its beam {:.0} mm from feed {}'s: is the channel map right? (left out of the co-add)",
+            self.channel,
+            self.distance_m * 1e3,
+            self.feed
+        )
+    }
+}
+
+/// Every good channel's beam against its feed's (both polarisations together: one feed
+/// horn, one place on the mirror), over the grid dwells.
+pub(crate) fn check_channel_map(
+    values: &[ChannelValues],
+    good: &[usize],
+    channels: &[ChannelInfo],
+    windows: &[DwellWindow],
+) -> Vec<MisassignedChannel> {
+    let grid_dwells: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
+    let positions: Vec<Point> = grid_dwells.iter().map(|&d| windows[d].position).collect();
+    let pitch = pitch(&positions);
+    if pitch.is_nan() || pitch <= 0.0 {
+        return Vec::new();
+    }
+    let mut feeds: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for &k in good {
+        feeds.entry(channels[k].feed).or_default().push(k);
+    }
+    let mut found = Vec::new();
+    for members in feeds.values() {
+        let beams: Vec<Option<ChannelBeam>> = members
+            .par_iter()
+            .map(|&k| {
+                let own: Vec<Option<(f64, f64)>> = grid_dwells.iter().map(|&d| values[k][d]).collect();
+                channel_beam(&own, &positions, pitch * pitch)
+            })
+            .collect();
+        for m in misplaced(&beams, pitch) {
+            let c = &channels[members[m.channel]];
+            found.push(MisassignedChannel {
+                channel: c.channel.clone(),
+                feed: c.feed,
+                pol: c.pol,
+                distance_m: m.distance,
+                index: members[m.channel],
+            });
+        }
+    }
+    found
 }
 
 #[cfg(test)]

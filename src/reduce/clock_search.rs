@@ -21,8 +21,9 @@ use std::collections::BTreeMap;
 
 use rayon::prelude::*;
 
+use crate::error::{Error, Result};
 use crate::reduce::block::ChannelBlock;
-use crate::reduce::DwellWindow;
+use crate::reduce::{ClockOffset, DwellWindow};
 
 /// Sub-blocks per chop period: the search grid (25 ms at 5 Hz), fine enough for the narrow
 /// search that follows to start within its reach.
@@ -274,6 +275,33 @@ pub fn search(demodulated: &Demodulated, windows: &[DwellWindow], range: f64) ->
         peak_power: scan[chosen].0,
         terms: scan[chosen].2,
     })
+}
+
+/// The wide search's offset, or why the chop does not single one out: no chop power found,
+/// a competing offset too close in power, or the best offset at the search's edge.
+pub fn judge(found: Option<&WideSearch>, range: f64) -> Result<f64> {
+    let Some(found) = found else {
+        return Err(Error::Rejected(
+            "no usable channel or dwell to search the clock offset with: give a fixed clock offset".into(),
+        ));
+    };
+    if found.at_edge {
+        return Err(Error::Rejected(format!(
+            "the clock offset is not determined: the chop power peaks at {:+.3} s, at the edge of the ±{range} s \
+             search (the true offset may lie beyond it); give a fixed clock offset, or a wider search",
+            found.offset
+        )));
+    }
+    match (found.significance, found.runner_up) {
+        (Some(z), Some(other)) if z.is_nan() || z < ClockOffset::SIGNIFICANCE_MIN => Err(Error::Rejected(format!(
+            "the clock offset is not determined: the chop power at {:+.3} s stands only {z:.1}σ above that at {other:+.3} s \
+             (at least {}σ needed within the ±{range} s search): a regular dwell cadence or a faint source makes \
+             offsets a dwell apart look alike, or the run directory is not these timestreams'; give a fixed clock offset",
+            found.offset,
+            ClockOffset::SIGNIFICANCE_MIN
+        ))),
+        _ => Ok(found.offset),
+    }
 }
 
 /// Peaks within this many σ of the best one's power are rivals the power cannot rule out.

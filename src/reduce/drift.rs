@@ -12,6 +12,8 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
+use crate::reduce::DwellWindow;
+
 /// Δχ² (1 dof) an added order must buy: a 3σ improvement (p ≈ 0.003).
 pub const SIGNIFICANCE: f64 = 9.0;
 /// Highest polynomial order tried.
@@ -295,6 +297,42 @@ impl DriftReport {
     pub fn too_faint(&self) -> bool {
         self.linear_sigma.is_none_or(|s| s.is_nan() || s > DRIFT_TO_CONSTRAIN)
     }
+}
+
+/// Tests the drift at the tie dwells among `windows` in the `good` channels' `values`
+/// (value, σ per channel and dwell) and, where a drift is found and `apply`, divides every
+/// dwell's value by it (σ with the model's uncertainty). None without tie points.
+pub fn correct_from_ties(
+    values: &mut [Vec<Option<(f64, f64)>>],
+    good: &[usize],
+    windows: &[DwellWindow],
+    apply: bool,
+) -> Option<DriftReport> {
+    let ties: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role == "tie").collect();
+    if ties.is_empty() {
+        return None;
+    }
+    let tie_values: Vec<Vec<Option<(f64, f64)>>> =
+        good.iter().map(|&c| ties.iter().map(|&k| values[c][k]).collect()).collect();
+    let times: Vec<f64> = ties.iter().map(|&k| windows[k].t_on).collect();
+    let dwell_times: Vec<f64> = windows.iter().map(|w| w.t_on).collect();
+    let Some(model) = tie_gains(&tie_values, &times).and_then(|g| DriftModel::fit(g, &dwell_times)) else {
+        return Some(DriftReport::unfitted(ties.len()));
+    };
+    let mut report = model.report.clone();
+    if apply && model.order > 0 {
+        for channel in values.iter_mut() {
+            for (k, v) in channel.iter_mut().enumerate() {
+                if let Some(value) = v {
+                    *value = model.correct(windows[k].t_on, *value);
+                }
+            }
+        }
+    } else if model.order > 0 {
+        report.applied = false;
+        report.verdict = format!("drift correction turned off (the data call for one: {})", report.verdict);
+    }
+    Some(report)
 }
 
 #[cfg(test)]

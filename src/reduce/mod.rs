@@ -15,6 +15,7 @@ pub mod channel_check;
 pub mod clock;
 pub mod clock_search;
 pub mod coadd;
+mod config;
 pub mod despike;
 pub mod drift;
 pub mod lockin;
@@ -23,6 +24,10 @@ mod parquet_writer;
 pub mod passes;
 pub mod products;
 pub mod qa;
+mod windows;
+
+pub use config::{ClockOffset, ReduceConfig};
+pub use windows::{dwell_windows, DwellWindow};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -36,181 +41,16 @@ use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::stream::StreamSet;
 use crate::plan::lattice::index_by_pitch;
 use crate::progress::{Progress, Timings};
-use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles, RunLog};
+use crate::rundir::{read_run_log, sha256_file, utc_string, RunFiles};
 use bands::{SpecBinning, SpectralBand};
 use block::median_rate;
+use channel_check::{check_channel_map, MisassignedChannel};
 use lockin::LockIn;
 use passes::{clock_candidates, clock_pass, main_pass, wide_clock_pass, Pass, Segments};
 use products::{
     InputFile, LockinColumns, MapRow, Maps, Parameters, Provenance, ReductionPaths, ResultsRecord, Software,
 };
 use qa::{flag_noisy, ChannelQa, Flag, QaAccumulator};
-
-/// Where the clock offset comes from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ClockOffset {
-    /// Search ±`range` s for the offset that maximises the demodulated power.
-    Auto {
-        range: f64,
-    },
-    Fixed(f64),
-}
-
-impl ClockOffset {
-    /// The default search: ±60 s covers an NTP slip of seconds and a run directory logged
-    /// on a clock a minute off; beyond it the run and the timestreams rarely overlap at all.
-    pub const AUTO_RANGE: f64 = 60.0;
-    /// How far either side of the wide search's answer the fine search looks (s): a few
-    /// wide-grid steps and the chop's flat-topped power peak (a half-period) with room.
-    pub const FINE_RANGE: f64 = 0.5;
-    /// How many σ the best offset's power must stand above every competing offset.
-    pub const SIGNIFICANCE_MIN: f64 = 5.0;
-
-    pub fn auto() -> ClockOffset {
-        ClockOffset::Auto { range: Self::AUTO_RANGE }
-    }
-
-    /// The reach the fine search (and the blocks' overlap) needs.
-    fn fine_range(&self) -> f64 {
-        match *self {
-            ClockOffset::Auto { range } => range.min(Self::FINE_RANGE),
-            ClockOffset::Fixed(_) => 0.0,
-        }
-    }
-}
-
-/// Every parameter of the reduction.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ReduceConfig {
-    pub specs: Option<Vec<u32>>,
-    /// Spectral bands to map on their own beside the co-add of every spectral channel.
-    pub spec_bands: Option<SpecBinning>,
-    pub pols: Option<Vec<u32>>,
-    pub spike_threshold: f64,
-    pub spike_dilate: usize,
-    pub baseline_order: usize,
-    /// Largest fraction of a dwell's window that may be masked before the dwell is flagged.
-    pub max_masked_fraction: f64,
-    pub clock_offset: ClockOffset,
-    pub drift: bool,
-    /// Per-dwell SNR above which a dwell pins a channel's phase.
-    pub phase_snr_min: f64,
-    /// Pixel size for plans without a grid.
-    pub pixel: Option<Point>,
-    /// Co-add a feed's polarisations into one map labelled [`COMBINED_POL`].
-    pub combine_pols: bool,
-    /// Memory (MB) a block of samples may take; the run is streamed in such blocks.
-    pub memory_mb: f64,
-}
-
-impl Default for ReduceConfig {
-    fn default() -> Self {
-        ReduceConfig {
-            specs: None,
-            spec_bands: None,
-            pols: None,
-            spike_threshold: 6.0,
-            spike_dilate: 2,
-            baseline_order: 1,
-            max_masked_fraction: 0.2,
-            clock_offset: ClockOffset::auto(),
-            drift: true,
-            phase_snr_min: 5.0,
-            pixel: None,
-            combine_pols: false,
-            memory_mb: 1024.0,
-        }
-    }
-}
-
-impl ReduceConfig {
-    /// The first setting no reduction can use, as (its name, what is wrong). Names are
-    /// the fields' (as batch files spell them); a front end may map them to its own.
-    pub fn invalid_setting(&self) -> Option<(&'static str, &'static str)> {
-        let checks = [
-            (
-                // Below 1σ most of every timestream is "a spike" and nothing is left to map.
-                (1.0..=1e6).contains(&self.spike_threshold),
-                "spike_threshold",
-                "must lie in 1 .. 1e6 σ",
-            ),
-            ((0.0..=1.0).contains(&self.max_masked_fraction), "max_masked_fraction", "must lie in [0, 1]"),
-            (
-                self.phase_snr_min.is_finite() && self.phase_snr_min >= 0.0,
-                "phase_snr_min",
-                "must be a non-negative SNR",
-            ),
-            (self.memory_mb.is_finite() && self.memory_mb > 0.0, "memory_mb", "must be a positive size"),
-            (self.baseline_order <= 5, "baseline_order", "must be 0 to 5"),
-            (
-                self.pixel.is_none_or(|p| p.x > 0.0 && p.y > 0.0 && p.x < 10.0 && p.y < 10.0),
-                "pixel",
-                "must be two positive sizes below 10 m",
-            ),
-            (
-                match self.clock_offset {
-                    ClockOffset::Fixed(s) => s.is_finite() && s.abs() < 1e6,
-                    ClockOffset::Auto { range } => range.is_finite() && range > 0.0 && range <= 3600.0,
-                },
-                "clock_offset",
-                "must be a finite offset in seconds (or an automatic search of at most an hour)",
-            ),
-        ];
-        checks.into_iter().find(|(ok, _, _)| !ok).map(|(_, name, problem)| (name, problem))
-    }
-
-    /// Refuses settings no reduction can use, naming the setting.
-    pub fn validate(&self) -> Result<()> {
-        if let Some(problem) = self.spec_bands.as_ref().and_then(SpecBinning::problem) {
-            return Err(Error::Rejected(format!("the reduction setting spec_bands {problem}")));
-        }
-        match self.invalid_setting() {
-            Some((name, problem)) => Err(Error::Rejected(format!("the reduction setting {name} {problem}"))),
-            None => Ok(()),
-        }
-    }
-}
-
-/// A dwell's chop window on the mapper clock.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DwellWindow {
-    pub point_id: u32,
-    pub role: String,
-    pub row: i32,
-    pub col: i32,
-    pub position: Point,
-    /// First edge (the initial OFF) and last OFF edge: a whole number of chop periods.
-    pub start: f64,
-    pub end: f64,
-    /// First ON edge: the phase reference.
-    pub t_on: f64,
-    pub omega: f64,
-    pub duty: f64,
-}
-
-/// Chop windows of every dwell of a run log.
-pub fn dwell_windows(log: &RunLog) -> Vec<DwellWindow> {
-    log.dwells
-        .iter()
-        .filter_map(|d| {
-            let edges: Vec<&(u32, f64, bool)> = log.edges.iter().filter(|e| e.0 == d.point_id).collect();
-            let start = edges.first()?.1;
-            let end = edges.last()?.1;
-            Some(DwellWindow {
-                point_id: d.point_id,
-                role: d.role.clone(),
-                row: d.row,
-                col: d.col,
-                position: d.position,
-                start,
-                end,
-                t_on: d.t_start,
-                omega: 2.0 * std::f64::consts::PI * d.chop.hz,
-                duty: d.chop.duty,
-            })
-        })
-        .collect()
-}
 
 /// Inputs of a reduction.
 #[derive(Debug, Clone, PartialEq)]
@@ -430,99 +270,8 @@ fn calibrate_channels(
 
     // Drift from tie points: tested, and applied (with its covariance) only where the tie
     // gains are inconsistent with a constant.
-    let ties: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role == "tie").collect();
-    let drift = (!ties.is_empty()).then(|| {
-        let tie_values: Vec<Vec<Option<(f64, f64)>>> =
-            good.iter().map(|&c| ties.iter().map(|&k| values[c][k]).collect()).collect();
-        let times: Vec<f64> = ties.iter().map(|&k| windows[k].t_on).collect();
-        let dwell_times: Vec<f64> = windows.iter().map(|w| w.t_on).collect();
-        let model = drift::tie_gains(&tie_values, &times).and_then(|g| drift::DriftModel::fit(g, &dwell_times));
-        match model {
-            Some(model) => {
-                let mut report = model.report.clone();
-                if config.drift && model.order > 0 {
-                    for channel in &mut values {
-                        for (k, v) in channel.iter_mut().enumerate() {
-                            if let Some(value) = v {
-                                *value = model.correct(windows[k].t_on, *value);
-                            }
-                        }
-                    }
-                } else if model.order > 0 {
-                    report.applied = false;
-                    report.verdict = format!("drift correction turned off (the data call for one: {})", report.verdict);
-                }
-                report
-            }
-            None => drift::DriftReport::unfitted(ties.len()),
-        }
-    });
+    let drift = drift::correct_from_ties(&mut values, good, windows, config.drift);
     Calibrated { phases, values, drift }
-}
-
-/// A channel whose beam lies away from its feed's (flagged `beam_elsewhere`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct MisassignedChannel {
-    pub channel: String,
-    pub feed: u32,
-    pub pol: u32,
-    /// Distance from its centroid to the feed's (m).
-    pub distance_m: f64,
-    #[serde(skip)]
-    index: usize,
-}
-
-impl MisassignedChannel {
-    /// The warning printed and reported for it.
-    pub fn warning(&self) -> String {
-        format!(
-            "{} sees its beam {:.0} mm from feed {}'s: is the channel map right? (left out of the co-add)",
-            self.channel,
-            self.distance_m * 1e3,
-            self.feed
-        )
-    }
-}
-
-/// Every good channel's beam against its feed's (both polarisations together: one feed
-/// horn, one place on the mirror), over the grid dwells.
-fn check_channel_map(
-    values: &[coadd::ChannelValues],
-    good: &[usize],
-    channels: &[ChannelInfo],
-    windows: &[DwellWindow],
-) -> Vec<MisassignedChannel> {
-    let grid_dwells: Vec<usize> = (0..windows.len()).filter(|&k| windows[k].role != "tie").collect();
-    let positions: Vec<Point> = grid_dwells.iter().map(|&d| windows[d].position).collect();
-    let pitch = channel_check::pitch(&positions);
-    if pitch.is_nan() || pitch <= 0.0 {
-        return Vec::new();
-    }
-    let mut feeds: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-    for &k in good {
-        feeds.entry(channels[k].feed).or_default().push(k);
-    }
-    let mut found = Vec::new();
-    for members in feeds.values() {
-        let beams: Vec<Option<channel_check::ChannelBeam>> = members
-            .par_iter()
-            .map(|&k| {
-                let own: Vec<Option<(f64, f64)>> = grid_dwells.iter().map(|&d| values[k][d]).collect();
-                channel_check::channel_beam(&own, &positions, pitch * pitch)
-            })
-            .collect();
-        for m in channel_check::misplaced(&beams, pitch) {
-            let c = &channels[members[m.channel]];
-            found.push(MisassignedChannel {
-                channel: c.channel.clone(),
-                feed: c.feed,
-                pol: c.pol,
-                distance_m: m.distance,
-                index: members[m.channel],
-            });
-        }
-    }
-    found
 }
 
 /// Co-adds and grids each (feed, pol) over the grid dwells — all its spectral channels,
@@ -676,33 +425,6 @@ fn provenance(
     })
 }
 
-/// The wide search's offset, or why the chop does not single one out: no chop power found,
-/// a competing offset too close in power, or the best offset at the search's edge.
-fn judge_wide_search(found: Option<&clock_search::WideSearch>, range: f64) -> Result<f64> {
-    let Some(found) = found else {
-        return Err(Error::Rejected(
-            "no usable channel or dwell to search the clock offset with: give a fixed clock offset".into(),
-        ));
-    };
-    if found.at_edge {
-        return Err(Error::Rejected(format!(
-            "the clock offset is not determined: the chop power peaks at {:+.3} s, at the edge of the ±{range} s \
-             search (the true offset may lie beyond it); give a fixed clock offset, or a wider search",
-            found.offset
-        )));
-    }
-    match (found.significance, found.runner_up) {
-        (Some(z), Some(other)) if z.is_nan() || z < ClockOffset::SIGNIFICANCE_MIN => Err(Error::Rejected(format!(
-            "the clock offset is not determined: the chop power at {:+.3} s stands only {z:.1}σ above that at {other:+.3} s \
-             (at least {}σ needed within the ±{range} s search): a regular dwell cadence or a faint source makes \
-             offsets a dwell apart look alike, or the run directory is not these timestreams'; give a fixed clock offset",
-            found.offset,
-            ClockOffset::SIGNIFICANCE_MIN
-        ))),
-        _ => Ok(found.offset),
-    }
-}
-
 /// Runs the whole reduction, writes its outputs, and returns the maps for the next stages.
 pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig, progress: &dyn Progress) -> Result<Reduction> {
     reduce_with(inputs, config, progress, &|| Ok(())).map(|(reduction, _)| reduction)
@@ -744,7 +466,7 @@ pub fn reduce_with(
                 // Wide and coarse first, where the search reaches beyond the fine one.
                 let centre = if range > ClockOffset::FINE_RANGE {
                     let found = wide_clock_pass(&pass, windows, &candidates, range, progress)?;
-                    let centre = judge_wide_search(found.as_ref(), range)?;
+                    let centre = clock_search::judge(found.as_ref(), range)?;
                     wide = found;
                     centre
                 } else {
