@@ -84,9 +84,9 @@ fn each_map_is_fitted_once_and_every_output_reads_back_to_the_results_in_memory(
     assert_eq!(stages, expected);
     assert!(result.timings.0.iter().all(|s| s.seconds >= 0.0) && result.timings.total() > 0.0);
     let recorded: Vec<&str> = summary.stage_seconds.0.iter().map(|s| s.stage.as_str()).collect();
-    assert_eq!(recorded, expected[..7], "summary.json has the stages before the report");
+    assert_eq!(recorded, expected[..8], "summary.json has the stages before the report");
     let provenance = Provenance::read(&paths.provenance()).unwrap();
-    assert_eq!(provenance.results.stage_seconds.0.len(), 6, "provenance.json has the reduction's");
+    assert_eq!(provenance.results.stage_seconds.0.len(), 7, "provenance.json has the reduction's");
     let text = std::fs::read_to_string(paths.summary()).unwrap();
     assert!(!text.contains("NaN") && text.contains("\"command\""), "{text}");
     // It validates against its published schema, and the check can fail.

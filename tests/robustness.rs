@@ -48,6 +48,12 @@ fn reduce(run: &Path, synth: &Path, out: &Path, extra: &[&str]) -> std::process:
     let (timestreams, channels) = (synth.join("timestreams.parquet"), synth.join("channels.csv"));
     let mut args = vec!["reduce", "--timestreams", path_str(&timestreams), "--channels", path_str(&channels)];
     args.extend(["--run", path_str(run), "--out", path_str(out)]);
+    // These runs are 12-point rasters at a regular cadence, which the automatic clock search
+    // rightly calls ambiguous (offsets a dwell apart catch the same chop); the synthetic
+    // clocks agree exactly, and these tests are about the outputs, not the clock.
+    if !extra.iter().any(|a| a.starts_with("--clock-offset")) {
+        args.extend(["--clock-offset", "0"]);
+    }
     args.extend_from_slice(extra);
     hotspot(&args)
 }
@@ -479,7 +485,7 @@ fn a_second_writer_is_refused_and_an_interrupted_reduction_says_it_is_incomplete
         let (timestreams, channels) = (synth.join("timestreams.parquet"), synth.join("channels.csv"));
         std::process::Command::new(env!("CARGO_BIN_EXE_hotspot"))
             .args(["reduce", "--timestreams", path_str(&timestreams), "--channels", path_str(&channels)])
-            .args(["--run", path_str(&run), "--out", path_str(&out), "--pols", pols])
+            .args(["--run", path_str(&run), "--out", path_str(&out), "--pols", pols, "--clock-offset", "0"])
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
             .spawn()

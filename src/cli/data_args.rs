@@ -378,7 +378,7 @@ pub(crate) fn parse_unix_time(text: &str) -> Result<f64, String> {
     let range = hotspot::clock::UNIX_TIMES;
     text.trim().parse::<f64>().ok().filter(|t| range.contains(t)).ok_or_else(|| {
         format!(
-            "expected a UNIX time in seconds from {:.0} to {:.0} (2001 to 5138), found {text:?}",
+            "{text:?} is not a UNIX time a measurement can carry (seconds from {:.0} to {:.0}: 2001 to 5138)",
             range.start(),
             range.end()
         )
