@@ -224,10 +224,9 @@ pub fn spike_mask_within(series: &[f32], spans: &[MaskSpan], threshold: f64, dil
         for &s in strides {
             let r = residual_strided(&series[context.clone()], s);
             let beyond = |v: f32, k: f64| !v.is_finite() || (sigma > 0.0 && f64::from(v).abs() > k * sigma);
-            let flagged: Vec<bool> = r.iter().map(|&v| beyond(v, threshold)).collect();
             // Hysteresis: a glitch's decaying tail (and its rise) stays masked while it is
             // still above TAIL_SIGMA, not only while above the threshold.
-            let mut held = flagged.clone();
+            let mut held: Vec<bool> = r.iter().map(|&v| beyond(v, threshold)).collect();
             for k in 1..r.len() {
                 held[k] |= held[k - 1] && beyond(r[k], TAIL_SIGMA);
             }
