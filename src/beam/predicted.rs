@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::beam::fit::{fit_map, FitStatus, Sample};
-use crate::beam::{read_beam_table, BeamEntry};
+use crate::beam::{read_beam_table, BeamEntry, GaussianBeam};
 use crate::csvio::CsvTable;
 use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
@@ -41,28 +41,36 @@ fn fit_gridded(table: &CsvTable) -> Result<Vec<BeamEntry>> {
     }
     grids
         .into_iter()
-        .map(|((feed, pol), points)| {
-            // The model is noise-free: a uniform σ far below the peak makes every sample count
-            // equally and keeps the detection test out of the way; the parameters do not
-            // depend on the σ's scale.
-            let peak = points.iter().map(|(_, v)| v.abs()).fold(0.0, f64::max);
-            let sigma = if peak > 0.0 { peak * 1e-6 } else { 1.0 };
-            let samples: Vec<Sample> =
-                points.iter().map(|&(position, value)| Sample { position, value, sigma }).collect();
-            let fit = fit_map(&samples, 5.0);
-            if fit.status != FitStatus::Converged {
+        .map(|((feed, pol), points)| match fit_intensity(&points) {
+            Ok(beam) => Ok(BeamEntry { feed, pol, beam }),
+            Err(status) => {
                 let pol_text = pol.map_or_else(|| "*".to_string(), |p| p.to_string());
-                return Err(Error::input(
+                Err(Error::input(
                     Location::file(table.source()),
                     format!(
                         "the gridded prediction for feed {feed} pol {pol_text} ({} points) could not be fitted \
-                         with a Gaussian (status {}); it must contain the whole main lobe",
+                         with a Gaussian (status {status}); it must contain the whole main lobe",
                         points.len(),
-                        fit.status
                     ),
-                ));
+                ))
             }
-            Ok(BeamEntry { feed, pol, beam: fit.beam })
         })
         .collect()
+}
+
+/// The Gaussian that the measurement's fitter finds in a noise-free gridded intensity (model
+/// positions and values), or the fitter's status when it finds none.
+pub fn fit_intensity(points: &[(Point, f64)]) -> std::result::Result<GaussianBeam, FitStatus> {
+    // The model is noise-free: a uniform σ far below the peak makes every sample count
+    // equally and keeps the detection test out of the way; the parameters do not depend on
+    // the σ's scale.
+    let peak = points.iter().map(|(_, v)| v.abs()).fold(0.0, f64::max);
+    let sigma = if peak > 0.0 { peak * 1e-6 } else { 1.0 };
+    let samples: Vec<Sample> = points.iter().map(|&(position, value)| Sample { position, value, sigma }).collect();
+    let fit = fit_map(&samples, 5.0);
+    if fit.status == FitStatus::Converged {
+        Ok(fit.beam)
+    } else {
+        Err(fit.status)
+    }
 }
