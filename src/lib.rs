@@ -6,6 +6,7 @@
 //! what each CLI subcommand does, so the binary only parses arguments.
 
 pub mod accuracy;
+pub mod align;
 pub mod beam;
 pub mod clock;
 pub mod commands;

@@ -222,6 +222,20 @@ enum Command {
         #[arg(long)]
         predicted: Option<PathBuf>,
     },
+    /// What to move, and by how much: reductions' fitted beams solved against an alignment
+    /// model (MODEL.toml: [solve] dof = [...], one [[beam]] per feed/pol with its ZBF and
+    /// surface) for the source plane's and the mapper frame's misalignments.
+    Align {
+        /// A reduction directory (its fits.csv); repeat to solve several together.
+        #[arg(long, required = true)]
+        reduced: Vec<PathBuf>,
+        /// The alignment model TOML.
+        #[arg(long)]
+        model: PathBuf,
+        /// Where alignment.json, alignment.md and alignment_solution.png go.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Predicted beam on a mirror: a Zemax POP field (ZBF) propagated by Rayleigh-Sommerfeld
     /// summation onto the surface in a TOML file, as gridded intensity (feed,pol,x_m,y_m,intensity).
     Predict {
@@ -348,6 +362,7 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Fit { maps, predicted, snr_min, out, json } => {
             println!("{}", beams::fit(&maps, predicted.as_deref(), snr_min, &out, json)?)
         }
+        Command::Align { reduced, model, out } => println!("{}", beams::align(&reduced, &model, &out)?),
         Command::Predict { source, surface, out, png } => {
             println!("{}", hotspot::beam::optics::predict::predict(&source, &surface, &out, png, &TerminalProgress)?)
         }

@@ -256,6 +256,24 @@ pub fn publish(reduced: &Path, run: Option<&Path>, target: &RerunTarget, channel
     pipeline::publish(reduced, run, target, channels)
 }
 
+/// `hotspot align`: the alignment solution from reductions' fits and a model; its sentences
+/// and where the files went.
+pub fn align(reduced: &[std::path::PathBuf], model: &Path, out: &Path) -> Result<String> {
+    let (solution, files) = pipeline::align::align(reduced, model, out)?;
+    let mut text = String::new();
+    for sentence in solution.sentences(&pipeline::align::mirror_of(reduced)) {
+        text.push_str(&format!("{sentence}\n"));
+    }
+    text.push_str(&format!(
+        "wrote {}, {}, {} (sensitivities cached in {})",
+        files.json.display(),
+        files.markdown.display(),
+        files.figure.display(),
+        files.cache.display()
+    ));
+    Ok(text)
+}
+
 /// `hotspot batch JOB.toml`: the batch's report, and the error to end with when any job
 /// failed (naming each and why): bad input (exit 2) when every failure was, else a runtime
 /// failure (1).

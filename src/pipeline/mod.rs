@@ -3,6 +3,7 @@
 //! between stages. `report` and `publish` on an existing reduction directory read the
 //! same typed files instead.
 
+pub mod align;
 pub mod batch;
 
 use std::path::{Path, PathBuf};

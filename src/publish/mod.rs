@@ -1,6 +1,7 @@
 //! Outputs for people: PNG figures (embedded font, no system dependencies), FITS maps,
 //! and the alignment report.
 
+pub mod alignment;
 pub mod fits;
 pub mod maps;
 pub mod report;

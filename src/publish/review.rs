@@ -15,7 +15,7 @@ use crate::reduce::products::MapImage;
 
 /// A value with its ±1σ bar (the bar left out when σ is not finite), as the review's
 /// per-beam panels draw them.
-fn point_with_bar<DB: DrawingBackend>(
+pub(crate) fn point_with_bar<DB: DrawingBackend>(
     chart: &mut ChartContext<
         '_,
         DB,
@@ -37,18 +37,18 @@ fn point_with_bar<DB: DrawingBackend>(
 /// How a per-feed panel frames its values: its captions, the reference value drawn as a
 /// line, the y range always shown, and the margin beyond the values (a fraction of their
 /// span, at least a floor).
-struct FeedPanel<'a> {
-    caption: &'a str,
-    y_desc: &'a str,
-    reference: f64,
-    shown: (f64, f64),
-    margin: (f64, f64),
+pub(crate) struct FeedPanel<'a> {
+    pub caption: &'a str,
+    pub y_desc: &'a str,
+    pub reference: f64,
+    pub shown: (f64, f64),
+    pub margin: (f64, f64),
 }
 
 /// One value per beam against its feed with its ±1σ bar, polarisations side by side, over
 /// a horizontal reference line: the per-feed panels of the review figures. `points` are
 /// (feed, pol, value, σ); `colour` picks each point's colour from its feed and pol.
-fn feed_panel<DB: DrawingBackend>(
+pub(crate) fn feed_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     panel: &FeedPanel<'_>,
     points: &[(u32, u32, f64, f64)],

@@ -183,6 +183,18 @@ impl SurfaceSpec {
         placement(self.source.origin_m, self.source.rotation_deg)
     }
 
+    /// The same surface with the source plane placed at `source` (the alignment solver moves
+    /// the field this way).
+    pub fn with_source_placement(&self, source: Placement) -> SurfaceSpec {
+        let (x, y, z) = source.rotation.euler_angles();
+        let mut moved = self.clone();
+        moved.source = PlaneSpec {
+            origin_m: [source.origin.x, source.origin.y, source.origin.z],
+            rotation_deg: [x.to_degrees(), y.to_degrees(), z.to_degrees()],
+        };
+        moved
+    }
+
     pub fn grid(&self) -> SurfaceGrid {
         let t = &self.target;
         SurfaceGrid {
