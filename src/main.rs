@@ -232,7 +232,7 @@ enum Command {
         /// The alignment model TOML.
         #[arg(long)]
         model: PathBuf,
-        /// Where alignment.json, alignment.md and alignment_solution.png go.
+        /// Where alignment.json, alignment.md and alignment.png go.
         #[arg(long)]
         out: PathBuf,
     },

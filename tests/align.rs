@@ -242,7 +242,7 @@ fn a_degenerate_choice_of_dofs_is_named_with_the_combination_measured_not_solved
     }
     let dz = json["parameters"].as_array().unwrap().iter().find(|p| p["name"] == "dz").unwrap();
     assert!((dz["value"].as_f64().unwrap() - 3e-3).abs() < 3.0 * dz["sigma"].as_f64().unwrap(), "{dz}");
-    assert!(out.join("alignment.md").is_file() && out.join("alignment_solution.png").is_file());
+    assert!(out.join("alignment.md").is_file() && out.join("alignment.png").is_file());
 }
 
 #[test]

@@ -23,7 +23,7 @@ impl AlignmentFiles {
         AlignmentFiles {
             json: out.join("alignment.json"),
             markdown: out.join("alignment.md"),
-            figure: out.join("alignment_solution.png"),
+            figure: out.join("alignment.png"),
             cache: out.join(SENSITIVITY_CACHE),
         }
     }
