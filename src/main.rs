@@ -225,9 +225,14 @@ enum Command {
     /// Predicted beam on a mirror: a Zemax POP field (ZBF) propagated by Rayleigh-Sommerfeld
     /// summation onto the surface in a TOML file, as gridded intensity (feed,pol,x_m,y_m,intensity).
     Predict {
-        /// Zemax beam file (format version 1).
-        #[arg(long)]
-        source: PathBuf,
+        /// Zemax beam file (format version 0 or 1); repeat for several frequencies, each file
+        /// at the wavelength in its header.
+        #[arg(long, required = true)]
+        source: Vec<PathBuf>,
+        /// Frequencies (GHz, e.g. 186,220,255,290,324) to propagate one --source's aperture
+        /// field at, its wavelength set to c/ν (the beam scales with wavelength).
+        #[arg(long, value_delimiter = ',')]
+        freqs: Vec<f64>,
         /// Surface TOML: [source] and [target] placements, target grid and sag, [output] feed/pol/mirror frame.
         #[arg(long)]
         surface: PathBuf,
@@ -348,8 +353,8 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Fit { maps, predicted, snr_min, out, json } => {
             println!("{}", beams::fit(&maps, predicted.as_deref(), snr_min, &out, json)?)
         }
-        Command::Predict { source, surface, out, png } => {
-            println!("{}", hotspot::beam::optics::predict::predict(&source, &surface, &out, png, &TerminalProgress)?)
+        Command::Predict { source, freqs, surface, out, png } => {
+            println!("{}", beams::predict(&source, &freqs, &surface, &out, png, &TerminalProgress)?)
         }
         Command::Synth(args) => {
             println!("{}", synthesize_with(&args.run, &args.beams, &args.out, &args.config(), &TerminalProgress)?)

@@ -55,7 +55,7 @@ fn comparisons_are_measured_minus_predicted_and_measured_over_predicted() {
     let fit = fit_map(&map_of(&measured), 5.0);
     let predicted =
         GaussianBeam { center: Point::new(0.300, 0.2000), fwhm_major: 0.050, fwhm_minor: 0.050, theta: 0.0 };
-    let result = FeedResult { feed: 0, pol: 0, band: None, fit, predicted: Some(predicted) };
+    let result = FeedResult { feed: 0, pol: 0, band: None, fit, predicted: Some(predicted), predicted_freq_ghz: None };
     let c = result.comparison().unwrap();
     assert!((c.offset.x - 0.002).abs() < 1e-5 && (c.offset.y + 0.0015).abs() < 1e-5, "{:?}", c.offset);
     assert!((c.fwhm_major_ratio - 0.92).abs() < 1e-3, "{}", c.fwhm_major_ratio);

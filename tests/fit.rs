@@ -340,6 +340,7 @@ fn angle_differences_wrap_across_zero_and_vanish_for_round_beams() {
         band: None,
         fit: fit(theta, round),
         predicted: Some(beam(0.3, 0.2, 0.1, 0.06, predicted_theta)),
+        predicted_freq_ghz: None,
     };
     // Axes at 0.05 rad and at π − 0.04 rad are 0.09 rad apart, not π − 0.09.
     let c = result(0.05, false, PI - 0.04).comparison().unwrap();

@@ -623,7 +623,14 @@ fn beams_and_reduction_products_never_panic() {
         let out = dir.join("predicted.csv");
         let source = dir.join("beam.zbf");
         let surface = dir.join("surface.toml");
-        outcome(hotspot::beam::optics::predict::predict(&source, &surface, &out, false, &hotspot::progress::Silent))
+        outcome(hotspot::beam::optics::predict::predict(
+            &[source],
+            &[],
+            &surface,
+            &out,
+            false,
+            &hotspot::progress::Silent,
+        ))
     };
     let reduced = |name: &str| read(m.reduced.join(name));
     let mut gridded = String::from("feed,pol,x_m,y_m,intensity\n");
@@ -681,7 +688,7 @@ fn beams_and_reduction_products_never_panic() {
             beside: vec![],
             entry: |file, dir| {
                 let maps = hotspot::reduce::products::Maps::read(file).map_err(|e| e.to_string())?;
-                let results = hotspot::beam::results::fit_all(&maps.samples(), &[], 5.0);
+                let results = hotspot::beam::results::fit_all(&maps.samples(), &[], &maps.weights, 5.0).results;
                 for image in maps.images() {
                     let result = results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
                     let _ = hotspot::publish::maps::plot_map(&dir.join("map.png"), &image, result, "K1", Some(0.0185));

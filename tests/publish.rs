@@ -224,6 +224,7 @@ fn a_round_beam_on_a_non_square_grid_is_drawn_round() {
     let image = hotspot::reduce::products::MapImage {
         feed: 4,
         pol: 0,
+        band: None,
         cols,
         rows,
         x0,
@@ -248,7 +249,7 @@ fn a_round_beam_on_a_non_square_grid_is_drawn_round() {
         status: FitStatus::Converged,
         round: true,
     };
-    let result = FeedResult { feed: 4, pol: 0, band: None, fit, predicted: Some(beam) };
+    let result = FeedResult { feed: 4, pol: 0, band: None, fit, predicted: Some(beam), predicted_freq_ghz: None };
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("feed04_pol0.png");
     hotspot::publish::maps::plot_map(&png, &image, Some(&result), "K1", None).unwrap();

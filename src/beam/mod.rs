@@ -7,11 +7,12 @@ pub mod fit;
 pub mod optics;
 pub mod predicted;
 pub mod results;
+pub mod spectral;
 
 use std::path::Path;
 
 use crate::csvio::CsvTable;
-use crate::error::{Error, Result};
+use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
 
 /// FWHM / σ of a Gaussian.
@@ -51,6 +52,59 @@ pub struct BeamEntry {
     pub feed: u32,
     pub pol: Option<u32>,
     pub beam: GaussianBeam,
+    /// The frequency (GHz) this beam is predicted at; None: the same at every frequency.
+    pub freq_ghz: Option<f64>,
+}
+
+/// Frequencies (GHz) a prediction may be made at: TIME observes 186–324 GHz, and anything
+/// from 1 GHz to 10 THz is a frequency an optical model can be asked about; beyond, the
+/// value is a unit mistake (Hz, MHz) or a corrupt number.
+pub const PREDICTED_FREQUENCY_GHZ: std::ops::RangeInclusive<f64> = 1.0..=10_000.0;
+
+/// The optional `freq_ghz` of a prediction row at `column`: None when the column is absent
+/// or the cell empty (a frequency-independent row), else a finite frequency in
+/// [`PREDICTED_FREQUENCY_GHZ`].
+pub fn read_frequency(r: &crate::csvio::CsvRow, column: Option<usize>) -> Result<Option<f64>> {
+    let Some(column) = column.filter(|&c| !r.raw(c).trim().is_empty()) else { return Ok(None) };
+    let ghz = r.parse::<f64>(column, "a frequency in GHz")?;
+    if !(ghz.is_finite() && PREDICTED_FREQUENCY_GHZ.contains(&ghz)) {
+        return Err(Error::input(
+            r.location(column),
+            format!(
+                "{ghz} GHz: expected a frequency from {} to {} GHz",
+                PREDICTED_FREQUENCY_GHZ.start(),
+                PREDICTED_FREQUENCY_GHZ.end()
+            ),
+        ));
+    }
+    Ok(Some(ghz))
+}
+
+/// Refuses a prediction in which one (feed, pol) mixes rows with and without a frequency
+/// (which of them would a map be compared with?) or predicts one frequency twice (within
+/// [`spectral::SAME_FREQUENCY_GHZ`]). `line` gives each entry's line in `source` (None for a
+/// fitted grid, whose rows are many).
+pub fn check_frequencies(entries: &[BeamEntry], source: &Path, line: &dyn Fn(usize) -> Option<u64>) -> Result<()> {
+    for (k, e) in entries.iter().enumerate() {
+        for earlier in entries[..k].iter().filter(|o| o.feed == e.feed && o.pol == e.pol) {
+            let problem = match (earlier.freq_ghz, e.freq_ghz) {
+                (Some(_), None) | (None, Some(_)) => Some("mixes rows with and without freq_ghz".to_string()),
+                (Some(a), Some(b)) if (a - b).abs() <= spectral::SAME_FREQUENCY_GHZ => {
+                    Some(format!("is predicted twice at {b} GHz (rows within {} GHz)", spectral::SAME_FREQUENCY_GHZ))
+                }
+                _ => None,
+            };
+            if let Some(problem) = problem {
+                let pol = e.pol.map_or_else(|| "*".to_string(), |p| p.to_string());
+                let mut at = Location::file(source).at_column("freq_ghz");
+                if let Some(n) = line(k) {
+                    at = at.at_line(n);
+                }
+                return Err(Error::input(at, format!("feed {} pol {pol} {problem}", e.feed)));
+            }
+        }
+    }
+    Ok(())
 }
 
 pub const BEAM_COLUMNS: [&str; 7] = ["feed", "pol", "x0_m", "y0_m", "fwhm_major_m", "fwhm_minor_m", "theta_rad"];
@@ -59,12 +113,15 @@ pub const BEAM_COLUMNS: [&str; 7] = ["feed", "pol", "x0_m", "y0_m", "fwhm_major_
 /// millimetre-wave feed makes on a mirror.
 pub const MIN_FWHM_M: f64 = 1e-6;
 
-/// Reads `feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad` (pol may be `*`).
+/// Reads `feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad` (pol may be `*`), with an
+/// optional `freq_ghz` (rows without one are frequency-independent).
 pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
     let table = CsvTable::read(path)?;
     let c: Vec<usize> = BEAM_COLUMNS.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
+    let frequency = table.optional_column("freq_ghz");
     table.require_rows("one row per feed (and polarisation)")?;
-    table
+    let mut lines = Vec::new();
+    let entries = table
         .rows()
         .map(|r| {
             let pol = match r.raw(c[1]) {
@@ -103,6 +160,7 @@ pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
                     ));
                 }
             }
+            lines.push(r.line());
             Ok(BeamEntry {
                 feed: r.parse(c[0], "a feed index")?,
                 pol,
@@ -112,9 +170,12 @@ pub fn read_beam_table(path: &Path) -> Result<Vec<BeamEntry>> {
                     fwhm_minor: minor,
                     theta: r.f64(c[6])?,
                 },
+                freq_ghz: read_frequency(&r, frequency)?,
             })
         })
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    check_frequencies(&entries, path, &|k| lines.get(k).copied())?;
+    Ok(entries)
 }
 
 /// The `pol` label of maps that co-add every polarisation of a feed.

@@ -6,7 +6,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::beam::fit::{fit_map, BeamFit, FitStatus, Sample};
-use crate::beam::{beam_for, Band, BeamEntry, COADD_BAND};
+use crate::beam::spectral::{coadded, interpolate, prediction_for, CoaddMiss, MapWeights, Prediction};
+use crate::beam::{Band, BeamEntry, GaussianBeam, COADD_BAND};
 use crate::csvio::{fmt_f64, write_csv, CsvTable};
 use crate::error::{Error, Result};
 use crate::geometry::Point;
@@ -21,6 +22,115 @@ pub struct FeedResult {
     pub band: Option<Band>,
     pub fit: BeamFit,
     pub predicted: Option<crate::beam::GaussianBeam>,
+    /// The frequency (GHz) the prediction compared with is of: the band's (or the
+    /// predicted frequency matching it), the co-add's effective frequency; None for a
+    /// frequency-independent prediction or none.
+    pub predicted_freq_ghz: Option<f64>,
+}
+
+/// A fit that a prediction was given for but is not compared with it, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Uncompared {
+    pub feed: u32,
+    pub pol: u32,
+    pub band: Option<Band>,
+    pub reason: CoaddMiss,
+    /// The predicted frequencies' range (GHz).
+    pub range: Option<(f64, f64)>,
+}
+
+/// The fits of one kind of map (co-adds or bands), and those left uncompared.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Fitted {
+    pub results: Vec<FeedResult>,
+    pub uncompared: Vec<Uncompared>,
+}
+
+/// The prediction a map is compared with and the frequency it is of, or why there is none
+/// (Ok(None): nothing predicts this feed/pol).
+type Attached = std::result::Result<Option<(GaussianBeam, Option<f64>)>, CoaddMiss>;
+
+/// What a map at `band` (None: the co-add, whose channels weigh as `weights` says) is
+/// compared with: a frequency-independent prediction as it is; a band with the prediction
+/// at its frequency; the co-add with the prediction co-added with its own weights and
+/// sampled like its map (`samples`).
+fn attach(
+    prediction: Option<Prediction>,
+    band: Option<Band>,
+    weights: Option<&[crate::beam::spectral::ChannelWeight]>,
+    samples: &[Sample],
+) -> Attached {
+    match (prediction, band) {
+        (None, _) => Ok(None),
+        (Some(Prediction::Independent(beam)), _) => Ok(Some((beam, None))),
+        (Some(Prediction::Spectral(nodes)), Some(band)) => interpolate(&nodes, band.frequency_ghz)
+            .map(|(ghz, beam)| Some((beam, Some(ghz))))
+            .ok_or(CoaddMiss::OutOfRange(band.frequency_ghz)),
+        (Some(Prediction::Spectral(nodes)), None) => {
+            let p = coadded(&nodes, weights.unwrap_or_default(), samples)?;
+            Ok(Some((p.beam, Some(p.effective_ghz))))
+        }
+    }
+}
+
+/// One map's fit with its prediction attached (or its miss recorded).
+fn fit_one(
+    key: (u32, u32, Option<Band>),
+    samples: &[Sample],
+    predicted: &[BeamEntry],
+    weights: &MapWeights,
+    snr_min: f64,
+    fitted: &mut Fitted,
+) {
+    let (feed, pol, band) = key;
+    let prediction = prediction_for(predicted, feed, pol);
+    let range = prediction.as_ref().and_then(Prediction::range);
+    let own = weights.get(&(feed, pol, band.map(|b| b.index))).map(Vec::as_slice);
+    let (predicted, predicted_freq_ghz) = match attach(prediction, band, own, samples) {
+        Ok(Some((beam, ghz))) => (Some(beam), ghz),
+        Ok(None) => (None, None),
+        Err(reason) => {
+            fitted.uncompared.push(Uncompared { feed, pol, band, reason, range });
+            (None, None)
+        }
+    };
+    fitted.results.push(FeedResult { feed, pol, band, fit: fit_map(samples, snr_min), predicted, predicted_freq_ghz });
+}
+
+/// One sentence on the fits a prediction was given for but not compared with (None when
+/// every one was), naming them: the report and summary say it once.
+pub fn uncompared_note(uncompared: &[Uncompared]) -> Option<String> {
+    let name = |u: &Uncompared| match u.band {
+        Some(b) => format!("feed {} pol {} band {} ({:.1} GHz)", u.feed, u.pol, b.index, b.frequency_ghz),
+        None => format!("feed {} pol {} co-add", u.feed, u.pol),
+    };
+    let list = |which: &dyn Fn(&CoaddMiss) -> bool| -> Vec<String> {
+        uncompared.iter().filter(|u| which(&u.reason)).map(name).collect()
+    };
+    let mut parts = Vec::new();
+    let outside = list(&|r| matches!(r, CoaddMiss::OutOfRange(_)));
+    if !outside.is_empty() {
+        let range =
+            uncompared.iter().find_map(|u| u.range).map_or_else(String::new, |(a, b)| format!(" ({a:.1}–{b:.1} GHz)"));
+        parts.push(format!(
+            "{} lie outside the predicted frequencies{range} (or co-add channels that do) and are not compared with the prediction: {}",
+            outside.len(),
+            outside.join(", ")
+        ));
+    }
+    let unweighted = list(&|r| matches!(r, CoaddMiss::NoWeights));
+    if !unweighted.is_empty() {
+        parts.push(format!(
+            "{} not compared with the frequency-dependent prediction: no channel weights are recorded beside the maps (channel_weights.csv): {}",
+            unweighted.len(),
+            unweighted.join(", ")
+        ));
+    }
+    let unfitted = list(&|r| matches!(r, CoaddMiss::Unfitted(_)));
+    if !unfitted.is_empty() {
+        parts.push(format!("the co-added prediction could not be fitted for {}", unfitted.join(", ")));
+    }
+    (!parts.is_empty()).then(|| format!("Fits not compared: {}.", parts.join("; ")))
 }
 
 /// Measured − predicted for one beam, each difference with its significance Δ/σ, where σ
@@ -69,28 +179,35 @@ impl FeedResult {
     }
 }
 
-/// Fits every co-added map and attaches the prediction of its feed/pol.
-pub fn fit_all(maps: &BTreeMap<(u32, u32), Vec<Sample>>, predicted: &[BeamEntry], snr_min: f64) -> Vec<FeedResult> {
-    maps.iter()
-        .map(|(&(feed, pol), samples)| FeedResult {
-            feed,
-            pol,
-            band: None,
-            fit: fit_map(samples, snr_min),
-            predicted: beam_for(predicted, feed, pol),
-        })
-        .collect()
+/// Fits every co-added map and attaches the prediction of its feed/pol: as given when it
+/// is frequency-independent, else co-added with the map's channel `weights`.
+pub fn fit_all(
+    maps: &BTreeMap<(u32, u32), Vec<Sample>>,
+    predicted: &[BeamEntry],
+    weights: &MapWeights,
+    snr_min: f64,
+) -> Fitted {
+    let mut fitted = Fitted::default();
+    for (&(feed, pol), samples) in maps {
+        fit_one((feed, pol, None), samples, predicted, weights, snr_min, &mut fitted);
+    }
+    fitted
 }
 
-/// Fits every spectral band's map. The prediction is of the co-add, so band fits carry
-/// none: they are compared with each other, across frequency.
-pub fn fit_bands(maps: &BTreeMap<(u32, u32, u32), Vec<Sample>>, bands: &[Band], snr_min: f64) -> Vec<FeedResult> {
-    maps.iter()
-        .filter_map(|(&(feed, pol, index), samples)| {
-            let band = *bands.iter().find(|b| b.index == index)?;
-            Some(FeedResult { feed, pol, band: Some(band), fit: fit_map(samples, snr_min), predicted: None })
-        })
-        .collect()
+/// Fits every spectral band's map, each compared with the prediction at its frequency.
+pub fn fit_bands(
+    maps: &BTreeMap<(u32, u32, u32), Vec<Sample>>,
+    bands: &[Band],
+    predicted: &[BeamEntry],
+    snr_min: f64,
+) -> Fitted {
+    let mut fitted = Fitted::default();
+    for (&(feed, pol, index), samples) in maps {
+        if let Some(&band) = bands.iter().find(|b| b.index == index) {
+            fit_one((feed, pol, Some(band)), samples, predicted, &MapWeights::new(), snr_min, &mut fitted);
+        }
+    }
+    fitted
 }
 
 /// The power law FWHM ∝ ν^α through a beam's band fits (geometric-mean FWHM, weighted by
@@ -128,6 +245,10 @@ const FIT_PARAMETERS: [&str; 7] = ["x0_m", "y0_m", "fwhm_major_m", "fwhm_minor_m
 const PREDICTED_PARAMETERS: [&str; 5] =
     ["pred_x0_m", "pred_y0_m", "pred_fwhm_major_m", "pred_fwhm_minor_m", "pred_theta_rad"];
 
+/// The column of the frequency (GHz) the prediction compared with is of (last, so older
+/// readers that count columns still find the rest where they were).
+const PREDICTED_FREQUENCY: &str = "pred_freq_ghz";
+
 /// Writes `fits.csv`.
 pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
     let names = FIT_PARAMETERS;
@@ -149,6 +270,7 @@ pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
                 "fwhm_minor_sig",
                 "theta_diff_rad",
                 "theta_diff_sig",
+                PREDICTED_FREQUENCY,
             ])
             .map(String::from),
     );
@@ -189,6 +311,7 @@ pub fn write_fits(path: &Path, results: &[FeedResult]) -> Result<()> {
             ),
             _ => row.extend(std::iter::repeat_n(String::new(), 15)),
         }
+        row.push(r.predicted_freq_ghz.filter(|_| r.predicted.is_some()).map_or_else(String::new, fmt_f64));
         row
     });
     let header_refs: Vec<&str> = header.iter().map(String::as_str).collect();
@@ -266,6 +389,7 @@ pub fn read_fits(path: &Path) -> Result<Vec<FeedResult>> {
         FIT_PARAMETERS.iter().map(|n| table.column(&format!("{n}_err"))).collect::<Result<_>>()?;
     let (chi2, status, round) = (table.column("chi2_red")?, table.column("status")?, table.column("round")?);
     let predicted: Vec<Option<usize>> = PREDICTED_PARAMETERS.iter().map(|n| table.optional_column(n)).collect();
+    let predicted_frequency = table.optional_column(PREDICTED_FREQUENCY);
     let mut results = Vec::with_capacity(table.len());
     for r in table.rows() {
         let v: Vec<f64> = value_columns.iter().map(|&c| r.parse::<f64>(c, "a number")).collect::<Result<_>>()?;
@@ -306,12 +430,17 @@ pub fn read_fits(path: &Path) -> Result<Vec<FeedResult>> {
             Some(column) => read_band(&r, column, frequency)?,
             None => None,
         };
+        let predicted_freq_ghz = match prediction {
+            Some(_) => crate::beam::read_frequency(&r, predicted_frequency)?,
+            None => None,
+        };
         results.push(FeedResult {
             feed: r.parse(feed, "a feed number")?,
             pol: r.parse(pol, "a polarisation")?,
             band,
             fit,
             predicted: prediction,
+            predicted_freq_ghz,
         });
     }
     Ok(results)

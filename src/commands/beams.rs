@@ -1,7 +1,7 @@
 //! Beam commands: reduce (the whole pipeline), fit, report, publish and batch, and the
 //! one-screen tables they print.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::pipeline::{self, FitSet, PipelineOutcome, ReportOutcome};
@@ -268,6 +268,25 @@ pub fn batch(job: &Path, progress: &dyn Progress) -> Result<(String, Option<Erro
     let message = format!("{} of the batch's jobs failed\n{}", outcome.failed.len(), reasons.join("\n"));
     let all_input = outcome.failed.iter().all(|(_, e)| e.exit_code() == 2);
     Ok((outcome.text, Some(if all_input { Error::Rejected(message) } else { Error::Runtime(message) })))
+}
+
+/// `hotspot predict`: the beam on a mirror from `--source` files (each at its own
+/// wavelength) or from one `--source` at each of `--freqs`.
+pub fn predict(
+    sources: &[PathBuf],
+    freqs_ghz: &[f64],
+    surface: &Path,
+    out: &Path,
+    png: bool,
+    progress: &dyn Progress,
+) -> Result<String> {
+    if !freqs_ghz.is_empty() && sources.len() > 1 {
+        return Err(Error::Rejected(format!(
+            "--freqs scales one --source's aperture field; {} --source files carry their own wavelengths (give either several --source or one with --freqs)",
+            sources.len()
+        )));
+    }
+    crate::beam::optics::predict::predict(sources, freqs_ghz, surface, out, png, progress)
 }
 
 #[cfg(test)]

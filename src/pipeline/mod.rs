@@ -8,7 +8,9 @@ pub mod batch;
 use std::path::{Path, PathBuf};
 
 use crate::beam::predicted::read_predicted;
-use crate::beam::results::{fit_all, fit_bands, read_coadd_fits, summarise, write_fits, FeedResult, MirrorSummary};
+use crate::beam::results::{
+    fit_all, fit_bands, read_coadd_fits, summarise, uncompared_note, write_fits, FeedResult, MirrorSummary,
+};
 use crate::beam::BeamEntry;
 use crate::csvio::write_files_atomically;
 use crate::error::{Error, Result};
@@ -38,16 +40,22 @@ pub struct FitSet {
     pub summary: Option<MirrorSummary>,
     /// Whether a prediction was compared with.
     pub predicted: bool,
+    /// What the reader must know about the comparison: the fits a prediction was given for
+    /// but not compared with, and why (said once, in the report's and summary's warnings).
+    pub notes: Vec<String>,
 }
 
-/// Fits every map once — co-adds against the predictions, then each band's — and writes
+/// Fits every map once — co-adds against the predictions co-added with their channel
+/// weights, then each band's against the prediction at its frequency — and writes
 /// `fits.csv` (co-adds first).
 pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &Path) -> Result<FitSet> {
-    let results = fit_all(&maps.samples(), predicted, snr_min);
-    let bands = fit_bands(&maps.band_samples(), &maps.bands, snr_min);
+    let coadds = fit_all(&maps.samples(), predicted, &maps.weights, snr_min);
+    let bands = fit_bands(&maps.band_samples(), &maps.bands, predicted, snr_min);
+    let notes = uncompared_note(&[coadds.uncompared, bands.uncompared].concat()).into_iter().collect();
+    let (results, bands) = (coadds.results, bands.results);
     write_fits(fits_csv, &[results.as_slice(), bands.as_slice()].concat())?;
     let summary = summarise(&results);
-    Ok(FitSet { results, bands, summary, predicted: !predicted.is_empty() })
+    Ok(FitSet { results, bands, summary, predicted: !predicted.is_empty(), notes })
 }
 
 /// What the report stage wrote.
@@ -113,11 +121,12 @@ fn keep_prediction(paths: &ReductionPaths, given: Option<PathBuf>) -> Result<()>
     Ok(())
 }
 
-/// FITS and PNG maps, the panel, `report.md` and `report.html`.
+/// FITS and PNG maps (of the co-adds and of each band), the panel, `report.md` and
+/// `report.html`.
 fn write_report_files(
     paths: &ReductionPaths,
     run: Option<&Path>,
-    images: &[MapImage],
+    (images, band_images): (&[MapImage], &[MapImage]),
     fits: &FitSet,
     provenance: Option<&Provenance>,
     timings: &Timings,
@@ -140,11 +149,17 @@ fn write_report_files(
     // Each beam's files are independent: drawn in parallel (most of the report's time),
     // then written together, so that their flushes to the disk overlap.
     let per_beam = |image: &MapImage| -> Result<Vec<(PathBuf, Vec<u8>)>> {
-        let result = fits.results.iter().find(|r| r.feed == image.feed && r.pol == image.pol);
-        let (map_fits_path, map_png_path) =
-            (paths.map_fits(image.feed, image.pol), paths.map_png(image.feed, image.pol));
+        let of_image = |r: &&FeedResult| {
+            r.feed == image.feed && r.pol == image.pol && r.band.map(|b| b.index) == image.band.map(|b| b.index)
+        };
+        let result = fits.results.iter().chain(&fits.bands).find(of_image);
+        let (map_fits_path, map_png_path) = paths.image_files(image);
         let png = map_png(&map_png_path, image, result, &mirror, footprint)?;
         let mut drawn = vec![(map_fits_path, map_fits(image, &origin, result)), (map_png_path, png)];
+        // Residuals are drawn for the co-adds only (the bands' maps are their noisier parts).
+        if image.band.is_some() {
+            return Ok(drawn);
+        }
         let residual = paths.residual_png(image.feed, image.pol);
         match result.map(|r| residuals_png(&residual, image, r, &mirror)).transpose()?.flatten() {
             Some(png) => drawn.push((residual, png)),
@@ -155,9 +170,10 @@ fn write_report_files(
         Ok(drawn)
     };
     use rayon::prelude::*;
-    let stage = progress.stage("report maps", images.len() as u64);
+    let stage = progress.stage("report maps", (images.len() + band_images.len()) as u64);
     let drawn: Vec<(PathBuf, Vec<u8>)> = images
         .par_iter()
+        .chain(band_images)
         .map(|image| {
             let files = per_beam(image);
             stage.advance(1);
@@ -183,7 +199,8 @@ fn write_report_files(
     } else {
         let _ = std::fs::remove_file(paths.band_sizes());
     }
-    let warnings = crate::publish::report::warnings(&fits.results, &context);
+    let mut warnings = crate::publish::report::warnings(&fits.results, &context);
+    warnings.extend(fits.notes.iter().cloned());
     let sections =
         ReportSections { results: &fits.results, summary: fits.summary.as_ref(), bands: &series, warnings: &warnings };
     let markdown = write_report(&paths.dir, &context, sections)?;
@@ -378,7 +395,9 @@ pub fn reduce_report_publish_logging(
     let images = reduction.maps.images();
     let so_far = timings.clone();
     let report = timings.time("report", || {
-        write_report_files(&paths, Some(&inputs.run), &images, &fits, Some(&reduction.provenance), &so_far, progress)
+        let bands = reduction.maps.band_images();
+        let provenance = Some(&reduction.provenance);
+        write_report_files(&paths, Some(&inputs.run), (&images, &bands), &fits, provenance, &so_far, progress)
     })?;
     set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
@@ -428,7 +447,8 @@ pub fn report(
     let mut timings = provenance.as_ref().map(|p| p.results.stage_seconds.clone()).unwrap_or_default();
     let fits = timings.time("fit", || fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits()))?;
     keep_prediction(&paths, given)?;
-    let outcome = write_report_files(&paths, run, &maps.images(), &fits, provenance.as_ref(), &timings, progress)?;
+    let (images, bands) = (maps.images(), maps.band_images());
+    let outcome = write_report_files(&paths, run, (&images, &bands), &fits, provenance.as_ref(), &timings, progress)?;
     set.finish(Stage::Report, &outcome.files)?;
     Ok((fits, outcome))
 }
@@ -448,7 +468,7 @@ fn existing_fits(paths: &ReductionPaths, maps: &Maps) -> Result<Vec<FeedResult>>
         return read_coadd_fits(&paths.fits());
     }
     let (beams, _, _) = prediction(paths, None)?;
-    Ok(fit_all(&maps.samples(), &beams, DETECTION_SNR))
+    Ok(fit_all(&maps.samples(), &beams, &maps.weights, DETECTION_SNR).results)
 }
 
 /// `hotspot publish` on an existing reduction: its maps, fits and inputs as a recording.

@@ -46,10 +46,14 @@ pub fn map_fits(map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) ->
         Card::new("INSTRUME", Value::Text("TIME".into()), "Tomographic Ionized-carbon Mapping Experiment"),
         Card::new("FEED", Value::Int(i64::from(map.feed)), "TIME spatial feed"),
         Card::new("POL", Value::Int(i64::from(map.pol)), "polarisation (= MCE; 2 = both co-added)"),
+        Card::new("BAND", Value::Int(map.band.map_or(-1, |b| i64::from(b.index))), "spectral band (-1 = co-add)"),
         Card::new("RUNDIR", Value::Text(origin.run_dir.clone()), "run directory name"),
         Card::new("RUNID", Value::Text(run_id), "run directory and start (UTC)"),
         Card::new("ORIGIN", Value::Text(format!("hotspot {}", env!("CARGO_PKG_VERSION"))), ""),
     ]);
+    if let Some(b) = map.band {
+        cards.push(Card::new("FREQ", Value::Float(b.frequency_ghz * 1e9), "[Hz] band's nominal centre frequency"));
+    }
     for (keyword, t) in [("DATE-OBS", origin.start), ("DATE-END", origin.end)] {
         if let Some(t) = t {
             cards.push(Card::new(keyword, Value::Text(fits_time(t)), "UTC, mapper clock"));
@@ -208,10 +212,11 @@ pub fn map_png(
     let range = value_range(map);
     draw_png(path, (900, 640), |root| {
         let (main, bar) = root.split_horizontally(780);
+        let band = map.band.map_or_else(String::new, |b| format!(" band {} ({:.1} GHz)", b.index, b.frequency_ghz));
         let title = if has_data(map) {
-            format!("{mirror} feed {} pol {}: white = measured, red = predicted half maximum", map.feed, map.pol)
+            format!("{mirror} feed {} pol {}{band}: white = measured, red = predicted half maximum", map.feed, map.pol)
         } else {
-            format!("{mirror} feed {} pol {}: no data (no pixel has a finite value)", map.feed, map.pol)
+            format!("{mirror} feed {} pol {}{band}: no data (no pixel has a finite value)", map.feed, map.pol)
         };
         let mut chart = mm_chart(&main, &title, x0..x1, y0..y1)?;
         draw_map(&mut chart, map, result, range, footprint)?;

@@ -130,7 +130,7 @@ pub fn diagnose(summary: Option<&MirrorSummary>, results: &[FeedResult]) -> Vec<
 
 fn table(results: &[FeedResult]) -> String {
     let mut text = String::from(
-        "| feed | pol | status | x0 (mm) | y0 (mm) | FWHM major (mm) | FWHM minor (mm) | θ (°) | dx (mm) | dy (mm) | dx/σ | dy/σ | FWHM ratio maj / min | ratio Δ/σ maj / min | Δθ (°) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| feed | pol | status | x0 (mm) | y0 (mm) | FWHM major (mm) | FWHM minor (mm) | θ (°) | dx (mm) | dy (mm) | dx/σ | dy/σ | FWHM ratio maj / min | ratio Δ/σ maj / min | Δθ (°) | compared at |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         let f = &r.fit;
@@ -162,9 +162,12 @@ fn table(results: &[FeedResult]) -> String {
                 } else {
                     "round".into()
                 };
+                // The frequency of the prediction compared with: a co-add's is its
+                // effective frequency; a frequency-independent prediction has none.
+                let at = r.predicted_freq_ghz.map_or_else(|| "all ν".to_string(), |f| format!("{f:.1} GHz"));
                 let _ = writeln!(
                     text,
-                    " {:+.2} | {:+.2} | {:+.1} | {:+.1} | {:.3} / {:.3} | {:+.1} / {:+.1} | {angle} |",
+                    " {:+.2} | {:+.2} | {:+.1} | {:+.1} | {:.3} / {:.3} | {:+.1} / {:+.1} | {angle} | {at} |",
                     c.offset.x * 1e3,
                     c.offset.y * 1e3,
                     c.offset_sig.x,
@@ -175,7 +178,7 @@ fn table(results: &[FeedResult]) -> String {
                     c.fwhm_minor_sig,
                 );
             }
-            None => text.push_str(" | | | | | | |\n"),
+            None => text.push_str(" | | | | | | | |\n"),
         }
     }
     text

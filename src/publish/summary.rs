@@ -123,6 +123,10 @@ pub struct PredictedRecord {
     pub fwhm_major_m: f64,
     pub fwhm_minor_m: f64,
     pub theta_rad: Option<f64>,
+    /// The frequency (GHz) the prediction is of: the band's, the co-add's effective
+    /// frequency; null for a frequency-independent prediction (and in older summaries).
+    #[serde(default)]
+    pub freq_ghz: Option<f64>,
 }
 
 /// A number, or None when it is not finite.
@@ -161,6 +165,7 @@ impl BeamRecord {
                 fwhm_major_m: p.fwhm_major,
                 fwhm_minor_m: p.fwhm_minor,
                 theta_rad: number(p.theta),
+                freq_ghz: r.predicted_freq_ghz.and_then(number),
             }),
             dx_m: c.and_then(|c| number(c.offset.x)),
             dy_m: c.and_then(|c| number(c.offset.y)),

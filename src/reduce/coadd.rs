@@ -36,20 +36,45 @@ fn gain_against(channel: &ChannelValues, reference: &[f64]) -> Option<f64> {
     (den > 0.0).then(|| num / den)
 }
 
+/// A channel's value at a dwell divided by its gain, with its inverse-variance weight
+/// g²/σ² in the co-add; None where it has no value or no usable gain.
+fn weighted(value: Option<(f64, f64)>, gain: Option<f64>) -> Option<(f64, f64)> {
+    let ((value, sigma), g) = (value?, gain?);
+    (g.abs() > 0.0).then(|| {
+        let s = sigma / g.abs();
+        (value / g, 1.0 / (s * s))
+    })
+}
+
+/// Each channel's effective weight in a co-add made with `gains`: the mean over the
+/// `dwells` of the inverse-variance weight g²/σ² it is combined with (0 where it has no
+/// value), so a channel's share of the co-added beam is its weight over their sum.
+pub fn channel_weights(channels: &[ChannelValues], gains: &[Option<f64>], dwells: usize) -> Vec<f64> {
+    channels
+        .iter()
+        .zip(gains)
+        .map(|(channel, &gain)| {
+            let total: f64 = channel.iter().filter_map(|&v| weighted(v, gain)).map(|(_, w)| w).sum();
+            if dwells > 0 {
+                total / dwells as f64
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
 /// Co-adds the channels of one group; returns per-dwell results and the channel gains.
 pub fn coadd(channels: &[ChannelValues], dwells: usize) -> (Vec<Coadded>, Vec<Option<f64>>) {
     let combine = |gains: &[Option<f64>]| -> Vec<Coadded> {
         (0..dwells)
             .map(|k| {
                 let (mut sum, mut weights, mut n) = (0.0, 0.0, 0);
-                for (channel, gain) in channels.iter().zip(gains) {
-                    if let (Some((value, sigma)), Some(g)) = (channel[k], gain) {
-                        if g.abs() > 0.0 {
-                            let (v, s) = (value / g, sigma / g.abs());
-                            sum += v / (s * s);
-                            weights += 1.0 / (s * s);
-                            n += 1;
-                        }
+                for (channel, &gain) in channels.iter().zip(gains) {
+                    if let Some((v, w)) = weighted(channel[k], gain) {
+                        sum += v * w;
+                        weights += w;
+                        n += 1;
                     }
                 }
                 if weights > 0.0 {

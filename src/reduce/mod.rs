@@ -292,7 +292,7 @@ fn coadd_maps(
         let pol = if config.combine_pols { COMBINED_POL } else { channels[k].pol };
         groups.entry((channels[k].feed, pol)).or_default().push(k);
     }
-    let mut maps = Maps { rows: Vec::new(), bands: bands.iter().map(|b| b.band).collect() };
+    let mut maps = Maps { bands: bands.iter().map(|b| b.band).collect(), ..Maps::default() };
     for (&(feed, pol), members) in &groups {
         let subsets = std::iter::once((None, members.clone())).chain(bands.iter().map(|b| {
             let inside: Vec<usize> = members.iter().copied().filter(|&k| b.specs.contains(&channels[k].spec)).collect();
@@ -301,10 +301,24 @@ fn coadd_maps(
         for (band, subset) in subsets.filter(|(_, subset)| !subset.is_empty()) {
             let per_channel: Vec<coadd::ChannelValues> =
                 subset.iter().map(|&k| grid_dwells.iter().map(|&d| values[k][d]).collect()).collect();
-            let (combined, _) = coadd::coadd(&per_channel, grid_dwells.len());
+            let (combined, gains) = coadd::coadd(&per_channel, grid_dwells.len());
             for pixel in coadd::grid(&places, &combined, config.pixel) {
                 maps.rows.push(MapRow { feed, pol, band, pixel });
             }
+            // What each channel contributes, so a prediction can be co-added alike.
+            let weights = coadd::channel_weights(&per_channel, &gains, grid_dwells.len());
+            maps.weights.insert(
+                (feed, pol, band),
+                subset
+                    .iter()
+                    .zip(weights)
+                    .map(|(&k, weight)| {
+                        let spec = channels[k].spec;
+                        let freq_ghz = crate::instrument::channels::nominal_frequency_hz(spec) / 1e9;
+                        crate::beam::spectral::ChannelWeight { spec, freq_ghz, weight }
+                    })
+                    .collect(),
+            );
         }
     }
     (maps, groups.len())

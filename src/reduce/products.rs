@@ -1,6 +1,6 @@
 //! The files a reduction leaves in its output directory, each with its one typed writer
-//! and reader: `lockin.parquet`, `maps.parquet`, `qa.csv`, `phases.csv` and
-//! `provenance.json` (columns in docs/formats.md), plus the names of every other file
+//! and reader: `lockin.parquet`, `maps.parquet` (with its `channel_weights.csv`), `qa.csv`,
+//! `phases.csv` and `provenance.json` (columns in docs/formats.md), plus the names of every other file
 //! later stages put there, so no stage spells a file name itself.
 
 use std::collections::BTreeMap;
@@ -10,8 +10,9 @@ use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::beam::fit::Sample;
+use crate::beam::spectral::{ChannelWeight, MapWeights};
 use crate::beam::{Band, COADD_BAND};
-use crate::csvio::{fmt_f64, write_atomically, write_csv};
+use crate::csvio::{fmt_f64, write_atomically, write_csv, CsvTable};
 use crate::error::{Error, Location, Result};
 use crate::geometry::Point;
 use crate::reduce::calibrate::PhaseCal;
@@ -34,6 +35,10 @@ impl ReductionPaths {
     }
     pub fn maps(&self) -> PathBuf {
         self.dir.join("maps.parquet")
+    }
+    /// Each co-added map's spectral channels and their weights (beside `maps.parquet`).
+    pub fn channel_weights(&self) -> PathBuf {
+        self.dir.join(CHANNEL_WEIGHTS)
     }
     pub fn qa(&self) -> PathBuf {
         self.dir.join("qa.csv")
@@ -59,6 +64,22 @@ impl ReductionPaths {
     }
     pub fn map_png(&self, feed: u32, pol: u32) -> PathBuf {
         self.map_dir().join(format!("feed{feed:02}_pol{pol}.png"))
+    }
+    /// A spectral band's map: `maps/feed{FF}_pol{P}_band{B}.fits`.
+    pub fn band_map_fits(&self, feed: u32, pol: u32, band: u32) -> PathBuf {
+        self.map_dir().join(format!("feed{feed:02}_pol{pol}_band{band}.fits"))
+    }
+    pub fn band_map_png(&self, feed: u32, pol: u32, band: u32) -> PathBuf {
+        self.map_dir().join(format!("feed{feed:02}_pol{pol}_band{band}.png"))
+    }
+    /// An image's FITS and PNG paths: the co-add's or its band's.
+    pub fn image_files(&self, image: &MapImage) -> (PathBuf, PathBuf) {
+        match image.band {
+            None => (self.map_fits(image.feed, image.pol), self.map_png(image.feed, image.pol)),
+            Some(b) => {
+                (self.band_map_fits(image.feed, image.pol, b.index), self.band_map_png(image.feed, image.pol, b.index))
+            }
+        }
     }
     /// Residual map and cuts of a converged beam.
     pub fn residual_png(&self, feed: u32, pol: u32) -> PathBuf {
@@ -89,7 +110,7 @@ impl ReductionPaths {
     }
     /// The files the reduction stage writes (what `report` and `publish` read).
     pub fn reduction_files(&self) -> Vec<PathBuf> {
-        vec![self.lockin(), self.maps(), self.qa(), self.phases(), self.provenance()]
+        vec![self.lockin(), self.maps(), self.channel_weights(), self.qa(), self.phases(), self.provenance()]
     }
 }
 
@@ -249,12 +270,70 @@ pub struct MapRow {
     pub pixel: Pixel,
 }
 
-/// Every map of a reduction, pixel by pixel, in file order, and the spectral bands some
-/// of them are of.
+/// Every map of a reduction, pixel by pixel, in file order, the spectral bands some of
+/// them are of, and the spectral channels each co-adds with their weights (empty for a
+/// maps file without its `channel_weights.csv`).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Maps {
     pub rows: Vec<MapRow>,
     pub bands: Vec<Band>,
+    pub weights: MapWeights,
+}
+
+/// The file of channel weights, beside `maps.parquet`.
+const CHANNEL_WEIGHTS: &str = "channel_weights.csv";
+
+/// `channel_weights.csv`'s columns.
+const WEIGHT_COLUMNS: [&str; 6] = ["feed", "pol", "band", "spec", "freq_ghz", "weight"];
+
+/// Writes `channel_weights.csv`: a row per co-added map (band −1: the co-add) and channel.
+fn write_weights(path: &Path, weights: &MapWeights) -> Result<()> {
+    let rows = weights.iter().flat_map(|(&(feed, pol, band), channels)| {
+        channels.iter().map(move |c| {
+            vec![
+                feed.to_string(),
+                pol.to_string(),
+                band.map_or(COADD_BAND, |b| b as i32).to_string(),
+                c.spec.to_string(),
+                fmt_f64(c.freq_ghz),
+                fmt_f64(c.weight),
+            ]
+        })
+    });
+    write_csv(path, &WEIGHT_COLUMNS, rows)
+}
+
+/// Reads `channel_weights.csv`, refusing values no reduction writes.
+fn read_weights(path: &Path) -> Result<MapWeights> {
+    let table = CsvTable::read(path)?;
+    let c: Vec<usize> = WEIGHT_COLUMNS.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
+    let mut weights = MapWeights::new();
+    for r in table.rows() {
+        let band = r.parse::<i64>(c[2], "a band index (−1: the co-add)")?;
+        let band = match band {
+            b if b == i64::from(COADD_BAND) => None,
+            b => {
+                Some(u32::try_from(b).ok().filter(|b| *b < crate::instrument::channels::SPECTRAL_CHANNELS).ok_or_else(
+                    || Error::input(r.location(c[2]), format!("band {b} is neither −1 (the co-add) nor a band")),
+                )?)
+            }
+        };
+        let spec = r.parse::<u32>(c[3], "a spectral channel index")?;
+        if spec >= crate::instrument::channels::SPECTRAL_CHANNELS {
+            return Err(Error::input(r.location(c[3]), format!("spectral channel {spec}: TIME has 0 to 59")));
+        }
+        let freq_ghz = r.f64(c[4])?;
+        if !Band::plausible_frequency_ghz(freq_ghz) {
+            return Err(Error::input(r.location(c[4]), format!("{freq_ghz} GHz is not a channel's frequency")));
+        }
+        let weight = r.f64(c[5])?;
+        if weight < 0.0 {
+            return Err(Error::input(r.location(c[5]), format!("{weight}: a weight is ≥ 0")));
+        }
+        let key = (r.parse::<u32>(c[0], "a feed index")?, r.parse::<u32>(c[1], "a polarisation index")?, band);
+        weights.entry(key).or_default().push(ChannelWeight { spec, freq_ghz, weight });
+    }
+    Ok(weights)
 }
 
 /// One gridded map, ready to draw or save as an image.
@@ -262,6 +341,8 @@ pub struct Maps {
 pub struct MapImage {
     pub feed: u32,
     pub pol: u32,
+    /// None: the co-add of every spectral channel.
+    pub band: Option<Band>,
     pub cols: usize,
     pub rows: usize,
     /// Centre of pixel (0, 0) and the pixel pitch (m).
@@ -383,8 +464,11 @@ fn line(points: &[(f64, f64)]) -> (f64, f64) {
 }
 
 impl Maps {
-    /// Writes `maps.parquet`.
+    /// Writes `maps.parquet` and, beside it, `channel_weights.csv` (the two travel together:
+    /// the weights say what each map co-adds).
     pub fn write(&self, path: &Path) -> Result<()> {
+        let beside = path.parent().unwrap_or(Path::new("."));
+        write_weights(&ReductionPaths::new(beside).channel_weights(), &self.weights)?;
         let rows = &self.rows;
         let f = |get: fn(&MapRow) -> f64| rows.iter().map(get).collect::<Vec<f64>>();
         write_table(
@@ -424,6 +508,9 @@ impl Maps {
         let frequency = if table.has("freq_ghz") { table.f64s("freq_ghz")? } else { vec![f64::NAN; feed.len()] };
         check_map_rows(path, MapKeys { feed: &feed, pol: &pol, band: &band }, &row, &col, [&x, &y, &value, &sigma])?;
         let bands = band_list(path, &band, &frequency)?;
+        // Maps from before channel weights (or copied without them) have none.
+        let weights_file = ReductionPaths::new(path.parent().unwrap_or(Path::new("."))).channel_weights();
+        let weights = if weights_file.exists() { read_weights(&weights_file)? } else { MapWeights::new() };
         let rows = (0..feed.len())
             .map(|k| MapRow {
                 feed: feed[k],
@@ -439,7 +526,7 @@ impl Maps {
                 },
             })
             .collect();
-        Ok(Maps { rows, bands })
+        Ok(Maps { rows, bands, weights })
     }
 
     /// The centre frequency (GHz) of a band's maps; for the co-add, the mean of the bands'
@@ -478,35 +565,50 @@ impl Maps {
         groups.into_iter().map(|(key, rows)| (key, samples_of(&rows))).collect()
     }
 
-    /// One image per (feed, pol); pixels with a negative row or column are left out.
+    /// One image per (feed, pol) of the co-adds; pixels with a negative row or column are
+    /// left out.
     pub fn images(&self) -> Vec<MapImage> {
-        // Maps without one gridded pixel have no image.
-        self.groups()
-            .into_iter()
-            .filter_map(|((feed, pol), members)| {
-                let members: Vec<&MapRow> =
-                    members.into_iter().filter(|r| r.pixel.row >= 0 && r.pixel.col >= 0).collect();
-                (!members.is_empty()).then_some(((feed, pol), members))
-            })
-            .map(|((feed, pol), members)| {
-                let rows = members.iter().map(|r| r.pixel.row as usize).max().unwrap_or(0) + 1;
-                let cols = members.iter().map(|r| r.pixel.col as usize).max().unwrap_or(0) + 1;
-                let along_x: Vec<(f64, f64)> =
-                    members.iter().map(|r| (f64::from(r.pixel.col), r.pixel.position.x)).collect();
-                let along_y: Vec<(f64, f64)> =
-                    members.iter().map(|r| (f64::from(r.pixel.row), r.pixel.position.y)).collect();
-                let ((x0, dx), (y0, dy)) = (line(&along_x), line(&along_y));
-                let mut values = vec![f64::NAN; rows * cols];
-                let mut sigmas = vec![f64::NAN; rows * cols];
-                for r in &members {
-                    let index = r.pixel.row as usize * cols + r.pixel.col as usize;
-                    values[index] = r.pixel.value;
-                    sigmas[index] = r.pixel.sigma;
-                }
-                MapImage { feed, pol, cols, rows, x0, y0, dx, dy, values, sigmas }
-            })
-            .collect()
+        images_of(self.groups().into_iter().map(|((feed, pol), rows)| ((feed, pol, None), rows)).collect(), &[])
     }
+
+    /// One image per (feed, pol, band) of the spectral bands' maps.
+    pub fn band_images(&self) -> Vec<MapImage> {
+        let mut groups: BTreeMap<(u32, u32, Option<u32>), Vec<&MapRow>> = BTreeMap::new();
+        for r in self.rows.iter().filter(|r| r.band.is_some()) {
+            groups.entry((r.feed, r.pol, r.band)).or_default().push(r);
+        }
+        images_of(groups, &self.bands)
+    }
+}
+
+/// The images of maps grouped by (feed, pol, band index among `bands`).
+fn images_of(groups: BTreeMap<(u32, u32, Option<u32>), Vec<&MapRow>>, bands: &[Band]) -> Vec<MapImage> {
+    // Maps without one gridded pixel have no image.
+    groups
+        .into_iter()
+        .filter_map(|(key, members)| {
+            let members: Vec<&MapRow> = members.into_iter().filter(|r| r.pixel.row >= 0 && r.pixel.col >= 0).collect();
+            (!members.is_empty()).then_some((key, members))
+        })
+        .map(|((feed, pol, index), members)| {
+            let band = index.and_then(|i| bands.iter().find(|b| b.index == i).copied());
+            let rows = members.iter().map(|r| r.pixel.row as usize).max().unwrap_or(0) + 1;
+            let cols = members.iter().map(|r| r.pixel.col as usize).max().unwrap_or(0) + 1;
+            let along_x: Vec<(f64, f64)> =
+                members.iter().map(|r| (f64::from(r.pixel.col), r.pixel.position.x)).collect();
+            let along_y: Vec<(f64, f64)> =
+                members.iter().map(|r| (f64::from(r.pixel.row), r.pixel.position.y)).collect();
+            let ((x0, dx), (y0, dy)) = (line(&along_x), line(&along_y));
+            let mut values = vec![f64::NAN; rows * cols];
+            let mut sigmas = vec![f64::NAN; rows * cols];
+            for r in &members {
+                let index = r.pixel.row as usize * cols + r.pixel.col as usize;
+                values[index] = r.pixel.value;
+                sigmas[index] = r.pixel.sigma;
+            }
+            MapImage { feed, pol, band, cols, rows, x0, y0, dx, dy, values, sigmas }
+        })
+        .collect()
 }
 
 /// Writes `qa.csv`: each selected channel's QA.

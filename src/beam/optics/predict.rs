@@ -1,7 +1,9 @@
 //! `hotspot predict`: a ZBF field propagated by Rayleigh–Sommerfeld onto a mirror surface
 //! described in TOML, written as the gridded-intensity predicted-beam contract
-//! (`feed,pol,x_m,y_m,intensity`, peak 1, mapper-frame metres) plus an optional PNG with
-//! the half-intensity contour.
+//! (`feed,pol,freq_ghz,x_m,y_m,intensity`, peak 1 per frequency, mapper-frame metres) plus
+//! an optional PNG with the half-intensity contour. Several frequencies are predicted from
+//! several ZBFs (each at its own wavelength) or from one aperture field propagated at each
+//! wavelength asked for (a feed whose aperture field does not change across the band).
 //!
 //! The surface file:
 //!
@@ -210,18 +212,39 @@ pub struct Prediction {
     pub grid: SurfaceGrid,
     pub pairs: usize,
     pub seconds: f64,
+    /// The wavelength (m) the field was propagated at.
+    pub wavelength_m: f64,
 }
 
-/// Propagates every component of `beam` onto the surface of `spec`.
+/// The speed of light (m/s): frequencies and wavelengths convert through it.
+pub const SPEED_OF_LIGHT: f64 = 299_792_458.0;
+
+/// Propagates every component of `beam` onto the surface of `spec`, at the file's own
+/// wavelength.
 pub fn predict_intensity(
     beam: &BeamFile,
     spec: &SurfaceSpec,
     progress: &dyn Progress,
     source: &Path,
 ) -> Result<Prediction> {
+    predict_intensity_at(beam, spec, beam.wavelength * beam.unit.metres(), progress, source)
+}
+
+/// Propagates every component of `beam` onto the surface of `spec` as a field of
+/// wavelength `wavelength_m`: the same aperture samples, radiating at another frequency.
+pub fn predict_intensity_at(
+    beam: &BeamFile,
+    spec: &SurfaceSpec,
+    wavelength_m: f64,
+    progress: &dyn Progress,
+    source: &Path,
+) -> Result<Prediction> {
     let grid = spec.grid();
     let points = grid.points();
-    let fields = beam.fields(spec.source_placement());
+    let mut fields = beam.fields(spec.source_placement());
+    for field in &mut fields {
+        field.wavelength = wavelength_m;
+    }
     let normal = spec.source_placement().normal();
     let origin = spec.source_placement().origin;
     if let Some(k) = points.iter().position(|p| (p - origin).dot(&normal) <= 0.0) {
@@ -260,17 +283,22 @@ pub fn predict_intensity(
         return Err(Error::Rejected("the propagated field is zero everywhere on the target grid".into()));
     }
     intensity.mapv_inplace(|v| v / peak);
-    Ok(Prediction { intensity, grid, pairs, seconds: start.elapsed().as_secs_f64() })
+    Ok(Prediction { intensity, grid, pairs, seconds: start.elapsed().as_secs_f64(), wavelength_m })
 }
 
-/// Writes the gridded-intensity contract.
-pub fn write_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec) -> Result<()> {
-    let rows = prediction.intensity.indexed_iter().map(|((iv, iu), &value)| {
-        let (u, v) = prediction.grid.local(iu, iv);
-        let (x, y) = spec.mirror_xy(u, v);
-        vec![spec.output.feed.to_string(), spec.output.pol.to_string(), fmt_f64(x), fmt_f64(y), fmt_f64(value)]
+/// Writes the gridded-intensity contract: every prediction's grid, each with its
+/// frequency (GHz).
+pub fn write_prediction(path: &Path, predictions: &[(f64, Prediction)], spec: &SurfaceSpec) -> Result<()> {
+    let (feed, pol) = (spec.output.feed.to_string(), spec.output.pol.to_string());
+    let rows = predictions.iter().flat_map(|(ghz, prediction)| {
+        let (feed, pol, ghz) = (feed.clone(), pol.clone(), fmt_f64(*ghz));
+        prediction.intensity.indexed_iter().map(move |((iv, iu), &value)| {
+            let (u, v) = prediction.grid.local(iu, iv);
+            let (x, y) = spec.mirror_xy(u, v);
+            vec![feed.clone(), pol.clone(), ghz.clone(), fmt_f64(x), fmt_f64(y), fmt_f64(value)]
+        })
     });
-    write_csv(path, &["feed", "pol", "x_m", "y_m", "intensity"], rows)
+    write_csv(path, &["feed", "pol", "freq_ghz", "x_m", "y_m", "intensity"], rows)
 }
 
 /// The intensity in mapper millimetres with its half-intensity contour.
@@ -292,8 +320,12 @@ pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec)
     let (y0, y1) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.1), b.max(c.1)));
     let segments = contour_segments(&prediction.intensity, 0.5);
     render_png(path, (760, 680), |root| {
-        let title =
-            format!("feed {} pol {}: predicted intensity, white = half maximum", spec.output.feed, spec.output.pol);
+        let title = format!(
+            "feed {} pol {} at {:.1} GHz: predicted intensity, white = half maximum",
+            spec.output.feed,
+            spec.output.pol,
+            SPEED_OF_LIGHT / prediction.wavelength_m / 1e9
+        );
         let mut chart = mm_chart(root, &title, x0..x1, y0..y1)?;
         let cells = prediction.intensity.indexed_iter().map(|((iv, iu), &value)| {
             let (a, b) = (mm(iu as f64 - 0.5, iv as f64 - 0.5), mm(iu as f64 + 0.5, iv as f64 + 0.5));
@@ -309,30 +341,116 @@ pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec)
     })
 }
 
-/// The whole command; returns the summary it prints.
-pub fn predict(source: &Path, surface: &Path, out: &Path, png: bool, progress: &dyn Progress) -> Result<String> {
-    let beam = BeamFile::read(source)?;
-    let spec = SurfaceSpec::read(surface)?;
-    let prediction = predict_intensity(&beam, &spec, progress, surface)?;
-    write_prediction(out, &prediction, &spec)?;
-    let mut text = format!(
-        "propagated {} ({} × {}, λ = {:.1} µm) onto {} × {} points of {}: {:.3e} source×target pairs in {:.2} s ({:.3e} pairs/s)\nwrote {}",
-        source.display(),
-        beam.ex.ncols(),
-        beam.ex.nrows(),
-        beam.wavelength * beam.unit.metres() * 1e6,
-        prediction.grid.nu,
-        prediction.grid.nv,
-        surface.display(),
-        prediction.pairs as f64,
-        prediction.seconds,
-        prediction.pairs as f64 / prediction.seconds.max(1e-9),
-        out.display()
-    );
-    if png {
-        let png_path: PathBuf = out.with_extension("png");
-        plot_prediction(&png_path, &prediction, &spec)?;
-        text.push_str(&format!(", {}", png_path.display()));
+/// One field to propagate: the file it comes from and the frequency (GHz) it radiates at.
+struct Job {
+    source: PathBuf,
+    /// Shared by every frequency of one file (a field can be large).
+    beam: std::rc::Rc<BeamFile>,
+    ghz: f64,
+}
+
+/// The fields to propagate: each file at its own wavelength, or one file at every frequency
+/// of `freqs_ghz` (its wavelength set to c/ν). Refuses a frequency outside what a
+/// prediction may carry and two fields at one frequency.
+fn jobs(sources: &[PathBuf], freqs_ghz: &[f64]) -> Result<Vec<Job>> {
+    let jobs: Vec<Job> = match (sources, freqs_ghz) {
+        ([], _) => return Err(Error::Rejected("no beam file to propagate".into())),
+        (_, []) => sources
+            .iter()
+            .map(|source| {
+                let beam = BeamFile::read(source)?;
+                let ghz = SPEED_OF_LIGHT / (beam.wavelength * beam.unit.metres()) / 1e9;
+                Ok(Job { source: source.clone(), beam: std::rc::Rc::new(beam), ghz })
+            })
+            .collect::<Result<_>>()?,
+        ([source], _) => {
+            let beam = std::rc::Rc::new(BeamFile::read(source)?);
+            freqs_ghz.iter().map(|&ghz| Job { source: source.clone(), beam: beam.clone(), ghz }).collect()
+        }
+        _ => {
+            return Err(Error::Rejected(
+                "a list of frequencies scales one aperture field; several beam files carry their own".into(),
+            ))
+        }
+    };
+    let range = crate::beam::PREDICTED_FREQUENCY_GHZ;
+    for (k, job) in jobs.iter().enumerate() {
+        if !(job.ghz.is_finite() && range.contains(&job.ghz)) {
+            return Err(Error::Rejected(format!(
+                "{}: {} GHz is outside the {} to {} GHz a prediction may be made at",
+                job.source.display(),
+                job.ghz,
+                range.start(),
+                range.end()
+            )));
+        }
+        if let Some(other) =
+            jobs[..k].iter().find(|o| (o.ghz - job.ghz).abs() <= crate::beam::spectral::SAME_FREQUENCY_GHZ)
+        {
+            return Err(Error::Rejected(format!(
+                "two predictions at one frequency: {} at {:.3} GHz and {} at {:.3} GHz",
+                other.source.display(),
+                other.ghz,
+                job.source.display(),
+                job.ghz
+            )));
+        }
     }
-    Ok(text)
+    Ok(jobs)
+}
+
+/// Where the figure of one of `count` predictions goes: `OUT.png`, or with several
+/// frequencies `OUT_{ν}GHz.png`.
+fn figure_path(out: &Path, ghz: f64, count: usize) -> PathBuf {
+    if count == 1 {
+        return out.with_extension("png");
+    }
+    let stem = out.file_stem().map_or_else(|| "predicted".into(), |s| s.to_string_lossy().into_owned());
+    out.with_file_name(format!("{stem}_{}GHz.png", fmt_f64(ghz)))
+}
+
+/// The whole command: the `sources` (each at its own wavelength, or one at each of
+/// `freqs_ghz`) propagated onto `surface`, written to `out`; returns the summary it prints.
+pub fn predict(
+    sources: &[PathBuf],
+    freqs_ghz: &[f64],
+    surface: &Path,
+    out: &Path,
+    png: bool,
+    progress: &dyn Progress,
+) -> Result<String> {
+    let jobs = jobs(sources, freqs_ghz)?;
+    let spec = SurfaceSpec::read(surface)?;
+    let mut predictions = Vec::with_capacity(jobs.len());
+    let mut lines = Vec::new();
+    for job in &jobs {
+        let wavelength = SPEED_OF_LIGHT / (job.ghz * 1e9);
+        let prediction = predict_intensity_at(&job.beam, &spec, wavelength, progress, surface)?;
+        lines.push(format!(
+            "propagated {} ({} × {}) at ν = {:.3} GHz (λ = {:.1} µm) onto {} × {} points of {}: {:.3e} source×target pairs in {:.2} s ({:.3e} pairs/s)",
+            job.source.display(),
+            job.beam.ex.ncols(),
+            job.beam.ex.nrows(),
+            job.ghz,
+            wavelength * 1e6,
+            prediction.grid.nu,
+            prediction.grid.nv,
+            surface.display(),
+            prediction.pairs as f64,
+            prediction.seconds,
+            prediction.pairs as f64 / prediction.seconds.max(1e-9),
+        ));
+        predictions.push((job.ghz, prediction));
+    }
+    write_prediction(out, &predictions, &spec)?;
+    let mut written = vec![out.display().to_string()];
+    if png {
+        for (ghz, prediction) in &predictions {
+            let png_path = figure_path(out, *ghz, predictions.len());
+            plot_prediction(&png_path, prediction, &spec)?;
+            written.push(png_path.display().to_string());
+        }
+    }
+    lines.push(format!("wrote {}", written.join(", ")));
+    Ok(lines.join("\n"))
 }
