@@ -328,7 +328,7 @@ fn predict_writes_the_gridded_contract_that_the_fitter_reads() {
     assert!(output.status.success(), "{}", stderr(&output));
     assert!(String::from_utf8_lossy(&output.stdout).contains("pairs/s"));
     let text = std::fs::read_to_string(&out).unwrap();
-    assert_eq!(text.lines().next().unwrap(), "feed,pol,x_m,y_m,intensity");
+    assert_eq!(text.lines().next().unwrap(), "feed,pol,freq_ghz,x_m,y_m,intensity");
     assert_eq!(text.lines().count(), 1 + 61 * 51);
     let png = image::open(out.with_extension("png")).unwrap();
     assert_eq!((png.width(), png.height()), (760, 680));
@@ -336,6 +336,9 @@ fn predict_writes_the_gridded_contract_that_the_fitter_reads() {
     let entries = hotspot::beam::predicted::read_predicted(&out).unwrap();
     let beam = entries[0].beam;
     assert_eq!((entries[0].feed, entries[0].pol), (3, Some(1)));
+    // At the file's own wavelength: ν = c/λ.
+    let ghz = entries[0].freq_ghz.unwrap();
+    assert!((ghz - hotspot::beam::optics::predict::SPEED_OF_LIGHT / LAMBDA / 1e9).abs() < 1e-9, "{ghz}");
     assert!((beam.center.x - 0.29).abs() < 2e-4 && (beam.center.y - 0.23).abs() < 2e-5, "{beam:?}");
     let fwhm = mode.radius(0.3) * (2.0 * 2f64.ln()).sqrt();
     assert!((beam.fwhm_major / (fwhm / 30f64.to_radians().cos()) - 1.0).abs() < 0.01, "{beam:?} vs {fwhm}");
