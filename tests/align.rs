@@ -98,7 +98,7 @@ fn measured(feed: u32, beam: GaussianBeam, rng: &mut rand::rngs::StdRng) -> Feed
         status: FitStatus::Converged,
         round: false,
     };
-    FeedResult { feed, pol: 0, band: None, fit, predicted: None }
+    FeedResult { feed, pol: 0, band: None, fit, predicted: None, predicted_freq_ghz: None }
 }
 
 /// The injected cases: (label, tilt of the mirror, misalignment).

@@ -43,8 +43,22 @@ pub fn solve_reductions(
     reductions: &[(PathBuf, Vec<FeedResult>)],
     cache: Option<&Path>,
 ) -> Result<Solution> {
-    let responses = sensitivity::responses(model, cache)?;
-    solve::solve(model, &responses, reductions)
+    // Each model beam compared at its measurement's frequency: the co-add's effective
+    // frequency as the reduction recorded it (the first reduction that has it).
+    let frequencies: Vec<Option<f64>> = model
+        .beams
+        .iter()
+        .map(|b| {
+            reductions
+                .iter()
+                .flat_map(|(_, fits)| fits.iter())
+                .filter(|r| r.band.is_none() && b.matches(r.feed, r.pol))
+                .find_map(|r| r.predicted_freq_ghz)
+        })
+        .collect();
+    let model = model.at_frequencies(&frequencies);
+    let responses = sensitivity::responses(&model, cache)?;
+    solve::solve(&model, &responses, reductions)
 }
 
 impl Solution {

@@ -20,7 +20,7 @@ use nalgebra::{Rotation3, Vector3};
 use serde::Deserialize;
 
 use crate::beam::optics::field::Placement;
-use crate::beam::optics::predict::{predict_intensity, SurfaceSpec};
+use crate::beam::optics::predict::{predict_intensity, predict_intensity_at, SurfaceSpec};
 use crate::beam::optics::zbf::BeamFile;
 use crate::beam::predicted::fit_intensity;
 use crate::beam::GaussianBeam;
@@ -154,8 +154,12 @@ pub struct ModelBeam {
     pub surface: PathBuf,
     pub field: BeamFile,
     pub spec: SurfaceSpec,
-    /// SHA-256 of the field's and the surface's bytes (the sensitivity cache's key).
+    /// SHA-256 of the field's and the surface's bytes and the frequency propagated at (the
+    /// sensitivity cache's key).
     pub digest: String,
+    /// The frequency the measurement it is compared with was made at (GHz): the co-add's
+    /// effective frequency when the reduction knew it, else the field's own (None).
+    pub freq_ghz: Option<f64>,
 }
 
 impl ModelBeam {
@@ -249,7 +253,16 @@ impl Model {
             let field = BeamFile::read(&source)?;
             let surface_spec = SurfaceSpec::read(&surface)?;
             let digest = digest_of(&[&source, &surface])?;
-            beams.push(ModelBeam { feed: spec.feed, pol, source, surface, field, spec: surface_spec, digest });
+            beams.push(ModelBeam {
+                feed: spec.feed,
+                pol,
+                source,
+                surface,
+                field,
+                spec: surface_spec,
+                digest,
+                freq_ghz: None,
+            });
         }
         let plane = source_plane(&beams);
         Ok(Model { path: path.to_path_buf(), dofs, magnification: file.solve.magnification, beams, plane })
@@ -277,7 +290,14 @@ impl Model {
         }
         let placement = moved_source(&self.plane, &beam.spec.source_placement(), values);
         let spec = beam.spec.with_source_placement(placement);
-        let prediction = predict_intensity(&beam.field, &spec, &Silent, &beam.surface)?;
+        // Like for like: the aperture field propagated at the measurement's frequency (the
+        // same assumption as `predict --freqs`, a field that does not change across the band).
+        let prediction = match beam.freq_ghz {
+            Some(ghz) => {
+                predict_intensity_at(&beam.field, &spec, SPEED_OF_LIGHT / (ghz * 1e9), &Silent, &beam.surface)?
+            }
+            None => predict_intensity(&beam.field, &spec, &Silent, &beam.surface)?,
+        };
         let grid = &prediction.grid;
         let points: Vec<(Point, f64)> = prediction
             .intensity
@@ -297,6 +317,24 @@ impl Model {
                 ),
             )
         })
+    }
+}
+
+/// The speed of light (m/s), for a frequency's wavelength.
+const SPEED_OF_LIGHT: f64 = 299_792_458.0;
+
+impl Model {
+    /// The model compared at the frequency of each beam's measurement (`frequencies`, one
+    /// per model beam; None keeps the field's own wavelength).
+    pub fn at_frequencies(&self, frequencies: &[Option<f64>]) -> Model {
+        let mut model = self.clone();
+        for (beam, ghz) in model.beams.iter_mut().zip(frequencies) {
+            if let Some(ghz) = ghz.filter(|g| g.is_finite() && *g > 0.0) {
+                beam.freq_ghz = Some(ghz);
+                beam.digest = format!("{}@{ghz:.6}GHz", beam.digest.split('@').next().unwrap_or_default());
+            }
+        }
+        model
     }
 }
 

@@ -63,6 +63,8 @@ pub struct BeamResidual {
     pub reduction: usize,
     pub feed: u32,
     pub pol: u32,
+    /// The frequency the model was propagated at (GHz; None: the field's own).
+    pub freq_ghz: Option<f64>,
     pub observables: Vec<Observable>,
 }
 
@@ -336,7 +338,13 @@ pub fn solve(model: &Model, responses: &[BeamResponse], reductions: &[(PathBuf, 
                 }
             })
             .collect();
-        beams.push(BeamResidual { reduction: m.reduction, feed: m.result.feed, pol: m.result.pol, observables });
+        beams.push(BeamResidual {
+            reduction: m.reduction,
+            feed: m.result.feed,
+            pol: m.result.pol,
+            freq_ghz: model.beams[m.model].freq_ghz,
+            observables,
+        });
     }
     let ndof = rows.len().saturating_sub(kept.len());
     let sigma_scale = if ndof > 0 { (chi2 / ndof as f64).sqrt().max(1.0) } else { 1.0 };
