@@ -7,6 +7,7 @@
 
 pub mod accuracy;
 pub mod align;
+pub mod assess;
 pub mod beam;
 pub mod clock;
 pub mod commands;

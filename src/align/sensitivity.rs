@@ -25,13 +25,16 @@ pub fn from_vector(v: &BeamVector) -> GaussianBeam {
     GaussianBeam { center: Point::new(v[0], v[1]), fwhm_major: v[2], fwhm_minor: v[3], theta: v[4] }
 }
 
+/// A finite-difference step of one dof: its size and the beams at +step and −step.
+pub type Step = (f64, BeamVector, BeamVector);
+
 /// One beam's nominal prediction and the beams at ± one step of each optical dof.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BeamResponse {
     pub digest: String,
     pub nominal: BeamVector,
     /// dof name → (step, beam at +step, beam at −step).
-    pub steps: BTreeMap<String, (f64, BeamVector, BeamVector)>,
+    pub steps: BTreeMap<String, Step>,
 }
 
 impl BeamResponse {
@@ -115,7 +118,7 @@ pub fn responses(model: &Model, cache: Option<&Path>) -> Result<Vec<BeamResponse
 }
 
 /// The beam at ± one step of each dof (propagated in parallel).
-fn step_beams(model: &Model, beam: &ModelBeam, dofs: &[Dof]) -> Result<Vec<(Dof, (f64, BeamVector, BeamVector))>> {
+fn step_beams(model: &Model, beam: &ModelBeam, dofs: &[Dof]) -> Result<Vec<(Dof, Step)>> {
     use rayon::prelude::*;
     dofs.par_iter()
         .map(|&dof| {

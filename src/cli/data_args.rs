@@ -177,6 +177,10 @@ pub(crate) struct ReduceArgs {
     /// Predicted beams to compare the fits with.
     #[arg(long)]
     pub(crate) predicted: Option<PathBuf>,
+    /// An alignment model (as for `hotspot align`): the fits are solved against it and the
+    /// report gains the alignment solution (files in OUT/alignment/).
+    #[arg(long)]
+    pub(crate) model: Option<PathBuf>,
     /// Print the wall time of every stage (read, clock, lock-in, QA, calibration, co-add,
     /// write, fit, report, publish); they are in provenance.json and summary.json either way.
     #[arg(long)]
@@ -248,6 +252,7 @@ impl ReduceArgs {
         let choice = commands::beams::ReduceChoice {
             predicted: self.predicted.as_deref(),
             channels_to_log: &self.channels_to_log,
+            model: self.model.as_deref(),
         };
         commands::beams::reduce(&inputs, &config, choice, printing, &TerminalProgress)
     }

@@ -6,9 +6,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::pipeline::{self, FitSet, PipelineOutcome, ReportOutcome};
 use crate::progress::Progress;
-use crate::publish::report::diagnose;
 use crate::publish::rerun_log::RerunTarget;
-use crate::publish::review::{band_series, mean_exponent};
 use crate::reduce::products::ReductionPaths;
 use crate::reduce::{ReduceConfig, ReduceInputs};
 
@@ -76,7 +74,7 @@ fn fit_summary(fits: &FitSet, fits_csv: &Path) -> String {
 
 /// One line on the spectral bands, when there are any: how many, and how the beams'
 /// sizes scale with frequency.
-fn band_summary(fits: &FitSet) -> String {
+fn band_summary(fits: &FitSet, assessment: &crate::assess::Assessment) -> String {
     if fits.bands.is_empty() {
         return String::new();
     }
@@ -85,7 +83,7 @@ fn band_summary(fits: &FitSet) -> String {
     bands.sort_by_key(|b| b.0);
     bands.dedup_by_key(|b| b.0);
     let centres: Vec<String> = bands.iter().map(|b| format!("{:.0}", b.1)).collect();
-    let scaling = match mean_exponent(&band_series(&fits.results, &fits.bands)) {
+    let scaling = match assessment.scaling {
         Some((a, e, beams)) => format!("beam size ∝ ν^α, α = {a:.3} ± {e:.3} over {beams} beams (diffraction: −1)"),
         None => "too few converged band fits for a frequency scaling".into(),
     };
@@ -95,11 +93,22 @@ fn band_summary(fits: &FitSet) -> String {
 /// The report stage's lines: the fit table, the diagnosis, and what was written.
 fn report_summary(fits: &FitSet, report: &ReportOutcome, fits_csv: &Path) -> String {
     let mut text = fit_summary(fits, fits_csv);
-    for sentence in diagnose(fits.summary.as_ref(), &fits.results) {
+    let assessment = &report.assessment;
+    for sentence in &assessment.diagnosis {
         text.push_str(&format!("\n{sentence}"));
     }
-    text.push_str(&band_summary(fits));
-    for warning in &report.warnings {
+    text.push_str(&band_summary(fits, assessment));
+    if let Some(solution) = &assessment.alignment {
+        text.push_str("\nalignment:");
+        for sentence in solution.sentences("the mirror") {
+            text.push_str(&format!("\n  {sentence}"));
+        }
+        text.push_str(&format!(
+            "\n  (alignment.json, alignment.md, alignment.png in {})",
+            report.report_md.with_file_name("alignment").display()
+        ));
+    }
+    for warning in &assessment.warnings {
         text.push_str(&format!("\nwarning: {warning}"));
     }
     text.push_str(&format!(
@@ -173,6 +182,8 @@ pub struct ReduceChoice<'a> {
     pub predicted: Option<&'a Path>,
     /// Channels whose timestreams the recording carries (empty: one per fitted feed).
     pub channels_to_log: &'a [String],
+    /// An alignment model: the report gains the alignment solution (`DIR/alignment/`).
+    pub model: Option<&'a Path>,
 }
 
 /// `hotspot reduce`: reduction, fits, maps, report and `beammap.rrd`.
@@ -183,8 +194,8 @@ pub fn reduce(
     printing: Printing,
     progress: &dyn Progress,
 ) -> Result<String> {
-    let result =
-        pipeline::reduce_report_publish_logging(inputs, config, choice.predicted, choice.channels_to_log, progress)?;
+    let extras = pipeline::Extras { channels_to_log: choice.channels_to_log, model: choice.model };
+    let result = pipeline::reduce_report_publish_logging(inputs, config, choice.predicted, &extras, progress)?;
     let mut text = if printing.json {
         let path = ReductionPaths::new(&inputs.out).summary();
         std::fs::read_to_string(&path).map_err(|e| crate::error::Error::reading(&path, e))?
@@ -232,14 +243,13 @@ pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path, json
     if !json {
         return Ok(fit_summary(&fits, &ReductionPaths::new(out).fits()));
     }
-    let context = crate::publish::report::ReportContext::default();
-    let series = band_series(&fits.results, &fits.bands);
-    let warnings = crate::publish::report::warnings(&fits.results, &context);
+    let context = crate::assess::ReportContext::default();
+    let assessment =
+        crate::assess::Assessment::of(&fits.results, &fits.bands, fits.summary.as_ref(), &context, &fits.notes, None);
     let sections = crate::publish::report::ReportSections {
         results: &fits.results,
         summary: fits.summary.as_ref(),
-        bands: &series,
-        warnings: &warnings,
+        assessment: &assessment,
     };
     crate::publish::summary::Summary::new(&context, sections, &fits.bands).to_json()
 }

@@ -52,10 +52,30 @@ pub fn align(reduced: &[PathBuf], model: &Path, out: &Path) -> Result<(Solution,
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
     let files = AlignmentFiles::new(out);
     let solution = solve_reductions(&model, &reductions, Some(&files.cache))?;
-    let mirror = mirror_of(reduced);
-    plot_solution(&files.figure, &solution, &mirror)?;
-    write_markdown(&files.markdown, &solution, &mirror)?;
-    // The JSON last: its presence says the set is whole.
-    solution.write(&files.json)?;
+    write_solution(&solution, &files, &mirror_of(reduced))?;
+    Ok((solution, files))
+}
+
+/// The solution's figure, Markdown and JSON — the JSON last: its presence says the set is
+/// whole.
+pub fn write_solution(solution: &Solution, files: &AlignmentFiles, mirror: &str) -> Result<()> {
+    plot_solution(&files.figure, solution, mirror)?;
+    write_markdown(&files.markdown, solution, mirror)?;
+    solution.write(&files.json)
+}
+
+/// The solution for a reduction's own fits (in memory) against `model`, written into
+/// `DIR/alignment/` — the alignment section of `reduce --model`.
+pub fn align_reduction(
+    dir: &Path,
+    results: &[crate::beam::results::FeedResult],
+    model: &Model,
+    mirror: &str,
+) -> Result<(Solution, AlignmentFiles)> {
+    let out = dir.join("alignment");
+    std::fs::create_dir_all(&out).map_err(|e| Error::writing(&out, e))?;
+    let files = AlignmentFiles::new(&out);
+    let solution = solve_reductions(model, &[(dir.to_path_buf(), results.to_vec())], Some(&files.cache))?;
+    write_solution(&solution, &files, mirror)?;
     Ok((solution, files))
 }

@@ -226,7 +226,7 @@ fn run_job(job: &Job, progress: &dyn Progress) -> Result<(Vec<FeedResult>, Strin
         &job.inputs(),
         &config,
         job.predicted.as_deref(),
-        &job.channels_to_log,
+        &crate::pipeline::Extras { channels_to_log: &job.channels_to_log, model: None },
         progress,
     )?;
     write_atomically(&stamp_path, |w| w.write_all(stamp.as_bytes()))?;

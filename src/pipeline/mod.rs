@@ -8,6 +8,7 @@ pub mod batch;
 
 use std::path::{Path, PathBuf};
 
+use crate::assess::{Assessment, ReportContext};
 use crate::beam::predicted::read_predicted;
 use crate::beam::results::{
     fit_all, fit_bands, read_coadd_fits, summarise, uncompared_note, write_fits, FeedResult, MirrorSummary,
@@ -19,9 +20,9 @@ use crate::instrument::channels::ChannelMap;
 use crate::instrument::stream::StreamSet;
 use crate::progress::{Progress, Timings};
 use crate::publish::maps::{map_fits, map_png, plot_panel, MapOrigin};
-use crate::publish::report::{write_report, ReportContext, ReportSections};
+use crate::publish::report::{write_report, ReportSections};
 use crate::publish::rerun_log::{publish as publish_recording, PublishInputs, RerunTarget, Series};
-use crate::publish::review::{band_series, plot_alignment, plot_band_sizes, residuals_png};
+use crate::publish::review::{plot_alignment, plot_band_sizes, residuals_png};
 use crate::publish::summary::Summary;
 use crate::reduce::output_set::{is_complete, require_complete, OutputSet, Stage};
 use crate::reduce::products::{InputFile, MapImage, Maps, Provenance, ReductionPaths};
@@ -62,8 +63,9 @@ pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &P
 /// What the report stage wrote.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReportOutcome {
-    /// What a reader must know before trusting the numbers (also in the report and summary).
-    pub warnings: Vec<String>,
+    /// What the fits say — warnings, band series, alignment solution, diagnosis — computed
+    /// once; the report, the summary and the terminal render it.
+    pub assessment: Assessment,
     pub maps: usize,
     pub map_dir: PathBuf,
     pub report_md: PathBuf,
@@ -122,17 +124,26 @@ fn keep_prediction(paths: &ReductionPaths, given: Option<PathBuf>) -> Result<()>
     Ok(())
 }
 
+/// What the report stage knows beside the fits: the run, the reduction's provenance, the
+/// stages' timings so far and the alignment model (if one was given).
+#[derive(Clone, Copy)]
+struct Known<'a> {
+    run: Option<&'a Path>,
+    provenance: Option<&'a Provenance>,
+    timings: &'a Timings,
+    model: Option<&'a crate::align::Model>,
+}
+
 /// FITS and PNG maps (of the co-adds and of each band), the panel, `report.md` and
 /// `report.html`.
 fn write_report_files(
     paths: &ReductionPaths,
-    run: Option<&Path>,
     (images, band_images): (&[MapImage], &[MapImage]),
     fits: &FitSet,
-    provenance: Option<&Provenance>,
-    timings: &Timings,
+    known: &Known<'_>,
     progress: &dyn Progress,
 ) -> Result<ReportOutcome> {
+    let Known { run, provenance, timings, model } = *known;
     let context = ReportContext::gather(run, provenance, &paths.dir);
     let mirror = if context.mirror.is_empty() { "mirror".to_string() } else { context.mirror.clone() };
     let map_dir = paths.map_dir();
@@ -194,23 +205,30 @@ fn write_report_files(
         // No comparison this time: an earlier reduction's figure would mislead.
         let _ = std::fs::remove_file(paths.alignment());
     }
-    let series = band_series(&fits.results, &fits.bands);
-    if plot_band_sizes(&paths.band_sizes(), &series, &mirror)? {
+    // A model given: the solution from these fits, its files in DIR/alignment/.
+    let alignment = match model {
+        Some(model) => {
+            let (solution, written) = align::align_reduction(&paths.dir, &fits.results, model, &mirror)?;
+            files.extend([written.json, written.markdown, written.figure, written.cache]);
+            Some(solution)
+        }
+        None => None,
+    };
+    let assessment =
+        Assessment::of(&fits.results, &fits.bands, fits.summary.as_ref(), &context, &fits.notes, alignment);
+    if plot_band_sizes(&paths.band_sizes(), &assessment.bands, &mirror)? {
         files.push(paths.band_sizes());
     } else {
         let _ = std::fs::remove_file(paths.band_sizes());
     }
-    let mut warnings = crate::publish::report::warnings(&fits.results, &context);
-    warnings.extend(fits.notes.iter().cloned());
-    let sections =
-        ReportSections { results: &fits.results, summary: fits.summary.as_ref(), bands: &series, warnings: &warnings };
+    let sections = ReportSections { results: &fits.results, summary: fits.summary.as_ref(), assessment: &assessment };
     let markdown = write_report(&paths.dir, &context, sections)?;
     let mut summary = Summary::new(&context, sections, &fits.bands);
     summary.stage_seconds = timings.clone();
     summary.write(&paths.summary())?;
     files.extend([paths.panel(), paths.report_md(), paths.report_html(), paths.summary()]);
     Ok(ReportOutcome {
-        warnings,
+        assessment,
         maps: images.len(),
         map_dir,
         report_md: paths.report_md(),
@@ -359,18 +377,30 @@ pub fn reduce_report_publish(
     predicted: Option<&Path>,
     progress: &dyn Progress,
 ) -> Result<PipelineOutcome> {
-    reduce_report_publish_logging(inputs, config, predicted, &[], progress)
+    reduce_report_publish_logging(inputs, config, predicted, &Extras::default(), progress)
 }
 
-/// [`reduce_report_publish`], recording the timestreams of `channels_to_log` (empty: one
-/// channel of each fitted feed).
+/// What `reduce` may do beyond the reduction and its report.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Extras<'a> {
+    /// Channels whose timestreams the recording carries (empty: one of each fitted feed).
+    pub channels_to_log: &'a [String],
+    /// An alignment model to solve the fits against (the report's alignment section).
+    pub model: Option<&'a Path>,
+}
+
+/// [`reduce_report_publish`] with the [`Extras`]: the timestreams recorded, and an
+/// alignment solution when a model is given.
 pub fn reduce_report_publish_logging(
     inputs: &ReduceInputs,
     config: &ReduceConfig,
     predicted: Option<&Path>,
-    channels_to_log: &[String],
+    extras: &Extras<'_>,
     progress: &dyn Progress,
 ) -> Result<PipelineOutcome> {
+    let channels_to_log = extras.channels_to_log;
+    // The model is read before anything is reduced, so a bad file costs nothing.
+    let model = extras.model.map(crate::align::Model::read).transpose()?;
     // Channels to record are checked against the map before anything is reduced.
     if !channels_to_log.is_empty() {
         let map = ChannelMap::read(&inputs.channels)?;
@@ -398,7 +428,8 @@ pub fn reduce_report_publish_logging(
     let report = timings.time("report", || {
         let bands = reduction.maps.band_images();
         let provenance = Some(&reduction.provenance);
-        write_report_files(&paths, Some(&inputs.run), (&images, &bands), &fits, provenance, &so_far, progress)
+        let known = Known { run: Some(&inputs.run), provenance, timings: &so_far, model: model.as_ref() };
+        write_report_files(&paths, (&images, &bands), &fits, &known, progress)
     })?;
     set.finish(Stage::Report, &report.files)?;
     let target = RerunTarget::Save(paths.recording());
@@ -449,7 +480,8 @@ pub fn report(
     let fits = timings.time("fit", || fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits()))?;
     keep_prediction(&paths, given)?;
     let (images, bands) = (maps.images(), maps.band_images());
-    let outcome = write_report_files(&paths, run, (&images, &bands), &fits, provenance.as_ref(), &timings, progress)?;
+    let known = Known { run, provenance: provenance.as_ref(), timings: &timings, model: None };
+    let outcome = write_report_files(&paths, (&images, &bands), &fits, &known, progress)?;
     set.finish(Stage::Report, &outcome.files)?;
     Ok((fits, outcome))
 }

@@ -7,126 +7,12 @@ use std::path::Path;
 
 use base64::Engine as _;
 
-use crate::beam::fit::FitStatus;
+use crate::assess::{mean_exponent, Assessment, BandSeries, ReportContext};
 use crate::beam::results::{FeedResult, MirrorSummary};
 use crate::csvio::write_atomically;
 use crate::error::Result;
-use crate::publish::review::{mean_exponent, BandSeries};
-use crate::reduce::products::{InputFile, Provenance, ReductionPaths};
-use crate::rundir::{read_run_log, utc_string, RunMeta};
-
-/// What the report says about the run and the reduction.
-#[derive(Debug, Clone, Default)]
-pub struct ReportContext {
-    pub mirror: String,
-    pub plan: String,
-    pub run_dir: String,
-    pub start: Option<f64>,
-    pub end: Option<f64>,
-    pub dwells: usize,
-    pub channels_used: Option<u64>,
-    pub channels_flagged: String,
-    pub clock_offset: Option<f64>,
-    /// 68 % interval of an estimated clock offset (s); none when it was given.
-    pub clock_offset_interval: Option<(f64, f64)>,
-    /// Whether the offset was searched for (not given).
-    pub clock_offset_estimated: bool,
-    /// The run's (median) chop frequency (Hz).
-    pub chop_hz: Option<f64>,
-    /// What the tie-point drift test found and applied, and whether the tie point was too
-    /// faint to constrain a 1 % drift.
-    pub drift: Option<String>,
-    pub drift_unconstrained: bool,
-    /// Warnings for channels that see their beam away from their feed's.
-    pub misassigned: Vec<String>,
-    /// Every emitter group any dwell lit (bitmask; 0 when the run is unknown).
-    pub sources: u8,
-    /// The reduction's inputs with their SHA-256, paths relative to its folder.
-    pub inputs: Vec<InputFile>,
-}
-
-impl ReportContext {
-    /// Gathers what is known from a run directory (given, or the one the reduction read)
-    /// and the reduction's provenance. Missing pieces stay empty: a report is still useful.
-    pub fn gather(run: Option<&Path>, provenance: Option<&Provenance>, folder: &Path) -> ReportContext {
-        let mut context = ReportContext::default();
-        if let Some(p) = provenance {
-            context.inputs = p.inputs_from(folder);
-            let results = &p.results;
-            context.channels_used = Some(results.channels_used as u64);
-            context.channels_flagged = serde_json::to_string(&results.channels_flagged).unwrap_or_default();
-            context.clock_offset = Some(results.clock_offset_s);
-            context.clock_offset_interval = results.clock_offset_interval_s.map(|[low, high]| (low, high));
-            context.clock_offset_estimated = p.parameters.clock_offset.starts_with("auto");
-            context.drift = results.drift.as_ref().map(|d| d.verdict.clone());
-            context.drift_unconstrained = results.drift.as_ref().is_some_and(|d| d.too_faint());
-            context.misassigned = results.misassigned_channels.iter().map(|m| m.warning()).collect();
-        }
-        let run = run.map(Path::to_path_buf).or_else(|| provenance.and_then(Provenance::run_dir));
-        if let Some(run) = run {
-            context.run_dir = run.display().to_string();
-            if let Ok(log) = read_run_log(&run) {
-                context.dwells = log.dwells.len();
-                context.start = log.dwells.iter().map(|d| d.t_start).reduce(f64::min);
-                context.end = log.dwells.iter().map(|d| d.t_end).reduce(f64::max);
-                context.sources = log.dwells.iter().fold(0, |lit, d| lit | d.sources);
-                let mut rates: Vec<f64> = log.dwells.iter().map(|d| d.chop.hz).collect();
-                rates.sort_by(f64::total_cmp);
-                context.chop_hz = rates.get(rates.len() / 2).copied();
-            }
-            if let Ok(meta) = RunMeta::read(&run) {
-                context.mirror = meta.geometry;
-                context.plan = meta.plan_path;
-            }
-        }
-        context
-    }
-}
-
-/// Diagnosis sentences from the per-mirror summary.
-pub fn diagnose(summary: Option<&MirrorSummary>, results: &[FeedResult]) -> Vec<String> {
-    let mut sentences = Vec::new();
-    let failed: Vec<String> = results
-        .iter()
-        .filter(|r| r.fit.status != FitStatus::Converged)
-        .map(|r| format!("feed {} pol {} ({})", r.feed, r.pol, r.fit.status))
-        .collect();
-    if !failed.is_empty() {
-        sentences.push(format!("{} maps gave no usable fit: {}.", failed.len(), failed.join(", ")));
-    }
-    let Some(s) = summary else {
-        sentences.push("No prediction was given (or no fit converged), so there is nothing to compare.".into());
-        return sentences;
-    };
-    let n = s.beams as f64;
-    let (mx, my) = (s.mean_offset.x * 1e3, s.mean_offset.y * 1e3);
-    let (ex, ey) = (s.offset_spread.x * 1e3 / n.sqrt(), s.offset_spread.y * 1e3 / n.sqrt());
-    let significant = |m: f64, e: f64| m.abs() > 1.0 && m.abs() > 3.0 * e.max(1e-6);
-    if significant(mx, ex) || significant(my, ey) {
-        sentences.push(format!(
-            "The beams land on average ({mx:+.1}, {my:+.1}) mm from the prediction (spread {:.1}, {:.1} mm over {} beams): a common shift like this points at frame registration or mirror alignment.",
-            s.offset_spread.x * 1e3, s.offset_spread.y * 1e3, s.beams
-        ));
-    } else {
-        sentences.push(format!(
-            "The mean offset from the prediction, ({mx:+.1}, {my:+.1}) mm ± ({ex:.1}, {ey:.1}) mm, is consistent with no common shift."
-        ));
-    }
-    let ratio_error = s.fwhm_ratio_spread / n.sqrt();
-    if (s.mean_fwhm_ratio - 1.0).abs() > 3.0 * ratio_error.max(1e-6) && (s.mean_fwhm_ratio - 1.0).abs() > 0.02 {
-        let size = if s.mean_fwhm_ratio < 1.0 { "smaller" } else { "larger" };
-        sentences.push(format!(
-            "The beams are on average {size} than predicted (FWHM ratio {:.3} ± {:.3}): a common scale points at focus, e.g. an axial offset of the feedhorns.",
-            s.mean_fwhm_ratio, ratio_error
-        ));
-    } else {
-        sentences.push(format!(
-            "The beam sizes agree with the prediction (FWHM ratio {:.3} ± {:.3}).",
-            s.mean_fwhm_ratio, ratio_error
-        ));
-    }
-    sentences
-}
+use crate::reduce::products::ReductionPaths;
+use crate::rundir::utc_string;
 
 fn table(results: &[FeedResult]) -> String {
     let mut text = String::from(
@@ -184,48 +70,9 @@ fn table(results: &[FeedResult]) -> String {
     text
 }
 
-/// Widest 68 % clock-offset interval trusted, as a fraction of the chop period: beyond it
-/// the lock-in's phase is uncertain by more than ±0.08 rad, ~0.3 % of amplitude lost and,
-/// worse, the offset the data chose is not pinned down.
-const CLOCK_INTERVAL_PERIODS: f64 = 0.025;
-
-/// What a reader must know before trusting a reduction's numbers: most maps without a
-/// fit (judged by the signal, not by how much of the timestreams the run covers — an
-/// archive holds the whole night), and a clock offset the data barely constrain.
-pub fn warnings(results: &[FeedResult], context: &ReportContext) -> Vec<String> {
-    let mut warnings = Vec::new();
-    let converged = results.iter().filter(|r| r.fit.status == FitStatus::Converged).count();
-    if !results.is_empty() && converged * 2 < results.len() {
-        warnings.push(format!(
-            "only {converged} of {} maps detected the source and gave a converged fit: most often the run directory does not belong to these timestreams (other chop windows), or the emitters were not seen",
-            results.len()
-        ));
-    }
-    if let (true, Some(hz)) = (context.clock_offset_estimated, context.chop_hz) {
-        let period = 1.0 / hz;
-        match context.clock_offset_interval {
-            None => warnings.push(
-                "the clock offset could not be estimated from the data (no channel pinned a phase): the maps use the search's best guess".into(),
-            ),
-            Some((low, high)) if (high - low) / 2.0 > CLOCK_INTERVAL_PERIODS * period => warnings.push(format!(
-                "the clock offset is poorly constrained: its 68 % interval spans {:.1} ms, {:.1} % of the {:.2} s chop period (give --clock-offset if it is known)",
-                (high - low) * 1e3,
-                (high - low) / period * 100.0,
-                period
-            )),
-            Some(_) => {}
-        }
-    }
-    if let (true, Some(verdict)) = (context.drift_unconstrained, &context.drift) {
-        warnings.push(format!("drift: {verdict}"));
-    }
-    warnings.extend(context.misassigned.iter().cloned());
-    warnings
-}
-
 /// The table of beam sizes per band: each beam's co-add size, its band sizes (up to
 /// eight bands as columns) and the exponent α of FWHM ∝ ν^α.
-fn band_table(series: &[BandSeries<'_>]) -> String {
+fn band_table(series: &[BandSeries]) -> String {
     let mut frequencies: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
     frequencies.sort_by(f64::total_cmp);
     frequencies.dedup();
@@ -277,13 +124,13 @@ fn band_table(series: &[BandSeries<'_>]) -> String {
 pub struct ReportSections<'a> {
     pub results: &'a [FeedResult],
     pub summary: Option<&'a MirrorSummary>,
-    pub bands: &'a [BandSeries<'a>],
-    pub warnings: &'a [String],
+    pub assessment: &'a Assessment,
 }
 
 /// Writes `report.md` and `report.html` into `out` (the figures must already exist there).
 pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSections<'_>) -> Result<String> {
-    let ReportSections { results, summary, bands, warnings } = sections;
+    let ReportSections { results, summary: _, assessment } = sections;
+    let (bands, warnings) = (&assessment.bands, &assessment.warnings);
     let duration = context.start.zip(context.end).map(|(a, b)| b - a);
     let mut md = format!(
         "# hotspot alignment report: {}\n\n## Run\n\n",
@@ -321,10 +168,18 @@ pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSection
     md.push_str("\n## Fits versus prediction\n\nConvention: FWHM major ≥ minor; θ = major axis from +x toward +y in [0°, 180°); dx, dy = measured − predicted.\n\n");
     md.push_str(&table(results));
     md.push_str("\n## Diagnosis\n\n");
-    for sentence in diagnose(summary, results) {
+    for sentence in &assessment.diagnosis {
         let _ = writeln!(md, "- {sentence}");
     }
     let paths = ReductionPaths::new(out);
+    if let Some(solution) = &assessment.alignment {
+        let mirror = if context.mirror.is_empty() { "the mirror" } else { &context.mirror };
+        md.push('\n');
+        md.push_str(&crate::publish::alignment::markdown(solution, mirror, "##"));
+        md.push_str(
+            "\n![measured and solved offsets and sizes per feed, and the pulls left](alignment/alignment.png)\n",
+        );
+    }
     if paths.alignment().exists() {
         md.push_str("\n## Alignment\n\n![offsets and FWHM ratios per feed](maps/alignment.png)\n");
     }
@@ -343,6 +198,7 @@ pub fn write_report(out: &Path, context: &ReportContext, sections: ReportSection
     let figures = [
         ("maps/panel.png", paths.panel()),
         ("maps/alignment.png", paths.alignment()),
+        ("alignment/alignment.png", paths.dir.join("alignment/alignment.png")),
         ("maps/band_sizes.png", paths.band_sizes()),
     ];
     for (name, file) in figures {

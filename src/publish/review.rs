@@ -7,6 +7,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+use crate::assess::BandSeries;
 use crate::beam::fit::FitStatus;
 use crate::beam::results::FeedResult;
 use crate::error::Result;
@@ -274,67 +275,12 @@ fn diverging(t: f64) -> RGBColor {
     }
 }
 
-/// A co-added beam and its converged band fits, for the frequency figure and tables:
-/// the co-add, and per band (frequency GHz, size √(FWHM_maj·FWHM_min) m, its 1σ).
-pub struct BandSeries<'a> {
-    pub coadd: &'a FeedResult,
-    pub points: Vec<(f64, f64, f64)>,
-    /// FWHM ∝ ν^α through the bands: (α, σ_α, bands used).
-    pub exponent: Option<(f64, f64, usize)>,
-}
-
-impl BandSeries<'_> {
-    /// The diffraction law through the points: A of size = A/ν (GHz·m), weighted by 1/σ².
-    fn lambda_law(&self) -> Option<f64> {
-        let usable = self.points.iter().filter(|p| p.2.is_finite() && p.2 > 0.0);
-        let (num, den) = usable.fold((0.0, 0.0), |(n, d), &(f, s, e)| (n + s / f / (e * e), d + 1.0 / (f * f * e * e)));
-        (den > 0.0).then(|| num / den)
-    }
-}
-
-/// The inverse-variance mean of the beams' exponents α and its σ, with how many beams
-/// (those whose α has a usable σ) it rests on.
-pub fn mean_exponent(series: &[BandSeries<'_>]) -> Option<(f64, f64, usize)> {
-    let usable: Vec<(f64, f64)> = series
-        .iter()
-        .filter_map(|s| s.exponent.map(|(a, e, _)| (a, e)))
-        .filter(|(a, e)| a.is_finite() && e.is_finite() && *e > 0.0)
-        .collect();
-    let total: f64 = usable.iter().map(|(_, e)| e.powi(-2)).sum();
-    let mean = usable.iter().map(|(a, e)| a * e.powi(-2)).sum::<f64>() / total;
-    (total > 0.0).then(|| (mean, total.sqrt().recip(), usable.len()))
-}
-
-/// The band series of every converged co-add with band fits.
-pub fn band_series<'a>(coadds: &'a [FeedResult], bands: &'a [FeedResult]) -> Vec<BandSeries<'a>> {
-    coadds
-        .iter()
-        .filter(|c| c.fit.status == FitStatus::Converged)
-        .filter_map(|coadd| {
-            let own: Vec<&FeedResult> = bands.iter().filter(|b| b.feed == coadd.feed && b.pol == coadd.pol).collect();
-            let points: Vec<(f64, f64, f64)> = own
-                .iter()
-                .filter(|b| b.fit.status == FitStatus::Converged)
-                .filter_map(|b| {
-                    let (size, sigma) = b.fit.size_with_error();
-                    Some((b.band?.frequency_ghz, size, sigma))
-                })
-                .collect();
-            (!points.is_empty()).then(|| BandSeries {
-                coadd,
-                points,
-                exponent: crate::beam::results::frequency_exponent(&own),
-            })
-        })
-        .collect()
-}
-
 /// Beam size across the band: left, every beam's band sizes (±1σ, coloured by feed)
 /// divided by the diffraction law A/ν fitted through them at the bands' mean frequency ν̄,
 /// against frequency, with that law (ν̄/ν) — a beam limited by diffraction follows the
 /// curve; right, each beam's fitted exponent α of FWHM ∝ ν^α with its 1σ, and α = −1.
 /// Returns false (writing nothing) without band fits.
-pub fn plot_band_sizes(path: &Path, series: &[BandSeries<'_>], mirror: &str) -> Result<bool> {
+pub fn plot_band_sizes(path: &Path, series: &[BandSeries], mirror: &str) -> Result<bool> {
     let frequencies: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
     if frequencies.is_empty() {
         return Ok(false);

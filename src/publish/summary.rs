@@ -7,11 +7,12 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::assess::ReportContext;
 use crate::beam::fit::FitStatus;
 use crate::beam::results::FeedResult;
 use crate::csvio::write_atomically;
 use crate::error::{Error, Location, Result};
-use crate::publish::report::{diagnose, ReportContext, ReportSections};
+use crate::publish::report::ReportSections;
 use crate::rundir::utc_string;
 
 /// The whole file.
@@ -58,6 +59,9 @@ pub struct Summary {
     /// Per co-added beam with band fits: how its size scales with frequency.
     #[serde(default)]
     pub band_scaling: Vec<ScalingRecord>,
+    /// The alignment solution (with a model): what to move and by how much; null without.
+    #[serde(default)]
+    pub alignment: Option<AlignmentRecord>,
     /// Wall time of each stage before this summary was written (`stage`, `seconds`).
     #[serde(default)]
     pub stage_seconds: crate::progress::Timings,
@@ -71,6 +75,32 @@ pub struct Headline {
     pub offset_spread_m: [f64; 2],
     pub mean_fwhm_ratio: f64,
     pub fwhm_ratio_spread: f64,
+}
+
+/// The alignment solution's headline, as `alignment.json` gives it in full (SI units).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentRecord {
+    pub model: String,
+    pub parameters: Vec<crate::align::solve::ParameterValue>,
+    pub chi2: f64,
+    pub ndof: usize,
+    pub degenerate: Vec<crate::align::solve::Degeneracy>,
+    pub secondary: Option<crate::align::solve::SecondaryMove>,
+    pub sentences: Vec<String>,
+}
+
+impl AlignmentRecord {
+    fn of(s: &crate::align::Solution) -> AlignmentRecord {
+        AlignmentRecord {
+            model: s.model.display().to_string(),
+            parameters: s.parameters.clone(),
+            chi2: s.chi2,
+            ndof: s.ndof,
+            degenerate: s.degenerate.clone(),
+            secondary: s.secondary.clone(),
+            sentences: s.sentences("the mirror"),
+        }
+    }
 }
 
 /// How one beam's size scales across the band: FWHM ∝ ν^α (diffraction: α = −1).
@@ -180,7 +210,8 @@ impl BeamRecord {
 impl Summary {
     /// The summary of what the report says (`sections`) and the band fits behind it.
     pub fn new(context: &ReportContext, sections: ReportSections<'_>, bands: &[FeedResult]) -> Summary {
-        let ReportSections { results, summary, bands: series, warnings } = sections;
+        let ReportSections { results, summary, assessment } = sections;
+        let (series, warnings) = (&assessment.bands, &assessment.warnings);
         Summary {
             software: "hotspot".into(),
             version: env!("CARGO_PKG_VERSION").into(),
@@ -204,7 +235,8 @@ impl Summary {
                 mean_fwhm_ratio: s.mean_fwhm_ratio,
                 fwhm_ratio_spread: s.fwhm_ratio_spread,
             }),
-            diagnosis: diagnose(summary, results),
+            diagnosis: assessment.diagnosis.clone(),
+            alignment: assessment.alignment.as_ref().map(AlignmentRecord::of),
             warnings: warnings.to_vec(),
             beams: results.iter().map(BeamRecord::of).collect(),
             band_beams: bands.iter().map(BeamRecord::of).collect(),
