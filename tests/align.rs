@@ -277,3 +277,106 @@ fn bad_models_and_uncovered_beams_are_refused_naming_the_file_and_key() {
         hotspot(&["align", "--reduced", path_str(&empty), "--model", path_str(&model_path), "--out", path_str(&out)]);
     common::assert_exit(&output, 2, "fits.csv");
 }
+
+/// One realisation through the timestream simulator: the perturbed model's beams
+/// synthesised into timestreams for `run` (noise seed `seed`), reduced with `--model`, and
+/// the solution read back from the reduction's `alignment/alignment.json`.
+fn simulated_solution(dir: &Path, run: &Path, model_path: &Path, beams: &Path, seed: u64) -> serde_json::Value {
+    let synth = dir.join(format!("synth{seed}"));
+    let seed_text = seed.to_string();
+    common::synthesize(
+        run,
+        beams,
+        &synth,
+        &[
+            "--feeds", "0-3", "--pols", "0", "--specs", "0-2", "--snr", "10", "--format", "parquet", "--seed",
+            &seed_text,
+        ],
+    );
+    let out = dir.join(format!("reduced{seed}"));
+    let output = hotspot(&[
+        "reduce",
+        "--timestreams",
+        path_str(&synth.join("timestreams.parquet")),
+        "--channels",
+        path_str(&synth.join("channels.csv")),
+        "--run",
+        path_str(run),
+        "--clock-offset",
+        "0",
+        "--model",
+        path_str(model_path),
+        "--out",
+        path_str(&out),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = common::stdout(&output);
+    assert!(text.contains("alignment:"), "{text}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert!(summary["alignment"]["parameters"].is_array(), "summary.json carries the alignment block");
+    serde_json::from_str(&std::fs::read_to_string(out.join("alignment/alignment.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn misalignments_are_recovered_through_the_timestream_simulator_and_the_reduction() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // One run covers every beam: 13 × 13 dwells over 90 mm around the mirror's centre.
+    let run = common::simulated_run(
+        d,
+        &["snake", "--geometry", "K1", "--nx", "13", "--ny", "13", "--span", "0.09,0.09", "--center", "0.29,0.23"],
+    );
+    let cases = [
+        ("flat, dz +10 mm, dy 1 mm", 0.0, Parameters::default().with(Dof::Dz, 10e-3).with(Dof::Dy, 1e-3)),
+        (
+            "tilted 25°, dz −5 mm, dx 2 mm, rotation 1°",
+            25.0,
+            Parameters::default().with(Dof::Dz, -5e-3).with(Dof::Dx, 2e-3).with(Dof::Rotation, 1f64.to_radians()),
+        ),
+    ];
+    let mut pulls = Vec::new();
+    println!("{:<44} {:>9} {:>10} {:>18} {:>7}", "case", "dof", "injected", "solved ± σ", "pull");
+    for (k, (label, tilt, truth)) in cases.iter().enumerate() {
+        let case = d.join(format!("case{k}"));
+        let model_path = write_model(&case.join("model"), *tilt, &DOFS, &[0, 1, 2, 3]);
+        let model = Model::read(&model_path).unwrap();
+        let mut table = String::from("feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n");
+        for (b, beam) in model.beams.iter().zip(model.optics_at(truth).unwrap()) {
+            table.push_str(&format!(
+                "{},0,{},{},{},{},{}\n",
+                b.feed, beam.center.x, beam.center.y, beam.fwhm_major, beam.fwhm_minor, beam.theta
+            ));
+        }
+        let beams = case.join("truth.csv");
+        std::fs::write(&beams, table).unwrap();
+        for seed in 1..=8 {
+            let solution = simulated_solution(&case, &run, &model_path, &beams, seed);
+            assert!(solution["degenerate"].as_array().unwrap().is_empty(), "{label}: {}", solution["degenerate"]);
+            for p in solution["parameters"].as_array().unwrap() {
+                let dof = Dof::parse(p["name"].as_str().unwrap()).unwrap();
+                let (value, sigma) = (p["value"].as_f64().unwrap(), p["sigma"].as_f64().unwrap());
+                let pull = (value - truth.get(dof)) / sigma;
+                if seed == 1 {
+                    let (v, u) = dof.display(value);
+                    println!(
+                        "{label:<44} {:>9} {:>+8.3}{u} {v:>+9.3} ± {:<6.3} {pull:>+7.2}",
+                        dof.name(),
+                        dof.display(truth.get(dof)).0,
+                        dof.display(sigma).0
+                    );
+                }
+                assert!(pull.abs() < 4.0, "{label} seed {seed}: {} = {value} ± {sigma}", dof.name());
+                pulls.push(pull);
+            }
+        }
+    }
+    let rms = (pulls.iter().map(|p| p * p).sum::<f64>() / pulls.len() as f64).sqrt();
+    let mean = pulls.iter().sum::<f64>() / pulls.len() as f64;
+    println!("through the simulator: pull rms {rms:.3}, mean {mean:+.3} over {} solved values", pulls.len());
+    // To look at the products (report, figures): HOTSPOT_ALIGN_KEEP=DIR keeps them there.
+    if let Some(keep) = std::env::var_os("HOTSPOT_ALIGN_KEEP") {
+        let _ = std::process::Command::new("cp").arg("-r").arg(d).arg(&keep).status();
+    }
+    assert!((0.8..=1.25).contains(&rms), "pull rms {rms}");
+}

@@ -103,6 +103,17 @@ fn prediction(
     Ok((beams, given.map(Path::to_path_buf), hashed))
 }
 
+/// The alignment model's nominal beams as a prediction (each beam propagated once).
+fn model_prediction(model: &crate::align::Model) -> Result<Vec<BeamEntry>> {
+    let beams = model.optics_at(&crate::align::model::Parameters::default())?;
+    Ok(model
+        .beams
+        .iter()
+        .zip(beams)
+        .map(|(m, beam)| BeamEntry { feed: m.feed, pol: m.pol, beam, freq_ghz: None })
+        .collect())
+}
+
 /// Adds the prediction to the reduction's hashed inputs and rewrites `provenance.json`
 /// (written by the reduction, which does not read predictions): a changed prediction
 /// changes the fits, so a reduction's record of what it was made from must name it.
@@ -415,7 +426,11 @@ pub fn reduce_report_publish_logging(
     let paths = ReductionPaths::new(&inputs.out);
     let set = OutputSet::lock(&inputs.out)?;
     // The prediction is read before anything is reduced, so a bad file costs nothing.
-    let (beams, given, hashed) = prediction(&paths, predicted)?;
+    let (mut beams, given, hashed) = prediction(&paths, predicted)?;
+    // The model is the prediction itself: without another, its nominal beams are compared.
+    if let (true, Some(model)) = (beams.is_empty(), &model) {
+        beams = model_prediction(model)?;
+    }
     let (mut reduction, opened) = reduce_with(inputs, config, progress, &|| set.begin(Stage::Reduce))?;
     record_prediction(&paths, &mut reduction, hashed)?;
     set.finish(Stage::Reduce, &paths.reduction_files())?;

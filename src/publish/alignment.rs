@@ -139,7 +139,7 @@ pub fn plot_solution(path: &Path, solution: &Solution, mirror: &str) -> Result<(
     render_png(path, (1800, 600), |root| {
         let (left, rest) = root.split_horizontally(640);
         let (middle, right) = rest.split_horizontally(580);
-        let title = format!("{mirror}: offset from the nominal model ×{gain:.1} (black measured, orange solved)");
+        let title = format!("{mirror}: offsets from nominal ×{gain:.0} (black measured, orange solved)");
         let mut chart = mm_chart(&left, &title, x0..x1, y0..y1)?;
         for (b, &(x, y)) in beams.iter().zip(&centres) {
             let (mx, my) = offsets(b, |o| o.measured);
@@ -189,8 +189,8 @@ pub fn plot_solution(path: &Path, solution: &Solution, mirror: &str) -> Result<(
             }
         }
         let panel = FeedPanel {
-            caption: "√(FWHM_maj·FWHM_min) ÷ nominal: measured ±1σ (black, left), solved model (orange, right)",
-            y_desc: "size ratio to the nominal model",
+            caption: "beam size ÷ nominal: measured ±1σ (black), solved (orange)",
+            y_desc: "geometric-mean FWHM ÷ nominal",
             reference: 1.0,
             shown: (1.0, 1.0),
             margin: (0.15, 0.01),
@@ -211,7 +211,7 @@ pub fn plot_solution(path: &Path, solution: &Solution, mirror: &str) -> Result<(
         let pulls: Vec<(u32, u32, f64, f64)> =
             beams.iter().flat_map(|b| b.observables.iter().map(move |o| (b.feed, 2, o.pull, f64::NAN))).collect();
         let panel = FeedPanel {
-            caption: "what the solution leaves: (measured − model)/σ, every quantity",
+            caption: "left by the solution: (measured − model)/σ",
             y_desc: "pull (σ)",
             reference: 0.0,
             shown: (-2.0, 2.0),
