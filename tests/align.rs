@@ -329,6 +329,7 @@ fn misalignments_are_recovered_through_the_timestream_simulator_and_the_reductio
     );
     let cases = [
         ("flat, dz +10 mm, dy 1 mm", 0.0, Parameters::default().with(Dof::Dz, 10e-3).with(Dof::Dy, 1e-3)),
+        ("flat, unperturbed", 0.0, Parameters::default()),
         (
             "tilted 25°, dz −5 mm, dx 2 mm, rotation 1°",
             25.0,
@@ -350,7 +351,9 @@ fn misalignments_are_recovered_through_the_timestream_simulator_and_the_reductio
         }
         let beams = case.join("truth.csv");
         std::fs::write(&beams, table).unwrap();
-        for seed in 1..=8 {
+        // The unperturbed case needs fewer realisations to show it is consistent with zero.
+        let seeds = if truth == &Parameters::default() { 1..=4 } else { 1..=8 };
+        for seed in seeds {
             let solution = simulated_solution(&case, &run, &model_path, &beams, seed);
             assert!(solution["degenerate"].as_array().unwrap().is_empty(), "{label}: {}", solution["degenerate"]);
             for p in solution["parameters"].as_array().unwrap() {
@@ -379,4 +382,34 @@ fn misalignments_are_recovered_through_the_timestream_simulator_and_the_reductio
         let _ = std::process::Command::new("cp").arg("-r").arg(d).arg(&keep).status();
     }
     assert!((0.8..=1.25).contains(&rms), "pull rms {rms}");
+}
+
+#[test]
+fn two_maps_of_one_mirror_solved_together_halve_the_variance() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = Model::read(&write_model(dir.path(), 25.0, &DOFS, &[0, 1, 2, 3])).unwrap();
+    let truth = Parameters::default().with(Dof::Dz, 5e-3).with(Dof::Dy, 1e-3);
+    let beams = model.optics_at(&truth).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    let mut map = || -> Vec<FeedResult> {
+        model.beams.iter().zip(&beams).map(|(b, beam)| measured(b.feed, *beam, &mut rng)).collect()
+    };
+    let (first, second) = (map(), map());
+    let cache = dir.path().join("sensitivities.json");
+    let one = hotspot::align::solve_reductions(&model, &[(PathBuf::from("a"), first.clone())], Some(&cache)).unwrap();
+    let both = hotspot::align::solve_reductions(
+        &model,
+        &[(PathBuf::from("a"), first), (PathBuf::from("b"), second)],
+        Some(&cache),
+    )
+    .unwrap();
+    assert_eq!(both.beams.len(), 8, "every beam of both maps is a measurement");
+    assert_eq!(both.ndof, 2 * 4 * 5 - 4);
+    for dof in model.dofs.iter().copied() {
+        let (a, b) = (one.parameter(dof).unwrap(), both.parameter(dof).unwrap());
+        // σ scaled by √(χ²/ndof) only when above 1: the ratio is 1/√2 up to that factor.
+        let ratio = b.sigma.unwrap() / a.sigma.unwrap() * one.sigma_scale / both.sigma_scale;
+        assert!((ratio - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-6, "{}: σ ratio {ratio}", dof.name());
+        assert!((b.value.unwrap() - truth.get(dof)).abs() < 3.0 * b.sigma.unwrap(), "{}", dof.name());
+    }
 }
