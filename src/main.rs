@@ -389,6 +389,19 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
         Command::Photo { command: PhotoCommand::Board { board, dpi, out } } => {
             println!("{}", commands::photo::board(board.as_deref(), dpi, &out)?)
         }
+        Command::Photo { command: PhotoCommand::Detect { images, board, camera, overlays, out } } => {
+            println!(
+                "{}",
+                commands::photo::detect(
+                    &images,
+                    board.as_deref(),
+                    camera.as_deref(),
+                    overlays,
+                    &out,
+                    &TerminalProgress
+                )?
+            )
+        }
         Command::Photo { command: PhotoCommand::Calibrate { images, board, out } } => {
             println!("{}", commands::photo::calibrate(&images, board.as_deref(), &out, &TerminalProgress)?)
         }

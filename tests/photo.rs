@@ -625,3 +625,79 @@ fn hotspot_finds_as_much_as_opencv_and_places_it_as_well() {
     let worst = ours.iter().flat_map(|s| s.5.iter().copied()).fold(0.0, f64::max);
     assert!(worst < 0.3, "worst target position error {worst:.3} mm");
 }
+
+#[test]
+fn photo_detect_lists_every_marker_and_corner_and_measure_explains_a_missing_origin() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // OpenCV's drawing of the board with a white frame: every marker and corner known.
+    let reference = grey(&common::fixture("opencv/charuco_15x20_12mm_8.82mm_750x1000.png"));
+    let (w, h) = (reference.width() + 80, reference.height() + 80);
+    let mut framed = image::GrayImage::from_pixel(w, h, image::Luma([255]));
+    image::imageops::overlay(&mut framed, &reference, 40, 40);
+    let photos = d.join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    framed.save(photos.join("board.png")).unwrap();
+    let out = d.join("detected");
+    let output = hotspot(&["photo", "detect", "--images", path_str(&photos), "--out", path_str(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let text = common::stdout(&output);
+    assert!(text.contains("board.png: 150 markers (150 of the board's 150), 266 ChArUco corners"), "{text}");
+    assert!(text.contains("target 998 missing"), "{text}");
+    let markers = std::fs::read_to_string(out.join("markers.csv")).unwrap();
+    let mut lines = markers.lines();
+    assert_eq!(lines.next(), Some("image,id,corner,x_px,y_px,residual_px"));
+    let rows: Vec<Vec<String>> = lines.map(|l| l.split(',').map(String::from).collect()).collect();
+    assert_eq!(rows.len(), 150 * 4);
+    // Marker 0 sits in the board's first white square's place: squares alternate from a black
+    // one at the top-left, so the first marker is in square (1, 0); its corners (OpenCV's
+    // order: top-left, top-right, bottom-right, bottom-left) lie (50 − 8.82/12·50)/2 px inside.
+    let inset = (50.0 - 8.82 / 12.0 * 50.0) / 2.0;
+    let expected = [
+        (90.0 + inset, 40.0 + inset),
+        (140.0 - inset, 40.0 + inset),
+        (140.0 - inset, 90.0 - inset),
+        (90.0 + inset, 90.0 - inset),
+    ];
+    for (k, (x, y)) in expected.iter().enumerate() {
+        let row = rows.iter().find(|r| r[1] == "0" && r[2] == k.to_string()).unwrap();
+        let (px, py): (f64, f64) = (row[3].parse().unwrap(), row[4].parse().unwrap());
+        // Pixel centres at integer coordinates: an edge between pixels lies at a half
+        // integer, and OpenCV's drawing rounds the marker's edges to whole pixels.
+        assert!(
+            (px - (x - 0.5)).abs() <= 0.7 && (py - (y - 0.5)).abs() <= 0.7,
+            "corner {k}: ({px}, {py}) vs ({x}, {y}) − ½"
+        );
+        assert!((px.fract() - 0.5).abs() < 0.05 && (py.fract() - 0.5).abs() < 0.05, "on a pixel edge: ({px}, {py})");
+        assert!(row[5].is_empty(), "no camera, no residual");
+    }
+    let charuco = std::fs::read_to_string(out.join("charuco.csv")).unwrap();
+    assert_eq!(charuco.lines().next(), Some("image,corner_id,x_px,y_px"));
+    assert_eq!(charuco.lines().count(), 1 + 266);
+
+    // measure on the same photograph: no origin target, so it refuses — but images.csv says
+    // what each photograph held, and no measured.csv is left behind.
+    let plan = common::plan_file(d, "plan.csv", &["point", "--geometry", "K1", "--at", "0.29,0.23"]);
+    let camera = d.join("camera.toml");
+    hotspot::photo::camera::Camera::pinhole(w, h, 2000.0, 2000.0).write(&camera, "").unwrap();
+    let measured = d.join("measured");
+    std::fs::create_dir_all(&measured).unwrap();
+    std::fs::write(measured.join("measured.csv"), "stale").unwrap();
+    let output = hotspot(&[
+        "photo",
+        "measure",
+        "--images",
+        path_str(&photos),
+        "--camera",
+        path_str(&camera),
+        "--plan",
+        path_str(&plan),
+        "--out",
+        path_str(&measured),
+    ]);
+    common::assert_exit(&output, 2, "images.csv");
+    let listing = std::fs::read_to_string(measured.join("images.csv")).unwrap();
+    assert!(listing.lines().nth(1).unwrap().starts_with("board.png,"), "{listing}");
+    assert!(listing.contains(",false,"), "origin_found false: {listing}");
+    assert!(!measured.join("measured.csv").exists(), "a stale measured.csv is not left to be mistaken for this one");
+}

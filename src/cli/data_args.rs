@@ -442,6 +442,27 @@ pub(crate) enum PhotoCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// What the detector finds in each photograph: every marker (markers.csv: image, id,
+    /// corner 0-3 in OpenCV's order, x_px, y_px with pixel centres at integer coordinates,
+    /// residual_px) and ChArUco corner (charuco.csv), and one line per photograph.
+    Detect {
+        /// Folder of photographs (every file not hidden must be a JPEG or PNG).
+        #[arg(long)]
+        images: PathBuf,
+        /// Board file (default: the reference's board and targets).
+        #[arg(long)]
+        board: Option<PathBuf>,
+        /// Camera file: each marker corner's residual_px is then how far the lens-aware
+        /// edge refit moves it.
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// Also draw what was found over each photograph: OUT/overlays/<photo>.png.
+        #[arg(long)]
+        overlays: bool,
+        /// Folder for markers.csv and charuco.csv (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Raft positions from photographs of the board and the origin and raft targets, one
     /// photograph per dwell of the plan in order: measured.csv (what `accuracy` reads) and
     /// images.csv (markers, corners, reprojection error, distance per photograph).

@@ -1,6 +1,7 @@
 //! Photogrammetry commands: the printable board and targets (`photo board`), camera
 //! calibration from photographs of the board (`photo calibrate`), and raft positions
-//! from photographs of the board and targets (`photo measure`).
+//! from photographs of the board and targets (`photo measure`), and what the detector finds
+//! in each photograph (`photo detect`: `markers.csv`, `charuco.csv`).
 
 use std::path::{Path, PathBuf};
 
@@ -222,13 +223,7 @@ pub fn measure(request: MeasureRequest<'_>, progress: &dyn Progress) -> Result<S
         .collect::<Result<_>>()?;
     drop(stage);
     let origins: Vec<_> = results.iter().filter_map(|r| r.origin).collect();
-    let origin = median_position(&origins).ok_or_else(|| {
-        Error::Rejected(format!(
-            "the origin target (id {}) is in none of the {} photographs",
-            scene.origin_id,
-            files.len()
-        ))
-    })?;
+    let origin = median_position(&origins);
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
     let mut results = results;
     for (r, point) in results.iter_mut().zip(&assigned) {
@@ -238,21 +233,6 @@ pub fn measure(request: MeasureRequest<'_>, progress: &dyn Progress) -> Result<S
             Ok(_) => {}
         }
     }
-    let measured_rows: Vec<(Measured, Vec<String>)> = results
-        .iter()
-        .zip(&assigned)
-        .filter(|(r, _)| r.problem.is_none())
-        .filter_map(|(r, point)| {
-            let raft = r.raft? - origin;
-            let position = Measured { point_id: *point.as_ref().ok()?, x: raft.x, y: raft.y, z: raft.z };
-            Some((
-                position,
-                vec![r.name.clone(), r.markers.to_string(), fmt_f64(r.reprojection_px), fmt_f64(r.distance_m)],
-            ))
-        })
-        .collect();
-    let measured = out.join("measured.csv");
-    write_measured(&measured, &["image", "markers", "reprojection_px", "distance_m"], &measured_rows)?;
     let image_rows = results.iter().zip(&assigned).map(|(r, point)| {
         vec![
             r.name.clone(),
@@ -271,6 +251,32 @@ pub fn measure(request: MeasureRequest<'_>, progress: &dyn Progress) -> Result<S
         &["image", "point_id", "markers", "board_corners", "reprojection_px", "distance_m", "origin_found", "problem"],
         image_rows,
     )?;
+    // The listing is written whatever happens next: it is how the user sees which
+    // photographs lacked what. measured.csv is written only when it can be whole.
+    let measured = out.join("measured.csv");
+    let Some(origin) = origin else {
+        let _ = std::fs::remove_file(&measured);
+        return Err(Error::Rejected(format!(
+            "the origin target (id {}) is in none of the {} photographs (each one's markers and board corners are in {}; `hotspot photo detect` lists every marker found)",
+            scene.origin_id,
+            files.len(),
+            listing.display()
+        )));
+    };
+    let measured_rows: Vec<(Measured, Vec<String>)> = results
+        .iter()
+        .zip(&assigned)
+        .filter(|(r, _)| r.problem.is_none())
+        .filter_map(|(r, point)| {
+            let raft = r.raft? - origin;
+            let position = Measured { point_id: *point.as_ref().ok()?, x: raft.x, y: raft.y, z: raft.z };
+            Some((
+                position,
+                vec![r.name.clone(), r.markers.to_string(), fmt_f64(r.reprojection_px), fmt_f64(r.distance_m)],
+            ))
+        })
+        .collect();
+    write_measured(&measured, &["image", "markers", "reprojection_px", "distance_m"], &measured_rows)?;
     if measured_rows.is_empty() {
         return Err(Error::Rejected(format!(
             "no photograph gave a raft position (each one's reason is in {}); measured.csv is empty",
@@ -290,5 +296,104 @@ pub fn measure(request: MeasureRequest<'_>, progress: &dyn Progress) -> Result<S
         text.push_str(line);
     }
     text.push_str(&format!("\nwrote {}, {}", measured.display(), listing.display()));
+    Ok(text)
+}
+
+/// One photograph's detections, as `photo detect` lists them.
+struct Detections {
+    name: String,
+    /// Per marker: id, its corners as detected (OpenCV's order and pixel convention), and per
+    /// corner how far the lens-aware edge refit moves it (px; None without a camera).
+    markers: Vec<(u32, [nalgebra::Vector2<f64>; 4], [Option<f64>; 4])>,
+    charuco: Vec<(usize, nalgebra::Vector2<f64>)>,
+}
+
+/// `hotspot photo detect`: every marker and ChArUco corner found in each photograph of
+/// `images`, as `markers.csv` (`image,id,corner,x_px,y_px,residual_px`) and `charuco.csv`
+/// (`image,corner_id,x_px,y_px`) in `out`, with overlays when asked; one line per photograph.
+pub fn detect(
+    images: &Path,
+    board: Option<&Path>,
+    camera: Option<&Path>,
+    overlays: bool,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<String> {
+    let spec = board.map(BoardSpec::read).transpose()?.unwrap_or_default();
+    let camera_model = camera.map(Camera::read).transpose()?;
+    let files = photographs(images)?;
+    let geometry = BoardGeometry::new(&spec);
+    let book = CodeBook::new(&Dictionary::dict_4x4_1000());
+    let targets: Vec<u32> = spec.targets.iter().map(|t| t.id).collect();
+    std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
+    if overlays {
+        let folder = out.join("overlays");
+        std::fs::create_dir_all(&folder).map_err(|e| Error::writing(&folder, e))?;
+    }
+    let stage = progress.stage("detecting", files.len() as u64);
+    let found: Vec<Detections> = files
+        .par_iter()
+        .map(|path| {
+            let image = Raster::load(path)?;
+            let view = observe_board(&image, &book, &geometry);
+            let markers = view
+                .markers
+                .iter()
+                .map(|m| {
+                    let moved = camera_model.as_ref().map(|c| {
+                        let refined = crate::photo::refine::refine_with_camera(&image, &m.corners, c);
+                        [0, 1, 2, 3].map(|k| (refined[k] - m.corners[k]).norm())
+                    });
+                    (m.id, m.corners, [0, 1, 2, 3].map(|k| moved.map(|d| d[k])))
+                })
+                .collect();
+            let charuco = view.corners.ids.iter().copied().zip(view.corners.image.iter().copied()).collect();
+            if overlays {
+                let stem = path.file_stem().map_or_else(|| "photo".into(), |s| s.to_string_lossy().into_owned());
+                write_overlay(&out.join("overlays").join(format!("{stem}.png")), &image, &view, &targets)?;
+            }
+            stage.advance(1);
+            Ok(Detections { name: file_name(path), markers, charuco })
+        })
+        .collect::<Result<_>>()?;
+    drop(stage);
+    let marker_rows = found.iter().flat_map(|d| {
+        d.markers.iter().flat_map(move |(id, corners, moved)| {
+            (0..4).map(move |k| {
+                vec![
+                    d.name.clone(),
+                    id.to_string(),
+                    k.to_string(),
+                    fmt_f64(corners[k].x),
+                    fmt_f64(corners[k].y),
+                    moved[k].map(fmt_f64).unwrap_or_default(),
+                ]
+            })
+        })
+    });
+    let markers_csv = out.join("markers.csv");
+    write_csv(&markers_csv, &["image", "id", "corner", "x_px", "y_px", "residual_px"], marker_rows)?;
+    let charuco_rows = found.iter().flat_map(|d| {
+        d.charuco.iter().map(move |(id, p)| vec![d.name.clone(), id.to_string(), fmt_f64(p.x), fmt_f64(p.y)])
+    });
+    let charuco_csv = out.join("charuco.csv");
+    write_csv(&charuco_csv, &["image", "corner_id", "x_px", "y_px"], charuco_rows)?;
+    let mut text = String::new();
+    for d in &found {
+        let board_markers = d.markers.iter().filter(|m| geometry.markers.contains_key(&m.0)).count();
+        let seen: Vec<String> = targets
+            .iter()
+            .map(|t| format!("target {t} {}", if d.markers.iter().any(|m| m.0 == *t) { "found" } else { "missing" }))
+            .collect();
+        text.push_str(&format!(
+            "{}: {} markers ({board_markers} of the board's {}), {} ChArUco corners; {}\n",
+            d.name,
+            d.markers.len(),
+            geometry.markers.len(),
+            d.charuco.len(),
+            seen.join(", ")
+        ));
+    }
+    text.push_str(&format!("wrote {}, {}", markers_csv.display(), charuco_csv.display()));
     Ok(text)
 }
