@@ -299,12 +299,15 @@ pub fn measure(request: MeasureRequest<'_>, progress: &dyn Progress) -> Result<S
     Ok(text)
 }
 
+/// A marker as `photo detect` lists it: its id, its corners as detected (OpenCV's order and
+/// pixel convention), and per corner how far the lens-aware edge refit moves it (px; None
+/// without a camera).
+type FoundMarker = (u32, [nalgebra::Vector2<f64>; 4], [Option<f64>; 4]);
+
 /// One photograph's detections, as `photo detect` lists them.
 struct Detections {
     name: String,
-    /// Per marker: id, its corners as detected (OpenCV's order and pixel convention), and per
-    /// corner how far the lens-aware edge refit moves it (px; None without a camera).
-    markers: Vec<(u32, [nalgebra::Vector2<f64>; 4], [Option<f64>; 4])>,
+    markers: Vec<FoundMarker>,
     charuco: Vec<(usize, nalgebra::Vector2<f64>)>,
 }
 
