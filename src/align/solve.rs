@@ -291,40 +291,50 @@ pub fn solve(model: &Model, responses: &[BeamResponse], reductions: &[(PathBuf, 
         Error::Rejected("the alignment problem is singular even after setting aside its degeneracies".into())
     })?;
 
-    // Gauss–Newton through the full model: the step from the residual at the current values.
-    let mut values = Parameters::default();
+    // Gauss–Newton through the full model: the step from the residual at the values the
+    // beams were last propagated at. The last, converged step (below 5 % of a σ) is not
+    // propagated again: the model there is the propagated one plus the Jacobian times that
+    // step, exact to second order in a twentieth of a σ — and it saves a propagation of
+    // every beam per solve.
+    let mut evaluated = Parameters::default();
     let mut model_beams = nominal.clone();
+    let mut pending = DVector::<f64>::zeros(kept.len());
     let mut iterations = 0;
+    let with_step = |base: Parameters, step: &DVector<f64>| {
+        kept.iter().enumerate().fold(base, |v, (j, &k)| v.with(dofs[k], v.get(dofs[k]) + step[j]))
+    };
     for _ in 0..6 {
         iterations += 1;
         let residual = DVector::from_fn(rows.len(), |i, _| {
             let row = &rows[i];
-            let b = in_mapper_frame(model_beams[matched[row.beam].model], centre, &values);
+            let b = in_mapper_frame(model_beams[matched[row.beam].model], centre, &evaluated);
             row.quantity.difference(row.measured, row.quantity.of(&b)) / row.sigma
         });
         let step = &covariance * (reduced.transpose() * residual);
-        for (j, &k) in kept.iter().enumerate() {
-            values = values.with(dofs[k], values.get(dofs[k]) + step[j]);
-        }
-        if kept.iter().any(|&k| !dofs[k].is_mapper()) {
-            model_beams = model.optics_at(&values)?;
-        }
         let largest = (0..kept.len()).map(|j| step[j].abs() / covariance[(j, j)].sqrt()).fold(0.0, f64::max);
         if largest < 0.05 {
+            pending = step;
             break;
         }
+        evaluated = with_step(evaluated, &step);
+        if kept.iter().any(|&k| !dofs[k].is_mapper()) {
+            model_beams = model.optics_at(&evaluated)?;
+        }
     }
+    let values = with_step(evaluated, &pending);
+    let linear = &reduced * &pending;
 
     // Residuals, χ² and the scaled covariance.
     let mut chi2 = 0.0;
     let mut beams: Vec<BeamResidual> = Vec::new();
     for (i, m) in matched.iter().enumerate() {
-        let solved = in_mapper_frame(model_beams[m.model], centre, &values);
+        let solved = in_mapper_frame(model_beams[m.model], centre, &evaluated);
         let observables: Vec<Observable> = rows
             .iter()
-            .filter(|r| r.beam == i)
-            .map(|r| {
-                let model_value = r.quantity.of(&solved);
+            .enumerate()
+            .filter(|(_, r)| r.beam == i)
+            .map(|(row, r)| {
+                let model_value = r.quantity.of(&solved) + linear[row] * r.sigma;
                 let residual = r.quantity.difference(r.measured, model_value);
                 chi2 += (residual / r.sigma).powi(2);
                 Observable {
