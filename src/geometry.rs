@@ -180,9 +180,28 @@ impl Geometry {
         Ok(geometry)
     }
 
+    /// Writes the geometry CSV `from_csv` reads (with the mirror columns when known), atomically.
+    pub fn write_csv(&self, path: &Path) -> Result<()> {
+        let [sw, nw, ne, se] = self.frame;
+        let mut header: Vec<&str> = GEOMETRY_COLUMNS.to_vec();
+        let mut row: Vec<String> = [sw.x, sw.y, nw.x, nw.y, se.x, se.y, ne.x, ne.y, self.raft_width, self.raft_height]
+            .into_iter()
+            .map(crate::csvio::fmt_f64)
+            .collect();
+        if let Some(mirror) = &self.mirror {
+            header.extend(["mirror", "envelope_x_m", "envelope_y_m"]);
+            row.extend([
+                mirror.name.clone(),
+                crate::csvio::fmt_f64(mirror.width_m),
+                crate::csvio::fmt_f64(mirror.height_m),
+            ]);
+        }
+        crate::csvio::write_csv(path, &header, [row])
+    }
+
     /// Checks that the frame is a convex, counter-clockwise sw→se→ne→nw quadrilateral
     /// and that the raft is smaller than the frame.
-    fn validate(&self) -> std::result::Result<(), String> {
+    pub fn validate(&self) -> std::result::Result<(), String> {
         // A mapper frame is a metre or so across: beyond 100 m a value is a unit mistake,
         // and it would size workspace grids beyond any memory.
         if let Some(p) = self.frame.iter().find(|p| !(p.x.abs() <= LARGEST_M && p.y.abs() <= LARGEST_M)) {

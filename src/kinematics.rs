@@ -77,6 +77,8 @@ pub struct Kinematics {
     span: f64,
     ticks_per_rev: f64,
     spool_correction: bool,
+    /// Cable length at encoder zero per axis (the rig's `homed_length_m`).
+    homed: [f64; 4],
 }
 
 impl Kinematics {
@@ -88,6 +90,7 @@ impl Kinematics {
             span: rig.drum.spool_span_m,
             ticks_per_rev: f64::from(rig.motion.encoder_ticks_per_rev),
             spool_correction: rig.drum.spool_correction,
+            homed: rig.drum.homed_length_m,
         }
     }
 
@@ -156,11 +159,13 @@ impl Kinematics {
         ticks / self.ticks_per_rev * 2.0 * PI
     }
 
-    /// Inverse kinematics: lengths, commanded angles and encoder targets for a centre.
+    /// Inverse kinematics: lengths, commanded angles and encoder targets for a centre
+    /// (each drum pays out its cable's length less what was out at encoder zero).
     pub fn inverse(&self, center: Point) -> Pose {
         let lengths = self.cable_lengths(center);
-        let axes = lengths.map(|length_m| {
-            let theta_rad = self.theta_for_length(length_m);
+        let axes = std::array::from_fn(|j| {
+            let length_m = lengths[j];
+            let theta_rad = self.theta_for_length(length_m - self.homed[j]);
             let ticks_exact = self.ticks_for_theta(theta_rad);
             AxisTarget { length_m, theta_rad, ticks_exact, ticks: ticks_exact.round() as i64 }
         });
@@ -169,7 +174,18 @@ impl Kinematics {
 
     /// Cable lengths implied by four encoder readings.
     pub fn lengths_for_ticks(&self, ticks: [f64; 4]) -> [f64; 4] {
-        ticks.map(|t| self.length_for_theta(self.theta_for_ticks(t)))
+        std::array::from_fn(|j| self.axis_length_for_ticks(Corner::ALL[j], ticks[j]))
+    }
+
+    /// The cable length of one axis at an encoder reading: what was out at zero plus what
+    /// the drum paid out since.
+    pub fn axis_length_for_ticks(&self, corner: Corner, ticks: f64) -> f64 {
+        self.homed[corner.index()] + self.length_for_theta(self.theta_for_ticks(ticks))
+    }
+
+    /// The encoder reading (before rounding) at which one axis has `length` of cable out.
+    pub fn axis_ticks_for_length(&self, corner: Corner, length: f64) -> f64 {
+        self.ticks_for_theta(self.theta_for_length(length - self.homed[corner.index()]))
     }
 
     /// Forward kinematics: the raft centre that best explains four cable lengths, by

@@ -10,6 +10,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Location, Result};
+use crate::geometry::{Geometry, Point};
 
 /// Helical cable drum (ISO M32x1.5 thread form on the reference).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,11 +24,22 @@ pub struct Drum {
     pub spool_span_m: f64,
     /// Apply the spool-span correction of the reference's latest control code.
     pub spool_correction: bool,
+    /// Cable length raft eyelet → frame eyelet when the encoder reads zero, per axis in
+    /// sw, nw, ne, se order (m). Homing zeroes the encoder at the hard stop, which the
+    /// kinematics takes as length 0; a stop that leaves some cable out (or a cable end
+    /// crimped short) shifts every length by a constant, which `calibrate-geometry` measures.
+    pub homed_length_m: [f64; 4],
 }
 
 impl Default for Drum {
     fn default() -> Self {
-        Drum { pitch_m: 1.5e-3, minor_diameter_m: 30.14e-3, spool_span_m: 0.494, spool_correction: true }
+        Drum {
+            pitch_m: 1.5e-3,
+            minor_diameter_m: 30.14e-3,
+            spool_span_m: 0.494,
+            spool_correction: true,
+            homed_length_m: [0.0; 4],
+        }
     }
 }
 
@@ -159,11 +171,120 @@ pub struct SimModel {
     pub sag: bool,
     /// Axial stiffness EA of the cable (N): stiffness of one cable = EA / free length.
     pub cable_axial_stiffness_n: f64,
+    /// The simulated robot's true mechanism where it differs from the geometry and rig it
+    /// is commanded with (`[sim.truth]`, or `--sim-truth-geometry`); none = exactly nominal.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth: Option<SimTruth>,
 }
 
 impl Default for SimModel {
     fn default() -> Self {
-        SimModel { sag: false, cable_axial_stiffness_n: 1000.0 }
+        SimModel { sag: false, cable_axial_stiffness_n: 1000.0, truth: None }
+    }
+}
+
+/// One value per corner, named (`sw = …`, `nw = …`, `ne = …`, `se = …`); missing corners
+/// take the default (no change).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PerCorner<T> {
+    pub sw: T,
+    pub nw: T,
+    pub ne: T,
+    pub se: T,
+}
+
+impl<T: Copy> PerCorner<T> {
+    /// The values in [`Corner::ALL`] order.
+    pub fn values(&self) -> [T; 4] {
+        [self.sw, self.nw, self.ne, self.se]
+    }
+
+    pub fn from_values(v: [T; 4]) -> Self {
+        PerCorner { sw: v[0], nw: v[1], ne: v[2], se: v[3] }
+    }
+}
+
+/// How a simulated robot's real mechanism departs from the nominal one it is commanded
+/// with: what a survey, the raft's assembly and homing leave unknown.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimTruth {
+    /// Each frame eyelet's displacement from the nominal geometry, [dx, dy] (m).
+    pub eyelet_shift_m: PerCorner<[f64; 2]>,
+    /// Each raft attachment point's displacement from the nominal (±w/2, ±h/2), [dx, dy] (m).
+    pub raft_shift_m: PerCorner<[f64; 2]>,
+    /// Each cable's true length at encoder zero after homing (m); adds to the rig's
+    /// `homed_length_m`.
+    pub cable_offset_m: PerCorner<f64>,
+    /// The drums' true effective radius over the rig's (the minor diameter is scaled).
+    pub drum_radius_scale: f64,
+}
+
+impl Default for SimTruth {
+    fn default() -> Self {
+        SimTruth {
+            eyelet_shift_m: PerCorner::default(),
+            raft_shift_m: PerCorner::default(),
+            cable_offset_m: PerCorner::default(),
+            drum_radius_scale: 1.0,
+        }
+    }
+}
+
+/// Largest departure a true mechanism may have from its nominal one (m): beyond 10 cm the
+/// file describes another robot, not an error in this one.
+const LARGEST_TRUTH_SHIFT_M: f64 = 0.1;
+
+impl SimTruth {
+    /// Reads a truth TOML (the keys of `[sim.truth]` at the top level).
+    pub fn from_toml_file(path: &Path) -> Result<SimTruth> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
+        let truth: SimTruth = crate::csvio::parse_toml(path, &text)?;
+        truth.validate().map_err(|(key, message)| {
+            let line = text.lines().position(|l| l.trim_start().starts_with(key)).map(|k| k as u64 + 1);
+            let location = Location::file(path);
+            Error::input(line.map_or(location.clone(), |l| location.at_line(l)).at_column(key), message)
+        })?;
+        Ok(truth)
+    }
+
+    fn validate(&self) -> std::result::Result<(), (&'static str, String)> {
+        let shifts = [
+            ("eyelet_shift_m", self.eyelet_shift_m.values().iter().flatten().copied().collect::<Vec<_>>()),
+            ("raft_shift_m", self.raft_shift_m.values().iter().flatten().copied().collect()),
+            ("cable_offset_m", self.cable_offset_m.values().to_vec()),
+        ];
+        for (key, values) in shifts {
+            if let Some(v) = values.iter().find(|v| !(v.is_finite() && v.abs() <= LARGEST_TRUTH_SHIFT_M)) {
+                return Err((key, format!("{key}: {v} m lies outside ±{LARGEST_TRUTH_SHIFT_M} m")));
+            }
+        }
+        let scale = self.drum_radius_scale;
+        if !(scale.is_finite() && (0.9..=1.1).contains(&scale)) {
+            return Err(("drum_radius_scale", format!("drum_radius_scale = {scale} lies outside 0.9 .. 1.1")));
+        }
+        Ok(())
+    }
+
+    /// The true mechanism as a geometry and rig the plant can be built from. The raft does
+    /// not rotate (the simulator does not model it), so a cable only sees its frame eyelet
+    /// minus its raft attachment point: an attachment shift is folded into its eyelet,
+    /// exactly. Fails when the shifted eyelets no longer form a frame.
+    pub fn apply(&self, geometry: &Geometry, rig: &Rig) -> std::result::Result<(Geometry, Rig), String> {
+        let mut true_geometry = geometry.clone();
+        let (eyelets, raft) = (self.eyelet_shift_m.values(), self.raft_shift_m.values());
+        for j in 0..4 {
+            true_geometry.frame[j] += Point::new(eyelets[j][0] - raft[j][0], eyelets[j][1] - raft[j][1]);
+        }
+        true_geometry.validate()?;
+        let mut true_rig = rig.clone();
+        true_rig.drum.minor_diameter_m *= self.drum_radius_scale;
+        for (o, extra) in true_rig.drum.homed_length_m.iter_mut().zip(self.cable_offset_m.values()) {
+            *o += extra;
+        }
+        true_rig.sim.truth = None;
+        Ok((true_geometry, true_rig))
     }
 }
 
@@ -248,6 +369,12 @@ impl Rig {
                     BOARD_ENCODER_RATIO.end()
                 ),
             ));
+        }
+        if let Some(o) = d.homed_length_m.iter().find(|o| !(o.is_finite() && o.abs() <= 0.1)) {
+            return Err(("homed_length_m", format!("homed_length_m entry {o} lies outside -0.1 .. 0.1 m")));
+        }
+        if let Some(truth) = &self.sim.truth {
+            truth.validate()?;
         }
         if let Some(g) = st.gravity.iter().find(|g| !(g.is_finite() && (-1.0..=1.0).contains(*g))) {
             return Err(("gravity", format!("gravity component {g} lies outside -1 .. 1 (fractions of g)")));

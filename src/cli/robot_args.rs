@@ -55,13 +55,20 @@ pub(crate) struct HardwareArgs {
     /// Simulate gravity sag (elastic cables; see the rig's [sim] table).
     #[arg(long)]
     pub(crate) sim_sag: bool,
+    /// The simulated robot's true mechanism (TOML: eyelet_shift_m, raft_shift_m,
+    /// cable_offset_m, drum_radius_scale); it is still commanded with --geometry/--rig.
+    #[arg(long)]
+    pub(crate) sim_truth_geometry: Option<PathBuf>,
 }
 
 impl HardwareArgs {
-    /// Geometry and rig, with `--sim-sag` applied.
+    /// Geometry and rig, with `--sim-sag` and `--sim-truth-geometry` applied.
     pub(crate) fn setup(&self, args: &SetupArgs) -> hotspot::Result<Setup> {
         let mut setup = Setup::load(&args.geometry, args.rig.as_deref())?;
         setup.rig.sim.sag |= self.sim_sag;
+        if let Some(path) = &self.sim_truth_geometry {
+            setup.rig.sim.truth = Some(hotspot::rig::SimTruth::from_toml_file(path)?);
+        }
         Ok(setup)
     }
 

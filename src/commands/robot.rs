@@ -39,16 +39,18 @@ impl HardwareChoice {
             return Err(Error::Rejected(format!("--sim-start must be a UNIX time ({low} .. {high} s), found {t}")));
         }
         match (self.sim, &self.stepper_port, &self.emitter_port) {
-            (true, None, None) => Ok(HardwareSpec::Simulator {
-                config: Box::new(SimConfig {
+            (true, None, None) => {
+                let config = SimConfig {
                     geometry: setup.geometry.clone(),
                     rig: setup.rig.clone(),
                     faults: self.faults,
                     seed: self.seed,
-                }),
-                speedup: self.speedup,
-                start: self.sim_start,
-            }),
+                };
+                config
+                    .check()
+                    .map_err(|why| Error::Rejected(format!("the simulator's true geometry is not a frame: {why}")))?;
+                Ok(HardwareSpec::Simulator { config: Box::new(config), speedup: self.speedup, start: self.sim_start })
+            }
             (false, Some(stepper), Some(emitter)) => Ok(HardwareSpec::Serial {
                 stepper_port: stepper.clone(),
                 emitter_port: emitter.clone(),

@@ -11,6 +11,11 @@ use crate::hardware::protocol::{Command, DriverError};
 
 /// Retraction step of each pass (ticks).
 pub const PASS_STEPS: [u64; 3] = [5000, 500, 5];
+/// Largest rms disagreement of the four homed lengths that still counts as consistent (m).
+/// A robot whose geometry is not yet calibrated disagrees by a few millimetres (a drum
+/// radius 0.5 % off is 2.5 mm on a 0.5 m cable, eyelets surveyed to ±3 mm add as much);
+/// a slipped or slack cable is centimetres off. 1 cm separates the two.
+const HOMED_RESIDUAL_MAX_M: f64 = 0.010;
 /// Safety limit on steps per pass (5000 ticks × 200 = 25 turns, more than any cable).
 const MAX_STEPS_PER_PASS: usize = 200;
 
@@ -61,7 +66,7 @@ impl Executive {
                 solution.residual_rms_m * 1e3
             ),
         );
-        if solution.residual_rms_m > 1e-3 {
+        if solution.residual_rms_m > HOMED_RESIDUAL_MAX_M {
             return Err(Fault(format!(
                 "homing check failed: the homed cable lengths disagree by {:.2} mm rms",
                 solution.residual_rms_m * 1e3

@@ -39,6 +39,28 @@ pub struct SimConfig {
     pub seed: u64,
 }
 
+impl SimConfig {
+    /// The geometry and rig the simulated mechanism really has. A truth whose shifted
+    /// eyelets make no frame cannot get here (`SimConfig::check` refuses it first), so
+    /// the nominal mechanism stands in only as a last resort.
+    pub fn true_mechanism(&self) -> (Geometry, Rig) {
+        match &self.rig.sim.truth {
+            Some(truth) => {
+                truth.apply(&self.geometry, &self.rig).unwrap_or_else(|_| (self.geometry.clone(), self.rig.clone()))
+            }
+            None => (self.geometry.clone(), self.rig.clone()),
+        }
+    }
+
+    /// Refuses a simulator truth that cannot be built.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        match &self.rig.sim.truth {
+            Some(truth) => truth.apply(&self.geometry, &self.rig).map(|_| ()),
+            None => Ok(()),
+        }
+    }
+}
+
 /// One emitter command as the virtual board saw it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EmitterEdge {
@@ -68,11 +90,14 @@ pub struct SimWorld {
 
 impl SimWorld {
     /// Powers up the robot at time `t`: the raft somewhere near the frame centre (seeded),
-    /// every board counting from 0 at its current shaft angle, bus at 9600 baud.
+    /// every board counting from 0 at its current shaft angle, bus at 9600 baud. The
+    /// mechanism is the rig's `[sim.truth]` when it has one (validated when the rig was
+    /// read), else exactly the nominal geometry and rig.
     pub fn new(config: &SimConfig, t: f64) -> Self {
         let mut rng = SmallRng::seed_from_u64(config.seed);
         let offset = Point::new(rng.random_range(-0.02..0.02), rng.random_range(-0.02..0.02));
-        let plant = Plant::new(&config.geometry, &config.rig, config.geometry.frame_center() + offset);
+        let (geometry, rig) = config.true_mechanism();
+        let plant = Plant::new(&geometry, &rig, geometry.frame_center() + offset);
         let boards =
             std::array::from_fn(|j| SimBoard::new(REFERENCE_ADDRESSES[j], plant.shaft_ticks(Corner::ALL[j]), 0.0));
         SimWorld {

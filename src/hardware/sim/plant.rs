@@ -45,11 +45,13 @@ pub struct Plant {
 }
 
 impl Plant {
-    /// A mechanism with the raft at `center` and taut cables.
+    /// A mechanism with the raft at `center` and taut cables. `geometry` and `rig` are
+    /// the true mechanism (see `SimTruth::apply`), not necessarily what the robot is
+    /// commanded with.
     pub fn new(geometry: &Geometry, rig: &Rig, center: Point) -> Self {
         let physics = Kinematics::new(geometry, rig).with_spool_correction(true);
         let lengths = physics.cable_lengths(center);
-        let shaft_ticks = lengths.map(|l| physics.ticks_for_theta(physics.theta_for_length(l)));
+        let shaft_ticks = std::array::from_fn(|j| physics.axis_ticks_for_length(Corner::ALL[j], lengths[j]));
         let weight = rig.statics.payload_kg * STANDARD_GRAVITY;
         let sag = rig.sim.sag.then(|| Sag {
             axial_stiffness: rig.sim.cable_axial_stiffness_n,
@@ -67,13 +69,13 @@ impl Plant {
         self.shaft_ticks[corner.index()]
     }
 
-    /// Raft-side cable length paid out by a shaft angle (m).
-    pub fn cable_length(&self, shaft_ticks: f64) -> f64 {
-        self.physics.length_for_theta(self.physics.theta_for_ticks(shaft_ticks)).max(0.0)
+    /// Raft-side cable length of one axis at a shaft angle (m).
+    pub fn cable_length(&self, corner: Corner, shaft_ticks: f64) -> f64 {
+        self.physics.axis_length_for_ticks(corner, shaft_ticks).max(0.0)
     }
 
-    fn shaft_for_length(&self, length: f64) -> f64 {
-        self.physics.ticks_for_theta(self.physics.theta_for_length(length))
+    fn shaft_for_length(&self, corner: Corner, length: f64) -> f64 {
+        self.physics.axis_ticks_for_length(corner, length)
     }
 
     /// Advances the mechanism: powered shafts go to where their boards want them
@@ -86,7 +88,7 @@ impl Plant {
             }
         }
         let lengths: [Option<f64>; 4] =
-            std::array::from_fn(|j| powered[j].then(|| self.cable_length(self.shaft_ticks[j])));
+            std::array::from_fn(|j| powered[j].then(|| self.cable_length(Corner::ALL[j], self.shaft_ticks[j])));
         if self.solved_for == Some(lengths) {
             return;
         }
@@ -115,7 +117,7 @@ impl Plant {
         let distances = self.physics.cable_lengths(self.center);
         for j in 0..4 {
             if !powered[j] {
-                self.shaft_ticks[j] = self.shaft_for_length(distances[j]);
+                self.shaft_ticks[j] = self.shaft_for_length(Corner::ALL[j], distances[j]);
             }
         }
     }
