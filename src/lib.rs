@@ -9,6 +9,7 @@ pub mod accuracy;
 pub mod align;
 pub mod assess;
 pub mod beam;
+pub mod calibration;
 pub mod clock;
 pub mod commands;
 pub mod csvio;

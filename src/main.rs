@@ -272,6 +272,31 @@ enum Command {
         #[command(flatten)]
         requirements: RequirementArgs,
     },
+    /// The robot's geometry (eyelets, cable lengths at encoder zero, drum radius) fitted to
+    /// raft positions measured at a plan's poses; cross-validated beside the thin-plate
+    /// spline; writes OUT/geometry.csv, OUT/rig.toml, calibration.json and calibration.md.
+    CalibrateGeometry {
+        /// The plan that was run (its positions were commanded with --geometry/--rig).
+        #[arg(long)]
+        plan: PathBuf,
+        /// Measured positions `point_id,x_m,y_m,z_m` (photo measure, any metrology, or sim_truth.csv).
+        #[arg(long)]
+        measured: PathBuf,
+        /// The run directory: its recorded encoder counts replace the ones recomputed from the plan.
+        #[arg(long)]
+        run: Option<PathBuf>,
+        #[command(flatten)]
+        setup: SetupArgs,
+        /// σ of one measured coordinate (mm); default: estimated from the residuals.
+        #[arg(long)]
+        sigma_mm: Option<f64>,
+        /// Cross-validation folds (every k-th pose held back in turn); 0 for none.
+        #[arg(long, default_value_t = 4)]
+        folds: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Per-point cable lengths, drum angles and encoder targets of a plan.
     Kinematics {
         #[command(flatten)]
@@ -445,6 +470,17 @@ fn run(cli: Cli) -> hotspot::Result<ExitCode> {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;
             println!("{}", plan::workspace_map(&setup, &out, step)?);
         }
+        Command::CalibrateGeometry { plan, measured, run, setup, sigma_mm, folds, out } => {
+            let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;
+            let inputs = hotspot::commands::calibration::CalibrationInputs {
+                plan,
+                measured,
+                run,
+                sigma_m: sigma_mm.map(|s| s * 1e-3),
+                folds,
+            };
+            println!("{}", hotspot::commands::calibration::calibrate_geometry(&setup, &inputs, &out)?);
+        }
         Command::Kinematics { setup, plan, out, no_spool_correction } => {
             let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;
             let correction = !no_spool_correction && setup.rig.drum.spool_correction;
@@ -474,6 +510,11 @@ fn run_plan(command: PlanCommand) -> hotspot::Result<()> {
                 "{refused} of {} plan points are not allowed",
                 report.points
             )));
+        }
+        PlanCommand::Calibration { setup, n, sources, out } => {
+            let setup = Setup::load(&setup.geometry, setup.rig.as_deref())?;
+            println!("{}", hotspot::commands::calibration::plan_calibration(&setup, n, sources, &out)?);
+            return Ok(());
         }
         PlanCommand::Snake(GridPlanArgs { setup, grid, output }) => {
             let (grid, tie) = grid.request();

@@ -80,6 +80,21 @@ pub(crate) enum PlanCommand {
     Snake(GridPlanArgs),
     /// Raster with every row toward +x, from the south-west corner, rows toward +y.
     Raster(GridPlanArgs),
+    /// Poses that make the geometry's parameters identifiable (for `calibrate-geometry`):
+    /// chosen over the workspace for information, ordered in rows; conditioning reported.
+    Calibration {
+        #[command(flatten)]
+        setup: SetupArgs,
+        /// Number of poses.
+        #[arg(long)]
+        n: usize,
+        /// Emitter groups bitmask (default 1 for K1, else 7).
+        #[arg(long)]
+        sources: Option<u8>,
+        /// Plan CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Points on a circle, counter-clockwise from +x.
     Circle {
         #[command(flatten)]

@@ -4,6 +4,7 @@
 
 pub mod accuracy;
 pub mod beams;
+pub mod calibration;
 pub mod demo;
 pub mod photo;
 pub mod plan;
