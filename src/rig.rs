@@ -210,6 +210,15 @@ impl<T: Copy> PerCorner<T> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimTruth {
+    /// The nominal geometry the shifts are relative to (preset name or CSV path, relative
+    /// to this file); default: the geometry the robot is commanded with. Give it when the
+    /// robot is commanded with a calibrated geometry, so the truth stays put.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base_geometry: Option<String>,
+    /// With `base_geometry`: the rig whose `[drum]` the drum scale and cable offsets are
+    /// relative to (path, relative to this file); default: the reference rig.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base_rig: Option<std::path::PathBuf>,
     /// Each frame eyelet's displacement from the nominal geometry, [dx, dy] (m).
     pub eyelet_shift_m: PerCorner<[f64; 2]>,
     /// Each raft attachment point's displacement from the nominal (±w/2, ±h/2), [dx, dy] (m).
@@ -224,6 +233,8 @@ pub struct SimTruth {
 impl Default for SimTruth {
     fn default() -> Self {
         SimTruth {
+            base_geometry: None,
+            base_rig: None,
             eyelet_shift_m: PerCorner::default(),
             raft_shift_m: PerCorner::default(),
             cable_offset_m: PerCorner::default(),
@@ -240,7 +251,16 @@ impl SimTruth {
     /// Reads a truth TOML (the keys of `[sim.truth]` at the top level).
     pub fn from_toml_file(path: &Path) -> Result<SimTruth> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::reading(path, e))?;
-        let truth: SimTruth = crate::csvio::parse_toml(path, &text)?;
+        let mut truth: SimTruth = crate::csvio::parse_toml(path, &text)?;
+        let here = path.parent().unwrap_or(Path::new(""));
+        if let Some(base) = truth.base_geometry.as_mut() {
+            if here.join(&*base).exists() {
+                *base = here.join(&*base).to_string_lossy().into_owned();
+            }
+        }
+        if let Some(base) = truth.base_rig.as_mut() {
+            *base = here.join(&*base);
+        }
         truth.validate().map_err(|(key, message)| {
             let line = text.lines().position(|l| l.trim_start().starts_with(key)).map(|k| k as u64 + 1);
             let location = Location::file(path);
@@ -272,13 +292,20 @@ impl SimTruth {
     /// minus its raft attachment point: an attachment shift is folded into its eyelet,
     /// exactly. Fails when the shifted eyelets no longer form a frame.
     pub fn apply(&self, geometry: &Geometry, rig: &Rig) -> std::result::Result<(Geometry, Rig), String> {
-        let mut true_geometry = geometry.clone();
+        let mut true_rig = rig.clone();
+        let mut true_geometry = match &self.base_geometry {
+            Some(spec) => {
+                let base_rig = Rig::load(self.base_rig.as_deref()).map_err(|e| e.to_string())?;
+                true_rig.drum = base_rig.drum;
+                Geometry::load(spec).map_err(|e| e.to_string())?
+            }
+            None => geometry.clone(),
+        };
         let (eyelets, raft) = (self.eyelet_shift_m.values(), self.raft_shift_m.values());
         for j in 0..4 {
             true_geometry.frame[j] += Point::new(eyelets[j][0] - raft[j][0], eyelets[j][1] - raft[j][1]);
         }
         true_geometry.validate()?;
-        let mut true_rig = rig.clone();
         true_rig.drum.minor_diameter_m *= self.drum_radius_scale;
         for (o, extra) in true_rig.drum.homed_length_m.iter_mut().zip(self.cable_offset_m.values()) {
             *o += extra;
