@@ -146,16 +146,15 @@ fn cross_validate(
     let measured: Vec<&CalibrationPose> = poses.iter().filter(|p| p.measured.is_some()).collect();
     let (mut uncorrected, mut geometry, mut spline) = (Vec::new(), Vec::new(), Vec::new());
     for fold in 0..folds {
-        let (held, kept): (Vec<(usize, &CalibrationPose)>, Vec<(usize, &CalibrationPose)>) =
-            measured.iter().copied().enumerate().partition(|(i, _)| i % folds == fold);
-        let training: Vec<CalibrationPose> = kept.iter().map(|(_, p)| **p).collect();
+        let (held, kept): (Vec<_>, Vec<_>) = measured.iter().enumerate().partition(|(i, _)| i % folds == fold);
+        let training: Vec<CalibrationPose> = kept.iter().map(|(_, p)| ***p).collect();
         let fit = calibrate(mechanism, &training, sigma_m, prior)?;
         let samples = ErrorSamples {
             positions: training.iter().map(|p| p.commanded).collect(),
             errors: training.iter().map(|p| p.measured.expect("measured") - p.commanded).collect(),
         };
         let field = ErrorField::fit(&samples, 0.0)?;
-        for (_, pose) in held {
+        for (_, &pose) in held {
             let truth = pose.measured.expect("measured");
             uncorrected.push(truth - pose.commanded);
             geometry.push(truth - mechanism.landing(&fit.parameters, pose.ticks, pose.commanded));
