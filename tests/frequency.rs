@@ -112,10 +112,13 @@ fn bands_and_the_coadd_are_compared_at_their_own_frequencies() {
     let mut band_ratios = Vec::new();
     for row in bands {
         assert_eq!(row["status"], "converged", "{row:?}");
-        let frequency = number(row, "freq_ghz");
-        assert_eq!(number(row, "pred_freq_ghz"), frequency, "{row:?}");
+        // A band is a co-add of its channels: compared, like the co-add, with the prediction
+        // co-added with their weights, at an effective frequency near (not at) its nominal
+        // centre, where the prediction's size follows the 1/ν law it was given with.
+        let (frequency, effective) = (number(row, "freq_ghz"), number(row, "pred_freq_ghz"));
+        assert!((effective - frequency).abs() < 0.05 * frequency, "{row:?}");
         let predicted_size = (number(row, "pred_fwhm_major_m") * number(row, "pred_fwhm_minor_m")).sqrt();
-        assert!((predicted_size / (PREDICTED_AT_255 * 255.0 / frequency) - 1.0).abs() < 1e-9, "{row:?}");
+        assert!((predicted_size / (PREDICTED_AT_255 * 255.0 / effective) - 1.0).abs() < 2e-3, "{row:?}");
         let (s, sigma) = size(row);
         let (ratio, ratio_sigma) = (s / predicted_size, sigma / predicted_size);
         // Eight bands: each within 3σ, and together within 2σ of their mean.
@@ -323,4 +326,47 @@ fn predict_at_several_frequencies_scales_with_wavelength() {
     assert_exit(&run(&["--source", path_str(&source), "--freqs", "220,220.3"]), 2, "two predictions at one frequency");
     assert_exit(&run(&["--source", path_str(&source), "--source", path_str(&other), "--freqs", "220"]), 2, "--freqs");
     assert_exit(&run(&["--source", path_str(&source), "--freqs", "0.5"]), 2, "outside the 1 to 10000 GHz");
+}
+
+/// At high SNR (50 per sample) the lock-in's σ grows with the signal; a co-add weighted
+/// per dwell would then down-weight each channel where its beam is bright and come out
+/// narrower than the prediction co-added with the channels' weights (it read 0.895 here
+/// against the true 0.92). With one weight per channel it reads the truth.
+#[test]
+fn the_coadd_reads_the_true_ratio_at_high_snr_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["snake", "--geometry", "K1", "--nx", "13", "--ny", "9", "--span", "0.24,0.16", "--center", "0.29,0.23"];
+    let run = common::simulated_run(d, &args);
+    let (truth, predicted) = tables(d);
+    let data = d.join("synth");
+    let synth_args =
+        ["--feeds", "3,5", "--pols", "0", "--specs", "0-59", "--snr", "50", "--fwhm-scaling", "--format", "parquet"];
+    common::synthesize(&run, &truth, &data, &synth_args);
+    let out = d.join("reduced");
+    let (ts, channels) = (data.join("timestreams.parquet"), data.join("channels.csv"));
+    let output = hotspot(&[
+        "reduce",
+        "--timestreams",
+        path_str(&ts),
+        "--channels",
+        path_str(&channels),
+        "--run",
+        path_str(&run),
+        "--out",
+        path_str(&out),
+        "--clock-offset",
+        "0",
+        "--predicted",
+        path_str(&predicted),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    for row in common::reduction::fit_rows(&out).iter().filter(|r| r["band"] == "-1") {
+        let (s, sigma) = size(row);
+        let predicted_size = (number(row, "pred_fwhm_major_m") * number(row, "pred_fwhm_minor_m")).sqrt();
+        let (ratio, ratio_sigma) = (s / predicted_size, sigma / predicted_size);
+        eprintln!("SNR 50, feed {}: co-add ratio {ratio:.4} ± {ratio_sigma:.4}", row["feed"]);
+        assert!(ratio_sigma < 0.003, "a high-SNR map: {ratio_sigma}");
+        assert!((ratio - TRUE_RATIO).abs() < 2.0 * ratio_sigma, "co-add {row:?}: ratio {ratio} ± {ratio_sigma}");
+    }
 }

@@ -63,9 +63,19 @@ fn attach(
     match (prediction, band) {
         (None, _) => Ok(None),
         (Some(Prediction::Independent(beam)), _) => Ok(Some((beam, None))),
-        (Some(Prediction::Spectral(nodes)), Some(band)) => interpolate(&nodes, band.frequency_ghz)
-            .map(|(ghz, beam)| Some((beam, Some(ghz))))
-            .ok_or(CoaddMiss::OutOfRange(band.frequency_ghz)),
+        // A band is a co-add too (of fewer channels): compared like the co-add with the
+        // prediction co-added with its channels' weights — at high SNR its nominal centre
+        // frequency is not its effective one — and at its centre when no weights are known.
+        // (When some of its channels lie beyond the predicted frequencies, at its centre.)
+        (Some(Prediction::Spectral(nodes)), Some(band)) => {
+            match weights.filter(|w| !w.is_empty()).map(|own| coadded(&nodes, own, samples)) {
+                Some(Ok(p)) => Ok(Some((p.beam, Some(p.effective_ghz)))),
+                Some(Err(miss)) if !matches!(miss, CoaddMiss::OutOfRange(_)) => Err(miss),
+                _ => interpolate(&nodes, band.frequency_ghz)
+                    .map(|(ghz, beam)| Some((beam, Some(ghz))))
+                    .ok_or(CoaddMiss::OutOfRange(band.frequency_ghz)),
+            }
+        }
         (Some(Prediction::Spectral(nodes)), None) => {
             let p = coadded(&nodes, weights.unwrap_or_default(), samples)?;
             Ok(Some((p.beam, Some(p.effective_ghz))))
@@ -199,12 +209,13 @@ pub fn fit_bands(
     maps: &BTreeMap<(u32, u32, u32), Vec<Sample>>,
     bands: &[Band],
     predicted: &[BeamEntry],
+    weights: &MapWeights,
     snr_min: f64,
 ) -> Fitted {
     let mut fitted = Fitted::default();
     for (&(feed, pol, index), samples) in maps {
         if let Some(&band) = bands.iter().find(|b| b.index == index) {
-            fit_one((feed, pol, Some(band)), samples, predicted, &MapWeights::new(), snr_min, &mut fitted);
+            fit_one((feed, pol, Some(band)), samples, predicted, weights, snr_min, &mut fitted);
         }
     }
     fitted

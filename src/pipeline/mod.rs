@@ -52,7 +52,7 @@ pub struct FitSet {
 /// `fits.csv` (co-adds first).
 pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &Path) -> Result<FitSet> {
     let coadds = fit_all(&maps.samples(), predicted, &maps.weights, snr_min);
-    let bands = fit_bands(&maps.band_samples(), &maps.bands, predicted, snr_min);
+    let bands = fit_bands(&maps.band_samples(), &maps.bands, predicted, &maps.weights, snr_min);
     let notes = uncompared_note(&[coadds.uncompared, bands.uncompared].concat()).into_iter().collect();
     let (results, bands) = (coadds.results, bands.results);
     write_fits(fits_csv, &[results.as_slice(), bands.as_slice()].concat())?;

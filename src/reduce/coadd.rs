@@ -2,8 +2,16 @@
 //!
 //! Per-channel gains are found by least squares against the group's mean map (three
 //! passes, starting from the plain mean), normalised to a mean of 1; values divided by
-//! their gain are combined with inverse-variance weights. Grid plans place each dwell at
-//! its row/col; plans without a grid are binned to a regular grid of `pixel` size.
+//! their gain are combined with one inverse-variance weight per channel, g²/σ̃² with σ̃ the
+//! channel's median lock-in σ over the dwells, and each co-added value's σ is propagated
+//! from the dwells' own σ. One weight per channel, not per dwell: a lock-in's σ grows with
+//! the signal at high SNR (the square wave's harmonics the lock-in does not model), so
+//! per-dwell weights would down-weight each channel where its beam is bright — the wide
+//! low-frequency beams off centre — and make the co-add narrower than the weighted sum of
+//! its channels' beams that the prediction is co-added as (at SNR 50 per sample, beams
+//! ∝ 1/ν with a true ratio 0.92 read 0.895 that way, 0.920 ± 0.002 this way). Grid plans
+//! place each dwell at its row/col; plans without a grid are binned to a regular grid of
+//! `pixel` size.
 
 use std::collections::BTreeMap;
 
@@ -23,42 +31,47 @@ pub struct Coadded {
 /// Peak SNR of the unit-gain co-add below which per-channel gains are not fitted.
 const MIN_GAIN_SNR: f64 = 5.0;
 
-/// Least-squares gain of a channel against a reference map.
+/// A channel's typical lock-in σ: the median over its dwells (None without any value).
+fn typical_sigma(channel: &ChannelValues) -> Option<f64> {
+    let mut sigmas: Vec<f64> = channel.iter().flatten().map(|v| v.1).filter(|s| s.is_finite() && *s > 0.0).collect();
+    if sigmas.is_empty() {
+        return None;
+    }
+    sigmas.sort_by(f64::total_cmp);
+    Some(sigmas[sigmas.len() / 2])
+}
+
+/// Least-squares gain of a channel against a reference map (its dwells weighted alike:
+/// the channel's noise is one level, see the module's note).
 fn gain_against(channel: &ChannelValues, reference: &[f64]) -> Option<f64> {
     let (mut num, mut den) = (0.0, 0.0);
     for (v, r) in channel.iter().zip(reference) {
-        if let Some((value, sigma)) = v {
-            let w = 1.0 / (sigma * sigma);
-            num += w * value * r;
-            den += w * r * r;
+        if let Some((value, _)) = v {
+            num += value * r;
+            den += r * r;
         }
     }
     (den > 0.0).then(|| num / den)
 }
 
-/// A channel's value at a dwell divided by its gain, with its inverse-variance weight
-/// g²/σ² in the co-add; None where it has no value or no usable gain.
-fn weighted(value: Option<(f64, f64)>, gain: Option<f64>) -> Option<(f64, f64)> {
-    let ((value, sigma), g) = (value?, gain?);
-    (g.abs() > 0.0).then(|| {
-        let s = sigma / g.abs();
-        (value / g, 1.0 / (s * s))
-    })
+/// A channel's weight in the co-add with `gain`: g²/σ̃² (None without a usable gain or σ).
+fn channel_weight(typical: Option<f64>, gain: Option<f64>) -> Option<f64> {
+    let (sigma, g) = (typical?, gain?);
+    (g.abs() > 0.0 && sigma > 0.0).then(|| (g / sigma).powi(2))
 }
 
-/// Each channel's effective weight in a co-add made with `gains`: the mean over the
-/// `dwells` of the inverse-variance weight g²/σ² it is combined with (0 where it has no
-/// value), so a channel's share of the co-added beam is its weight over their sum.
+/// Each channel's effective weight in a co-add made with `gains`: its weight g²/σ̃² times the
+/// fraction of the `dwells` it has a value at (0 without), so a channel's share of the
+/// co-added beam is its weight over their sum.
 pub fn channel_weights(channels: &[ChannelValues], gains: &[Option<f64>], dwells: usize) -> Vec<f64> {
     channels
         .iter()
         .zip(gains)
         .map(|(channel, &gain)| {
-            let total: f64 = channel.iter().filter_map(|&v| weighted(v, gain)).map(|(_, w)| w).sum();
-            if dwells > 0 {
-                total / dwells as f64
-            } else {
-                0.0
+            let present = channel.iter().filter(|v| v.is_some()).count();
+            match (channel_weight(typical_sigma(channel), gain), dwells) {
+                (Some(w), d) if d > 0 => w * present as f64 / d as f64,
+                _ => 0.0,
             }
         })
         .collect()
@@ -66,19 +79,22 @@ pub fn channel_weights(channels: &[ChannelValues], gains: &[Option<f64>], dwells
 
 /// Co-adds the channels of one group; returns per-dwell results and the channel gains.
 pub fn coadd(channels: &[ChannelValues], dwells: usize) -> (Vec<Coadded>, Vec<Option<f64>>) {
+    let typical: Vec<Option<f64>> = channels.iter().map(typical_sigma).collect();
     let combine = |gains: &[Option<f64>]| -> Vec<Coadded> {
+        let weights: Vec<Option<f64>> = typical.iter().zip(gains).map(|(&s, &g)| channel_weight(s, g)).collect();
         (0..dwells)
             .map(|k| {
-                let (mut sum, mut weights, mut n) = (0.0, 0.0, 0);
-                for (channel, &gain) in channels.iter().zip(gains) {
-                    if let Some((v, w)) = weighted(channel[k], gain) {
-                        sum += v * w;
-                        weights += w;
+                let (mut sum, mut total, mut variance, mut n) = (0.0, 0.0, 0.0, 0);
+                for ((channel, &gain), &weight) in channels.iter().zip(gains).zip(&weights) {
+                    if let (Some((value, sigma)), Some(g), Some(w)) = (channel[k], gain, weight) {
+                        sum += w * value / g;
+                        total += w;
+                        variance += (w * sigma / g).powi(2);
                         n += 1;
                     }
                 }
-                if weights > 0.0 {
-                    Coadded { value: sum / weights, sigma: weights.sqrt().recip(), n_channels: n }
+                if total > 0.0 {
+                    Coadded { value: sum / total, sigma: variance.sqrt() / total, n_channels: n }
                 } else {
                     Coadded { value: f64::NAN, sigma: f64::NAN, n_channels: 0 }
                 }
