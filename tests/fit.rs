@@ -219,10 +219,12 @@ fn fits_files_png_maps_and_the_report() {
     .unwrap();
     let output = hotspot(&["report", "--reduced", path_str(&reduced), "--predicted", path_str(&predicted)]);
     assert!(output.status.success(), "{}", stderr(&output));
-    // FITS: read back with the independent fitsrs reader.
+    // FITS: read back with the independent fitsrs reader, in astropy's CCDData layout (the
+    // map, then `UNCERT` typed StdDevUncertainty, then a byte `MASK`, 1 = unsampled), so
+    // `CCDData.read(path)` loads the uncertainty and mask with no arguments.
     let file = std::fs::File::open(reduced.join("maps/feed02_pol0.fits")).unwrap();
     let mut hdus = Fits::from_reader(std::io::BufReader::new(file));
-    let mut images = Vec::new();
+    let (mut images, mut names, mut masks) = (Vec::new(), Vec::new(), Vec::new());
     while let Some(Ok(hdu)) = hdus.next() {
         match hdu {
             HDU::Primary(hdu) | HDU::XImage(hdu) => {
@@ -230,24 +232,33 @@ fn fits_files_png_maps_and_the_report() {
                 assert_eq!(header.get_xtension().get_naxis(), &[25, 25]);
                 let card = |k: &str| format!("{:?}", header.get(k));
                 assert!(card("CUNIT1").contains('m') && card("CDELT1").contains("0.016"), "{}", card("CDELT1"));
-                // A unit astropy parses (CCDData.read refuses 'relative'), the instrument, and
-                // the fit with its errors.
-                assert!(card("BUNIT").contains("\"adu\""), "{}", card("BUNIT"));
-                assert!(card("INSTRUME").contains("TIME") && card("FITSTAT").contains("converged"));
-                assert!(card("FIT_X0E").contains("Float") && card("FIT_FWJE").contains("Float"), "{}", card("FIT_X0E"));
-                let pixels = match hdus.get_data(&hdu).pixels() {
-                    Pixels::F64(it) => it.collect::<Vec<f64>>(),
-                    _ => panic!("expected 64-bit floats"),
-                };
-                images.push(pixels);
+                names.push(card("EXTNAME"));
+                match hdus.get_data(&hdu).pixels() {
+                    Pixels::F64(it) => {
+                        // A unit astropy parses (CCDData.read refuses 'relative'), the
+                        // instrument, and the fit with its errors.
+                        assert!(card("BUNIT").contains("\"adu\""), "{}", card("BUNIT"));
+                        assert!(card("INSTRUME").contains("TIME") && card("FITSTAT").contains("converged"));
+                        assert!(card("FIT_X0E").contains("Float") && card("FIT_FWJE").contains("Float"));
+                        if images.len() == 1 {
+                            assert!(card("UTYPE").contains("\"StdDevUncertainty\""), "{}", card("UTYPE"));
+                        }
+                        images.push(it.collect::<Vec<f64>>());
+                    }
+                    Pixels::U8(it) => masks.push(it.collect::<Vec<u8>>()),
+                    _ => panic!("expected 64-bit floats or a byte mask"),
+                }
             }
             _ => {}
         }
     }
     assert_eq!(images.len(), 2, "value and sigma HDUs");
+    assert_eq!(masks.len(), 1, "one mask HDU");
+    assert!(names[0].contains("None") && names[1].contains("\"UNCERT\"") && names[2].contains("\"MASK\""), "{names:?}");
     for (k, s) in samples.iter().enumerate() {
         assert_eq!(images[0][k], s.value, "pixel {k} equals maps.parquet");
         assert_eq!(images[1][k], s.sigma);
+        assert_eq!(masks[0][k], 0, "every pixel was sampled");
     }
     for png in ["maps/feed02_pol0.png", "maps/panel.png"] {
         let bytes = std::fs::read(reduced.join(png)).unwrap();

@@ -1,6 +1,6 @@
 //! FITS images (the astronomers' format) of the beam maps: a primary image of the map
-//! values and an IMAGE extension of their σ, 64-bit floats, with a linear world
-//! coordinate system in metres in the mapper frame.
+//! values and IMAGE extensions (their σ as 64-bit floats, a byte mask), with a linear
+//! world coordinate system in metres in the mapper frame.
 //!
 //! Written here because no permissively licensed pure-Rust FITS writer exists (cfitsio
 //! bindings need a system library); the format is small: 80-character header cards in
@@ -70,12 +70,29 @@ impl Card {
     }
 }
 
+/// An image's pixels: 64-bit floats (`BITPIX = -64`) or unsigned bytes (`BITPIX = 8`,
+/// for masks).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Pixels {
+    F64(Vec<f64>),
+    U8(Vec<u8>),
+}
+
+impl Pixels {
+    fn bitpix(&self) -> (i64, &'static str) {
+        match self {
+            Pixels::F64(_) => (-64, "IEEE double precision"),
+            Pixels::U8(_) => (8, "unsigned bytes"),
+        }
+    }
+}
+
 /// A 2-D image: `width × height` values, row-major, row 0 first (FITS row 1 = bottom).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Image {
     pub width: usize,
     pub height: usize,
-    pub data: Vec<f64>,
+    pub data: Pixels,
     /// Extra cards after the mandatory ones (WCS, units, provenance).
     pub cards: Vec<Card>,
 }
@@ -89,8 +106,11 @@ fn header_bytes(cards: &[Card]) -> Vec<u8> {
     text.into_bytes()
 }
 
-fn data_bytes(data: &[f64]) -> Vec<u8> {
-    let mut bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+fn data_bytes(data: &Pixels) -> Vec<u8> {
+    let mut bytes: Vec<u8> = match data {
+        Pixels::F64(values) => values.iter().flat_map(|v| v.to_be_bytes()).collect(),
+        Pixels::U8(values) => values.clone(),
+    };
     bytes.resize(bytes.len().div_ceil(BLOCK) * BLOCK, 0);
     bytes
 }
@@ -104,8 +124,9 @@ pub fn write_fits(path: &Path, primary: &Image, extensions: &[(&str, &Image)]) -
 /// The bytes of a FITS file of a primary image and IMAGE extensions `(EXTNAME, image)`.
 pub fn fits_bytes(primary: &Image, extensions: &[(&str, &Image)]) -> Vec<u8> {
     let axes = |image: &Image| {
+        let (bitpix, kind) = image.data.bitpix();
         vec![
-            Card::new("BITPIX", Value::Int(-64), "IEEE double precision"),
+            Card::new("BITPIX", Value::Int(bitpix), kind),
             Card::new("NAXIS", Value::Int(2), ""),
             Card::new("NAXIS1", Value::Int(image.width as i64), "columns (x)"),
             Card::new("NAXIS2", Value::Int(image.height as i64), "rows (y)"),

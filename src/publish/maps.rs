@@ -13,8 +13,12 @@ use crate::beam::GaussianBeam;
 use crate::csvio::write_atomically;
 use crate::error::Result;
 use crate::plot::{draw_png, drawing_error, mm_chart, render_png, FONT};
-use crate::publish::fits::{fits_bytes, linear_wcs, Card, Image, Value};
+use crate::publish::fits::{fits_bytes, linear_wcs, Card, Image, Pixels, Value};
 use crate::reduce::products::MapImage;
+
+/// The extension names astropy's `CCDData.read` looks for by default.
+pub const UNCERTAINTY_EXTENSION: &str = "UNCERT";
+pub const MASK_EXTENSION: &str = "MASK";
 
 /// Where a map came from, for its FITS header.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -28,8 +32,10 @@ pub struct MapOrigin {
     pub end: Option<f64>,
 }
 
-/// A map and its σ as a FITS file's bytes (primary HDU and `SIGMA` extension) with a
-/// linear WCS in metres and the keywords astropy and DS9 read: `BUNIT = 'adu'` (the on–off
+/// A map, its σ and its unsampled pixels as a FITS file's bytes in astropy's `CCDData`
+/// convention, so `CCDData.read(path)` needs no arguments: the map in the primary HDU, σ
+/// in an `UNCERT` extension typed `UTYPE = 'StdDevUncertainty'`, and a `MASK` extension of
+/// bytes (1 = unsampled, the pixels whose value is NaN). A linear WCS in metres and the keywords astropy and DS9 read: `BUNIT = 'adu'` (the on–off
 /// step in raw detector units, channel gains normalised to mean 1), `DATE-OBS`/`DATE-END`
 /// (UTC), `OBJECT` (the mirror), `TELESCOP`, `INSTRUME`, and the fit with its 1σ errors.
 pub fn map_fits(map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) -> Vec<u8> {
@@ -88,9 +94,19 @@ pub fn map_fits(map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) ->
         ];
         cards.extend(values.into_iter().filter(|v| v.1.is_finite()).map(|(k, v, c)| Card::new(k, Value::Float(v), c)));
     }
-    let value = Image { width: map.cols, height: map.rows, data: map.values.clone(), cards: cards.clone() };
-    let sigma = Image { width: map.cols, height: map.rows, data: map.sigmas.clone(), cards };
-    fits_bytes(&value, &[("SIGMA", &sigma)])
+    let image = |data: Pixels, cards: Vec<Card>| Image { width: map.cols, height: map.rows, data, cards };
+    let value = image(Pixels::F64(map.values.clone()), cards.clone());
+    // The extensions repeat the WCS (DS9 and astropy show each HDU on its own axes) and
+    // the uncertainty its unit, which astropy reads from that HDU's BUNIT.
+    let wcs = linear_wcs(map.x0, map.y0, map.dx, map.dy);
+    let mut sigma_cards = vec![Card::new("UTYPE", Value::Text("StdDevUncertainty".into()), "1 sigma of each pixel")];
+    sigma_cards.extend(cards);
+    let sigma = image(Pixels::F64(map.sigmas.clone()), sigma_cards);
+    let unsampled: Vec<u8> = map.values.iter().map(|v| u8::from(!v.is_finite())).collect();
+    let mut mask_cards = vec![Card::new("MASKINFO", Value::Text("1 = unsampled pixel".into()), "value is NaN")];
+    mask_cards.extend(wcs);
+    let mask = image(Pixels::U8(unsampled), mask_cards);
+    fits_bytes(&value, &[(UNCERTAINTY_EXTENSION, &sigma), (MASK_EXTENSION, &mask)])
 }
 
 /// The half-maximum contour of a beam (mm), as a closed polyline.
@@ -292,4 +308,46 @@ pub fn plot_panel(
         }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The FITS file read back with the independent `fitsrs` reader: the unsampled pixel
+    /// (NaN) is 1 in the `MASK` extension and every other pixel 0.
+    #[test]
+    fn unsampled_pixels_are_masked_in_a_byte_extension() {
+        use fitsrs::{Fits, Pixels as Read, HDU};
+        let mut values = vec![1.0; 12];
+        values[5] = f64::NAN;
+        let map = MapImage {
+            feed: 1,
+            pol: 0,
+            band: None,
+            cols: 4,
+            rows: 3,
+            x0: 0.0,
+            y0: 0.0,
+            dx: 0.01,
+            dy: 0.01,
+            sigmas: vec![0.1; 12],
+            values,
+        };
+        let bytes = map_fits(&map, &MapOrigin::default(), None);
+        let mut hdus = Fits::from_reader(std::io::Cursor::new(bytes));
+        let mut found = Vec::new();
+        while let Some(Ok(hdu)) = hdus.next() {
+            if let HDU::Primary(hdu) | HDU::XImage(hdu) = hdu {
+                let name = format!("{:?}", hdu.get_header().get("EXTNAME"));
+                if let Read::U8(it) = hdus.get_data(&hdu).pixels() {
+                    found.push((name, it.collect::<Vec<u8>>()));
+                }
+            }
+        }
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(found[0].0.contains("\"MASK\""), "{}", found[0].0);
+        let expected: Vec<u8> = (0..12).map(|k| u8::from(k == 5)).collect();
+        assert_eq!(found[0].1, expected);
+    }
 }
