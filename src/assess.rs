@@ -8,7 +8,8 @@ use std::path::Path;
 use crate::align::Solution;
 use crate::beam::fit::FitStatus;
 use crate::beam::results::{FeedResult, MirrorSummary};
-use crate::reduce::products::{InputFile, Provenance};
+use crate::beam::GaussianBeam;
+use crate::reduce::products::{InputFile, MapImage, Provenance};
 use crate::rundir::{read_run_log, RunMeta};
 
 /// Everything the outputs say about a reduction beyond its numbers.
@@ -289,4 +290,230 @@ pub fn band_series(coadds: &[FeedResult], bands: &[FeedResult]) -> Vec<BandSerie
             })
         })
         .collect()
+}
+
+/// The share of a fitted centre's distance to the scanned area's edge, in FWHM of the beam
+/// along the direction to that edge, below which the fit is flagged. At 0.5 the
+/// half-maximum contour reaches the outermost dwells: the fitter then sees the beam's
+/// falling flank on one side only and its size and centroid are biased (the demo's
+/// feed 15, 0.35 FWHM from the +x edge, fits 3 % wider than its neighbours). Beams 0.6
+/// FWHM from the edge (the demo's feeds 0 and 14) still fit their true size, so a full
+/// FWHM would flag good fits.
+const EDGE_MARGIN_FWHM: f64 = 0.5;
+
+/// Share of the half-maximum ellipse's area over unsampled pixels (outside the map or
+/// holes in it) above which the fit is flagged even with its centre well inside.
+const OUTSIDE_SHARE: f64 = 0.1;
+
+/// A converged fit whose beam runs off the mapped area.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OffEdge {
+    /// The nearest edge of the sampled area: "+x", "−x", "+y (north)" or "−y (south)".
+    pub edge: &'static str,
+    /// The centre's distance inside that edge (m; negative when the centre lies outside).
+    pub margin: f64,
+    /// The same in FWHM of the beam along the direction to that edge.
+    pub margin_fwhm: f64,
+    /// Share of the half-maximum ellipse's area over unsampled pixels, 0–1.
+    pub outside: f64,
+}
+
+/// Whether `beam`, fitted to `map`, lies near or beyond the map's sampled area: its centre
+/// within [`EDGE_MARGIN_FWHM`] of the outermost sampled pixel centres, or more than
+/// [`OUTSIDE_SHARE`] of its half-maximum ellipse over unsampled pixels. None when it lies
+/// well inside, or the beam or map are not usable (no finite pixel, undefined size).
+pub fn off_edge(beam: &GaussianBeam, map: &MapImage) -> Option<OffEdge> {
+    let (c, (a, b)) = (beam.center, (beam.fwhm_major, beam.fwhm_minor));
+    if !(c.x.is_finite() && c.y.is_finite() && a > 0.0 && b > 0.0 && a.is_finite() && b.is_finite()) {
+        return None;
+    }
+    let theta = if beam.theta.is_finite() { beam.theta } else { 0.0 };
+    let (s, co) = theta.sin_cos();
+    let position = |row: usize, col: usize| (map.x0 + col as f64 * map.dx, map.y0 + row as f64 * map.dy);
+    let sampled = |row: usize, col: usize| map.values.get(row * map.cols + col).is_some_and(|v| v.is_finite());
+    let mut extent = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for row in 0..map.rows {
+        for col in (0..map.cols).filter(|&col| sampled(row, col)) {
+            let (x, y) = position(row, col);
+            extent = (extent.0.min(x), extent.1.max(x), extent.2.min(y), extent.3.max(y));
+        }
+    }
+    if !extent.0.is_finite() {
+        return None;
+    }
+    // The half-maximum ellipse's full width along x and along y.
+    let width = ((a * co).powi(2) + (b * s).powi(2)).sqrt();
+    let height = ((a * s).powi(2) + (b * co).powi(2)).sqrt();
+    let edges = [
+        ("−x", c.x - extent.0, width),
+        ("+x", extent.1 - c.x, width),
+        ("−y (south)", c.y - extent.2, height),
+        ("+y (north)", extent.3 - c.y, height),
+    ];
+    let (edge, margin, fwhm) = edges.into_iter().min_by(|p, q| (p.1 / p.2).total_cmp(&(q.1 / q.2)))?;
+    // The ellipse's area sampled on a 41 × 41 grid of its own axes; a point counts as
+    // measured when the pixel it falls in was sampled.
+    let steps = 41;
+    let (mut inside, mut unsampled) = (0usize, 0usize);
+    for i in 0..steps {
+        for j in 0..steps {
+            let (u, v) = (2.0 * (i as f64 + 0.5) / steps as f64 - 1.0, 2.0 * (j as f64 + 0.5) / steps as f64 - 1.0);
+            if u * u + v * v > 1.0 {
+                continue;
+            }
+            inside += 1;
+            let (du, dv) = (u * a / 2.0, v * b / 2.0);
+            let (x, y) = (c.x + du * co - dv * s, c.y + du * s + dv * co);
+            let col = ((x - map.x0) / map.dx).round();
+            let row = ((y - map.y0) / map.dy).round();
+            let within = (0.0..map.cols as f64).contains(&col) && (0.0..map.rows as f64).contains(&row);
+            if !(within && sampled(row as usize, col as usize)) {
+                unsampled += 1;
+            }
+        }
+    }
+    let outside = unsampled as f64 / inside.max(1) as f64;
+    let margin_fwhm = margin / fwhm;
+    (margin_fwhm < EDGE_MARGIN_FWHM || outside > OUTSIDE_SHARE).then_some(OffEdge {
+        edge,
+        margin,
+        margin_fwhm,
+        outside,
+    })
+}
+
+/// One warning per converged co-add whose beam runs off its map ([`off_edge`]), naming the
+/// feed, the edge and how far, so a biased size is not read as the mirror's.
+pub fn edge_warnings(results: &[FeedResult], images: &[MapImage]) -> Vec<String> {
+    results
+        .iter()
+        .filter(|r| r.band.is_none() && r.fit.status == FitStatus::Converged)
+        .filter_map(|r| {
+            let map = images.iter().find(|m| m.feed == r.feed && m.pol == r.pol && m.band.is_none())?;
+            let e = off_edge(&r.fit.beam, map)?;
+            let side = if e.margin >= 0.0 { "inside" } else { "outside" };
+            Some(format!(
+                "feed {} pol {}: the beam runs off the map: its fitted centre is {:.0} mm ({:.2} FWHM) {side} the scanned area's {} edge and {:.0} % of its half-maximum ellipse lies over unsampled pixels; its size and position are likely biased (extend the scan past that edge)",
+                r.feed,
+                r.pol,
+                e.margin.abs() * 1e3,
+                e.margin_fwhm.abs(),
+                e.edge,
+                e.outside * 100.0
+            ))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Point;
+
+    /// A fully sampled 25 × 25 map of 16 × 9 mm pixels, x 0.108–0.492 m, y 0.122–0.338 m.
+    fn grid() -> MapImage {
+        let (cols, rows) = (25, 25);
+        MapImage {
+            feed: 15,
+            pol: 0,
+            band: None,
+            cols,
+            rows,
+            x0: 0.108,
+            y0: 0.122,
+            dx: 0.016,
+            dy: 0.009,
+            values: vec![1.0; cols * rows],
+            sigmas: vec![0.1; cols * rows],
+        }
+    }
+
+    fn round(x: f64, y: f64, fwhm: f64) -> GaussianBeam {
+        GaussianBeam { center: Point::new(x, y), fwhm_major: fwhm, fwhm_minor: fwhm, theta: f64::NAN }
+    }
+
+    /// The area share of a disc of radius `r` beyond a line `d` from its centre.
+    fn segment_share(d: f64, r: f64) -> f64 {
+        let u = (d / r).clamp(-1.0, 1.0);
+        (u.acos() - u * (1.0 - u * u).sqrt()) / std::f64::consts::PI
+    }
+
+    #[test]
+    fn a_beam_inside_the_map_is_not_flagged() {
+        assert_eq!(off_edge(&round(0.30, 0.23, 0.06), &grid()), None);
+        // 0.6 FWHM from the +x edge (the demo's feed 14): its half maximum is still mapped.
+        assert_eq!(off_edge(&round(0.492 - 0.6 * 0.08, 0.23, 0.08), &grid()), None);
+    }
+
+    #[test]
+    fn a_beam_at_the_edge_is_flagged_with_its_edge_margin_and_outside_share() {
+        // 30 mm inside the outermost +x dwells, an 86 mm beam: the demo's feed 15.
+        let beam = round(0.462, 0.23, 0.086);
+        let e = off_edge(&beam, &grid()).expect("flagged");
+        assert_eq!(e.edge, "+x");
+        assert!((e.margin - 0.030).abs() < 1e-9, "{e:?}");
+        assert!((e.margin_fwhm - 0.030 / 0.086).abs() < 1e-9, "{e:?}");
+        // Unsampled beyond the last pixel's cell, half a pixel (8 mm) past its centre.
+        let truth = segment_share(0.038, 0.043);
+        assert!((e.outside - truth).abs() < 0.01, "{} vs {truth}", e.outside);
+        // Centre beyond the south edge: a negative margin.
+        let south = off_edge(&round(0.30, 0.115, 0.05), &grid()).expect("flagged");
+        assert_eq!(south.edge, "−y (south)");
+        assert!((south.margin + 0.007).abs() < 1e-9, "{south:?}");
+        // Its cell boundary 2.5 mm above the centre: all but the segment above is unsampled.
+        assert!((south.outside - (1.0 - segment_share(0.0025, 0.025))).abs() < 0.02, "{south:?}");
+    }
+
+    #[test]
+    fn a_hole_under_the_half_maximum_is_flagged_with_the_centre_inside() {
+        let mut map = grid();
+        // Unsample a 5 × 5 pixel block (80 × 45 mm) centred on the beam.
+        for row in 10..15 {
+            for col in 10..15 {
+                map.values[row * map.cols + col] = f64::NAN;
+            }
+        }
+        let e = off_edge(&round(0.300, 0.230, 0.04), &map).expect("flagged");
+        assert!(e.margin_fwhm > 2.0, "{e:?}");
+        assert!(e.outside > 0.5, "{e:?}");
+    }
+
+    #[test]
+    fn edge_warnings_name_the_feed_and_skip_bands_and_unconverged_fits() {
+        use crate::beam::fit::BeamFit;
+        let fit = |beam: GaussianBeam, status| BeamFit {
+            beam,
+            peak: 1.0,
+            offset: 0.0,
+            x0_err: 1e-4,
+            y0_err: 1e-4,
+            fwhm_major_err: 1e-4,
+            fwhm_minor_err: 1e-4,
+            theta_err: f64::NAN,
+            peak_err: 0.01,
+            offset_err: 0.01,
+            chi2_red: 1.0,
+            status,
+            round: true,
+        };
+        let result = |pol, beam, status| FeedResult {
+            feed: 15,
+            pol,
+            band: None,
+            fit: fit(beam, status),
+            predicted: None,
+            predicted_freq_ghz: None,
+        };
+        let edge = round(0.462, 0.23, 0.086);
+        let results = [
+            result(0, edge, FitStatus::Converged),
+            result(1, edge, FitStatus::NoDetection),
+            result(2, round(0.3, 0.23, 0.05), FitStatus::Converged),
+        ];
+        let images: Vec<MapImage> = (0..3).map(|pol| MapImage { pol, ..grid() }).collect();
+        let warnings = edge_warnings(&results, &images);
+        assert_eq!(warnings.len(), 1, "{warnings:?}");
+        assert!(warnings[0].starts_with("feed 15 pol 0: the beam runs off the map"), "{}", warnings[0]);
+        assert!(warnings[0].contains("30 mm (0.35 FWHM) inside the scanned area's +x edge"), "{}", warnings[0]);
+    }
 }

@@ -29,18 +29,23 @@ fn map(beam: &GaussianBeam, peak: f64, offset: f64, noise: f64, rng: &mut impl R
 
 /// A 25 × 25 map as the `maps.parquet` contract, for one feed/pol.
 fn write_maps_parquet(path: &std::path::Path, samples: &[Sample], feed: u32, pol: u32) {
+    write_many_maps_parquet(path, &[(feed, pol, samples)]);
+}
+
+/// 25 × 25 maps of several feeds/pols in one `maps.parquet`.
+fn write_many_maps_parquet(path: &std::path::Path, maps: &[(u32, u32, &[Sample])]) {
     use polars::prelude::*;
-    let n = samples.len();
+    let all = || maps.iter().flat_map(|(f, p, s)| s.iter().enumerate().map(move |(k, s)| (*f, *p, k as i32, s)));
     let mut frame = DataFrame::new_infer_height(vec![
-        Column::new("feed".into(), vec![feed; n]),
-        Column::new("pol".into(), vec![pol; n]),
-        Column::new("row".into(), (0..n as i32).map(|k| k / 25).collect::<Vec<_>>()),
-        Column::new("col".into(), (0..n as i32).map(|k| k % 25).collect::<Vec<_>>()),
-        Column::new("x_m".into(), samples.iter().map(|s| s.position.x).collect::<Vec<_>>()),
-        Column::new("y_m".into(), samples.iter().map(|s| s.position.y).collect::<Vec<_>>()),
-        Column::new("value".into(), samples.iter().map(|s| s.value).collect::<Vec<_>>()),
-        Column::new("sigma".into(), samples.iter().map(|s| s.sigma).collect::<Vec<_>>()),
-        Column::new("n_channels".into(), vec![60u32; n]),
+        Column::new("feed".into(), all().map(|m| m.0).collect::<Vec<_>>()),
+        Column::new("pol".into(), all().map(|m| m.1).collect::<Vec<_>>()),
+        Column::new("row".into(), all().map(|m| m.2 / 25).collect::<Vec<_>>()),
+        Column::new("col".into(), all().map(|m| m.2 % 25).collect::<Vec<_>>()),
+        Column::new("x_m".into(), all().map(|m| m.3.position.x).collect::<Vec<_>>()),
+        Column::new("y_m".into(), all().map(|m| m.3.position.y).collect::<Vec<_>>()),
+        Column::new("value".into(), all().map(|m| m.3.value).collect::<Vec<_>>()),
+        Column::new("sigma".into(), all().map(|m| m.3.sigma).collect::<Vec<_>>()),
+        Column::new("n_channels".into(), all().map(|_| 60u32).collect::<Vec<_>>()),
     ])
     .unwrap();
     ParquetWriter::new(std::fs::File::create(path).unwrap()).finish(&mut frame).unwrap();
@@ -379,4 +384,41 @@ fn a_gridded_prediction_without_its_main_lobe_is_refused_naming_the_feed() {
     let message = stderr(&output);
     assert!(message.contains("grid.csv") && message.contains("feed 5"), "{message}");
     assert!(!out.join("fits.csv").exists(), "nothing half-written");
+}
+
+/// A beam fitted near the map's +x edge (22 mm inside the outermost dwells, a 90 mm beam)
+/// is warned about in the report, summary.json and on stdout, and drawn in orange on its
+/// map; a beam in the middle of the same map is not.
+#[test]
+fn a_beam_running_off_the_map_is_flagged_in_the_warnings_and_the_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(33);
+    let reduced = dir.path().join("reduced");
+    std::fs::create_dir_all(&reduced).unwrap();
+    let edge = map(&beam(0.470, 0.23, 0.09, 0.06, 0.0), 1.0, 0.0, 0.02, &mut rng);
+    let middle = map(&beam(0.30, 0.23, 0.09, 0.06, 0.0), 1.0, 0.0, 0.02, &mut rng);
+    write_many_maps_parquet(&reduced.join("maps.parquet"), &[(3, 0, &middle), (15, 0, &edge)]);
+    common::record_reduced(&reduced, &[reduced.join("maps.parquet")]);
+    let output = hotspot(&["report", "--reduced", path_str(&reduced)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(reduced.join("summary.json")).unwrap()).unwrap();
+    let warnings: Vec<&str> = summary["warnings"].as_array().unwrap().iter().filter_map(|w| w.as_str()).collect();
+    let off: Vec<&&str> = warnings.iter().filter(|w| w.contains("runs off the map")).collect();
+    assert_eq!(off.len(), 1, "{warnings:?}");
+    assert!(off[0].starts_with("feed 15 pol 0:") && off[0].contains("+x edge"), "{}", off[0]);
+    let md = std::fs::read_to_string(reduced.join("report.md")).unwrap();
+    assert!(md.contains("feed 15 pol 0: the beam runs off the map"), "{md}");
+    assert!(
+        stdout.contains("feed 15 pol 0: the beam runs off the map") || stderr(&output).contains("runs off"),
+        "{stdout}"
+    );
+    // The off-edge contour is orange (255, 150, 0) on feed 15's map and absent on feed 3's.
+    let orange = |png: &str| {
+        let picture = image::open(reduced.join(png)).unwrap().to_rgb8();
+        picture.pixels().filter(|p| p.0 == [255, 150, 0]).count()
+    };
+    assert!(orange("maps/feed15_pol0.png") > 50, "{}", orange("maps/feed15_pol0.png"));
+    assert_eq!(orange("maps/feed03_pol0.png"), 0);
 }

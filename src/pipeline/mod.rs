@@ -53,7 +53,8 @@ pub struct FitSet {
 pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &Path) -> Result<FitSet> {
     let coadds = fit_all(&maps.samples(), predicted, &maps.weights, snr_min);
     let bands = fit_bands(&maps.band_samples(), &maps.bands, predicted, snr_min);
-    let notes = uncompared_note(&[coadds.uncompared, bands.uncompared].concat()).into_iter().collect();
+    let mut notes: Vec<String> = uncompared_note(&[coadds.uncompared, bands.uncompared].concat()).into_iter().collect();
+    notes.extend(crate::assess::edge_warnings(&coadds.results, &maps.images()));
     let (results, bands) = (coadds.results, bands.results);
     write_fits(fits_csv, &[results.as_slice(), bands.as_slice()].concat())?;
     let summary = summarise(&results);

@@ -8,6 +8,8 @@ use std::path::Path;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
+use crate::assess::off_edge;
+use crate::beam::fit::FitStatus;
 use crate::beam::results::FeedResult;
 use crate::beam::GaussianBeam;
 use crate::csvio::write_atomically;
@@ -122,6 +124,9 @@ pub fn half_max_contour(beam: &GaussianBeam) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// The colour of a fitted contour whose beam runs off the map.
+pub const OFF_EDGE: RGBColor = RGBColor(255, 150, 0);
+
 type MapChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// Draws one map into a chart: pixels, mapped area, contours, emitter size.
@@ -150,9 +155,28 @@ fn draw_map<DB: DrawingBackend>(
         ))
         .map_err(drawing_error)?;
     if let Some(r) = result.filter(|r| r.fit.beam.center.x.is_finite()) {
-        chart
-            .draw_series(LineSeries::new(half_max_contour(&r.fit.beam), WHITE.stroke_width(2)))
-            .map_err(drawing_error)?;
+        // A beam running off the map is drawn dashed in orange and labelled, as its
+        // warning in the report says, so its size is not read as the mirror's.
+        let off_edge = (r.fit.status == FitStatus::Converged).then(|| off_edge(&r.fit.beam, map)).flatten();
+        match off_edge {
+            None => {
+                chart.draw_series(LineSeries::new(half_max_contour(&r.fit.beam), WHITE.stroke_width(2))).map(|_| ())
+            }
+            Some(e) => {
+                let contour = half_max_contour(&r.fit.beam);
+                chart
+                    .draw_series(DashedLineSeries::new(contour, 6, 4, OFF_EDGE.stroke_width(2)))
+                    .map_err(drawing_error)?;
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        format!("off the map's {} edge", e.edge),
+                        (x0 + 0.03 * (x1 - x0), y1 - 0.03 * (y1 - y0)),
+                        (FONT, 12).into_font().color(&OFF_EDGE),
+                    )))
+                    .map(|_| ())
+            }
+        }
+        .map_err(drawing_error)?;
         if let Some(p) = r.predicted {
             chart.draw_series(LineSeries::new(half_max_contour(&p), RED.stroke_width(2))).map_err(drawing_error)?;
         }
@@ -294,7 +318,14 @@ pub fn plot_panel(
             let index = (p * feeds.len().div_ceil(8) + f / 8) * cols + f % 8;
             let Some(area) = areas.get(index) else { continue };
             let ((x0, x1), (y0, y1)) = map.extent_mm();
-            let caption = format!("feed {} pol {}{}", map.feed, map.pol, if has_data(map) { "" } else { ": no data" });
+            let result = results.iter().find(|r| r.feed == map.feed && r.pol == map.pol);
+            let edge = result.filter(|r| r.fit.status == FitStatus::Converged).and_then(|r| off_edge(&r.fit.beam, map));
+            let note = match (has_data(map), edge) {
+                (false, _) => ": no data",
+                (true, Some(_)) => ": off edge",
+                (true, None) => "",
+            };
+            let caption = format!("feed {} pol {}{note}", map.feed, map.pol);
             let tile = area.titled(&caption, (FONT, 12)).map_err(drawing_error)?;
             // Every tile at equal scale on both axes (its own millimetres per pixel).
             let (w, h) = tile.dim_in_pixel();
@@ -303,7 +334,6 @@ pub fn plot_panel(
                 .margin(4)
                 .build_cartesian_2d(crate::plot::axis_range(x), crate::plot::axis_range(y))
                 .map_err(drawing_error)?;
-            let result = results.iter().find(|r| r.feed == map.feed && r.pol == map.pol);
             draw_map(&mut chart, map, result, value_range(map), footprint)?;
         }
         Ok(())
