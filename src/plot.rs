@@ -1,4 +1,6 @@
-//! Rendering plotters drawings to PNG files with an embedded font.
+//! Rendering plotters drawings to PNG files with an embedded font, and the figure style
+//! every figure goes through: font and sizes, the sequential and diverging colour maps,
+//! colour bars with units, tick labels without spurious decimals, ellipses.
 //!
 //! Every figure's colours and axis ranges go through [`colour`] and [`axis_range`]: plotters
 //! panics on a NaN colour-map value and on non-finite axis ranges, and a figure of data
@@ -34,6 +36,125 @@ pub fn colour(value: f64, lo: f64, hi: f64) -> RGBColor {
         return ViridisRGB.get_color_normalized(0.5, 0.0, 1.0);
     }
     ViridisRGB.get_color_normalized(value.clamp(lo, hi), lo, hi)
+}
+
+/// Blue (−limit) through white (0) to red (+limit): the colour map of signed quantities,
+/// centred on zero and symmetric; [`NO_VALUE`] for a non-finite value, white for a limit
+/// that is not a positive finite number.
+pub fn diverging(value: f64, limit: f64) -> RGBColor {
+    if !value.is_finite() {
+        return NO_VALUE;
+    }
+    let t = if limit.is_finite() && limit > 0.0 { (value / limit).clamp(-1.0, 1.0) } else { 0.0 };
+    let fade = |full: f64| (255.0 - (255.0 - full) * t.abs()).round() as u8;
+    if t < 0.0 {
+        RGBColor(fade(33.0), fade(102.0), fade(172.0))
+    } else {
+        RGBColor(fade(178.0), fade(24.0), fade(43.0))
+    }
+}
+
+/// Which colour map a quantity is drawn in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ColourScale {
+    /// Viridis from `lo` to `hi`.
+    Sequential(f64, f64),
+    /// [`diverging`] over ±limit.
+    Diverging(f64),
+}
+
+impl ColourScale {
+    pub fn colour(&self, value: f64) -> RGBColor {
+        match *self {
+            ColourScale::Sequential(lo, hi) => colour(value, lo, hi),
+            ColourScale::Diverging(limit) => diverging(value, limit),
+        }
+    }
+
+    /// The values the bar spans.
+    pub fn range(&self) -> (f64, f64) {
+        match *self {
+            ColourScale::Sequential(lo, hi) => (lo, hi),
+            ColourScale::Diverging(limit) => (-limit, limit),
+        }
+    }
+}
+
+/// A tick label without spurious decimals: whole numbers without a fraction ("900", not
+/// "900.0"), others with the fewest of up to four decimals that show them, and never
+/// "−0".
+pub fn tick(value: f64) -> String {
+    if !value.is_finite() {
+        return String::new();
+    }
+    let scale = value.abs().max(1.0);
+    if (value - value.round()).abs() < 1e-9 * scale {
+        let whole = value.round();
+        return format!("{}", if whole == 0.0 { 0.0 } else { whole });
+    }
+    let text = format!("{value:.4}");
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    if text == "-0" {
+        "0".to_string()
+    } else {
+        text.to_string()
+    }
+}
+
+/// Colour bar: a vertical strip of `scale`'s colours in `area`, its axis labelled
+/// `label` (the quantity and its unit) with [`tick`] labels.
+pub fn colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    scale: ColourScale,
+    label: &str,
+    (top, bottom): (u32, u32),
+) -> std::result::Result<(), String> {
+    let (lo, hi) = scale.range();
+    let range = axis_range(lo..hi);
+    let mut bar = ChartBuilder::on(area)
+        .margin_top(top)
+        .margin_bottom(bottom)
+        .margin_right(8)
+        .y_label_area_size(BAR_LABELS)
+        .build_cartesian_2d(0.0..1.0, range.clone())
+        .map_err(drawing_error)?;
+    bar.configure_mesh()
+        .disable_x_axis()
+        .disable_mesh()
+        .y_desc(label)
+        .y_label_formatter(&|v| tick(*v))
+        .label_style((FONT, LABEL_SIZE))
+        .draw()
+        .map_err(drawing_error)?;
+    let steps = 100;
+    let cells = (0..steps).map(|k| {
+        let a = range.start + (range.end - range.start) * f64::from(k) / f64::from(steps);
+        let b = range.start + (range.end - range.start) * f64::from(k + 1) / f64::from(steps);
+        Rectangle::new([(0.0, a), (1.0, b)], scale.colour((a + b) / 2.0).filled())
+    });
+    bar.draw_series(cells).map_err(drawing_error)?;
+    Ok(())
+}
+
+/// Width (px) of a colour bar's label area.
+pub const BAR_LABELS: u32 = 62;
+
+/// Tick-label and title font sizes (px) of every figure.
+pub const LABEL_SIZE: u32 = 12;
+pub const TITLE_SIZE: u32 = 18;
+
+/// An ellipse of full axes `major × minor`, its major axis `theta` from +x toward +y
+/// (0 when undefined), about `centre`, as a closed 73-point polyline.
+pub fn ellipse(centre: (f64, f64), (major, minor): (f64, f64), theta: f64) -> Vec<(f64, f64)> {
+    let theta = if theta.is_finite() { theta } else { 0.0 };
+    let (s, c) = theta.sin_cos();
+    (0..=72)
+        .map(|k| {
+            let a = 2.0 * std::f64::consts::PI * f64::from(k) / 72.0;
+            let (u, v) = (major / 2.0 * a.cos(), minor / 2.0 * a.sin());
+            (centre.0 + u * c - v * s, centre.1 + u * s + v * c)
+        })
+        .collect()
 }
 
 /// An axis range plotters can draw: finite and not empty. A non-finite end is replaced
@@ -143,7 +264,7 @@ pub fn mm_chart<'a, DB: DrawingBackend + 'a>(
     x: std::ops::Range<f64>,
     y: std::ops::Range<f64>,
 ) -> std::result::Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String> {
-    let titled = area.titled(title, (FONT, 18)).map_err(drawing_error)?;
+    let titled = area.titled(title, (FONT, TITLE_SIZE)).map_err(drawing_error)?;
     let (width, height) = titled.dim_in_pixel();
     let plotting = (width.saturating_sub(2 * MARGIN + Y_LABELS), height.saturating_sub(2 * MARGIN + X_LABELS));
     let (x, y) = equal_aspect(x, y, plotting);
@@ -162,7 +283,9 @@ pub fn mm_chart<'a, DB: DrawingBackend + 'a>(
         .disable_mesh()
         .x_desc("x (mm)")
         .y_desc("y (mm)")
-        .label_style((FONT, 12))
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
+        .label_style((FONT, LABEL_SIZE))
         .draw()
         .map_err(drawing_error)?;
     Ok(chart)
@@ -176,6 +299,42 @@ pub fn drawing_error<E: std::fmt::Display>(error: E) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ticks_have_no_spurious_decimals() {
+        assert_eq!(tick(900.0), "900");
+        assert_eq!(tick(-0.0), "0");
+        assert_eq!(tick(-1e-17), "0");
+        assert_eq!(tick(0.25), "0.25");
+        assert_eq!(tick(-12.5), "-12.5");
+        assert_eq!(tick(1.0 / 3.0), "0.3333");
+        assert_eq!(tick(f64::NAN), "");
+    }
+
+    #[test]
+    fn the_diverging_map_is_white_at_zero_and_symmetric() {
+        assert_eq!(diverging(0.0, 5.0), RGBColor(255, 255, 255));
+        for v in [0.5, 2.0, 5.0, 9.0] {
+            let (p, n) = (diverging(v, 5.0), diverging(-v, 5.0));
+            // Red above, blue below, each the same share of the way from white to its end
+            // colour (178, 24, 43) or (33, 102, 172).
+            assert!(p.0 > p.2 && n.2 > n.0, "{v}: {p:?} {n:?}");
+            let (up, down) = ((255.0 - f64::from(p.1)) / 231.0, (255.0 - f64::from(n.0)) / 222.0);
+            assert!((up - down).abs() < 0.01 && (up - (v / 5.0).min(1.0)).abs() < 0.01, "{v}: {p:?} {n:?}");
+        }
+        assert_eq!(diverging(9.0, 5.0), diverging(5.0, 5.0));
+        assert_eq!(diverging(f64::NAN, 5.0), NO_VALUE);
+        assert_eq!(ColourScale::Diverging(5.0).range(), (-5.0, 5.0));
+    }
+
+    #[test]
+    fn ellipses_have_their_axes() {
+        let points = ellipse((1.0, 2.0), (4.0, 2.0), std::f64::consts::FRAC_PI_2);
+        let far = points.iter().map(|p| (p.0 - 1.0).hypot(p.1 - 2.0)).fold(0.0f64, f64::max);
+        assert!((far - 2.0).abs() < 1e-12);
+        // The major axis along +y at θ = 90°.
+        assert!((points[0].0 - 1.0).abs() < 1e-12 && (points[0].1 - 4.0).abs() < 1e-12, "{:?}", points[0]);
+    }
 
     #[test]
     fn non_finite_values_and_ranges_draw_instead_of_panicking() {

@@ -14,7 +14,7 @@ use crate::beam::results::FeedResult;
 use crate::beam::GaussianBeam;
 use crate::csvio::write_atomically;
 use crate::error::Result;
-use crate::plot::{draw_png, drawing_error, mm_chart, render_png, FONT};
+use crate::plot::{draw_png, drawing_error, mm_chart, ColourScale, FONT};
 use crate::publish::fits::{fits_bytes, linear_wcs, Card, Image, Pixels, Value};
 use crate::reduce::products::MapImage;
 
@@ -113,15 +113,11 @@ pub fn map_fits(map: &MapImage, origin: &MapOrigin, fit: Option<&FeedResult>) ->
 
 /// The half-maximum contour of a beam (mm), as a closed polyline.
 pub fn half_max_contour(beam: &GaussianBeam) -> Vec<(f64, f64)> {
-    let theta = if beam.theta.is_finite() { beam.theta } else { 0.0 };
-    let (s, c) = theta.sin_cos();
-    (0..=72)
-        .map(|k| {
-            let a = 2.0 * std::f64::consts::PI * f64::from(k) / 72.0;
-            let (u, v) = (beam.fwhm_major / 2.0 * a.cos(), beam.fwhm_minor / 2.0 * a.sin());
-            ((beam.center.x + u * c - v * s) * 1e3, (beam.center.y + u * s + v * c) * 1e3)
-        })
-        .collect()
+    crate::plot::ellipse(
+        (beam.center.x * 1e3, beam.center.y * 1e3),
+        (beam.fwhm_major * 1e3, beam.fwhm_minor * 1e3),
+        beam.theta,
+    )
 }
 
 /// The colour of a fitted contour whose beam runs off the map.
@@ -136,6 +132,7 @@ fn draw_map<DB: DrawingBackend>(
     result: Option<&FeedResult>,
     range: (f64, f64),
     footprint: Option<f64>,
+    label_edge: bool,
 ) -> std::result::Result<(), String> {
     let (lo, hi) = range;
     let (hx, hy) = (map.dx.abs() * 500.0, map.dy.abs() * 500.0);
@@ -167,9 +164,11 @@ fn draw_map<DB: DrawingBackend>(
                 chart
                     .draw_series(DashedLineSeries::new(contour, 6, 4, OFF_EDGE.stroke_width(2)))
                     .map_err(drawing_error)?;
+                // The panel says it in the tile's caption instead.
+                let label = if label_edge { format!("off the map's {} edge", e.edge) } else { String::new() };
                 chart
                     .draw_series(std::iter::once(Text::new(
-                        format!("off the map's {} edge", e.edge),
+                        label,
                         (x0 + 0.03 * (x1 - x0), y1 - 0.03 * (y1 - y0)),
                         (FONT, 12).into_font().color(&OFF_EDGE),
                     )))
@@ -259,34 +258,14 @@ pub fn map_png(
             format!("{mirror} feed {} pol {}{band}: no data (no pixel has a finite value)", map.feed, map.pol)
         };
         let mut chart = mm_chart(&main, &title, x0..x1, y0..y1)?;
-        draw_map(&mut chart, map, result, range, footprint)?;
-        let mut scale = ChartBuilder::on(&bar)
-            .margin_top(36)
-            .margin_bottom(48)
-            .margin_right(8)
-            .y_label_area_size(62)
-            .build_cartesian_2d(0.0..1.0, crate::plot::axis_range(range.0..range.1))
-            .map_err(drawing_error)?;
-        scale
-            .configure_mesh()
-            .disable_x_axis()
-            .disable_mesh()
-            .y_desc("on-off step (adu)")
-            .label_style((FONT, 11))
-            .draw()
-            .map_err(drawing_error)?;
-        let steps = 100;
-        let cells = (0..steps).map(|k| {
-            let a = range.0 + (range.1 - range.0) * f64::from(k) / f64::from(steps);
-            let b = range.0 + (range.1 - range.0) * f64::from(k + 1) / f64::from(steps);
-            Rectangle::new([(0.0, a), (1.0, b)], crate::plot::colour(a, range.0, range.1).filled())
-        });
-        scale.draw_series(cells).map_err(drawing_error)?;
-        Ok(())
+        draw_map(&mut chart, map, result, range, footprint, true)?;
+        crate::plot::colour_bar(&bar, ColourScale::Sequential(range.0, range.1), "on-off step (adu)", (36, 48))
     })
 }
 
-/// Every map in one panel (one column per feed, one row per polarisation).
+/// Every map in one panel: small multiples (one column per feed, up to 8, one row per
+/// polarisation) on shared axes in mm at equal scale and a shared colour scale with its
+/// bar, each tile labelled with its feed and pol, a scale bar in the first.
 pub fn plot_panel(
     path: &Path,
     maps: &[MapImage],
@@ -294,49 +273,164 @@ pub fn plot_panel(
     mirror: &str,
     footprint: Option<f64>,
 ) -> Result<()> {
-    let feeds: Vec<u32> = {
-        let mut f: Vec<u32> = maps.iter().map(|m| m.feed).collect();
-        f.dedup();
-        f.sort_unstable();
-        f.dedup();
-        f
+    let png = panel_png(path, maps, results, mirror, footprint)?;
+    write_atomically(path, |out| out.write_all(&png))
+}
+
+/// Plotting width (px) of one tile of the panel; its height follows at equal scale.
+const TILE_WIDTH: u32 = 230;
+/// Gap (px) between tiles, and the label areas along the panel's left and bottom edges.
+const TILE_GAP: u32 = 6;
+const PANEL_Y_LABELS: u32 = 58;
+const PANEL_X_LABELS: u32 = 44;
+const PANEL_TITLE: u32 = 34;
+const PANEL_BAR: u32 = 110;
+
+/// The shared layout of the panel: the tiles' common ranges (mm) and pixel sizes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PanelLayout {
+    pub x: std::ops::Range<f64>,
+    pub y: std::ops::Range<f64>,
+    /// Plotting area of every tile (px): one millimetre is as many pixels both ways.
+    pub tile: (u32, u32),
+    pub grid: (usize, usize),
+    /// The colour scale shared by every tile (adu).
+    pub range: (f64, f64),
+}
+
+/// The panel's layout for `maps`: the union of their extents, the union of their value
+/// ranges, and tiles whose height follows from that extent at equal scale.
+pub fn panel_layout(maps: &[MapImage]) -> PanelLayout {
+    let (feeds, pols) = panel_keys(maps);
+    let (cols, rows) = (feeds.len().clamp(1, 8), (pols.len() * feeds.len().div_ceil(8)).max(1));
+    let mut extent = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let mut range = (f64::INFINITY, f64::NEG_INFINITY);
+    for map in maps {
+        let ((x0, x1), (y0, y1)) = map.extent_mm();
+        extent = (extent.0.min(x0), extent.1.max(x1), extent.2.min(y0), extent.3.max(y1));
+        if has_data(map) {
+            let (lo, hi) = value_range(map);
+            range = (range.0.min(lo), range.1.max(hi));
+        }
+    }
+    let x = crate::plot::axis_range(extent.0..extent.1);
+    let y = crate::plot::axis_range(extent.2..extent.3);
+    // Tall or wide extremes are kept readable: between a fifth and twice as tall as wide.
+    let aspect = ((y.end - y.start) / (x.end - x.start)).clamp(0.2, 2.0);
+    let tile = (TILE_WIDTH, (f64::from(TILE_WIDTH) * aspect).round() as u32);
+    let (x, y) = crate::plot::equal_aspect(x, y, tile);
+    let range = if range.0 < range.1 { range } else { (0.0, 1.0) };
+    PanelLayout { x, y, tile, grid: (cols, rows), range }
+}
+
+/// The feeds and polarisations of `maps`, sorted and each once.
+fn panel_keys(maps: &[MapImage]) -> (Vec<u32>, Vec<u32>) {
+    let mut feeds: Vec<u32> = maps.iter().map(|m| m.feed).collect();
+    feeds.sort_unstable();
+    feeds.dedup();
+    let mut pols: Vec<u32> = maps.iter().map(|m| m.pol).collect();
+    pols.sort_unstable();
+    pols.dedup();
+    (feeds, pols)
+}
+
+/// A scale bar's length (mm): the largest of 10, 20, 50, 100, 200, 500 mm within a third
+/// of `span`.
+fn scale_bar_length(span: f64) -> f64 {
+    [500.0, 200.0, 100.0, 50.0, 20.0, 10.0].into_iter().find(|&l| l <= span / 3.0).unwrap_or(10.0)
+}
+
+/// The PNG [`plot_panel`] writes to `path`, as bytes.
+pub fn panel_png(
+    path: &Path,
+    maps: &[MapImage],
+    results: &[FeedResult],
+    mirror: &str,
+    footprint: Option<f64>,
+) -> Result<Vec<u8>> {
+    let (feeds, pols) = panel_keys(maps);
+    let layout = panel_layout(maps);
+    let (cols, rows) = layout.grid;
+    let (tw, th) = layout.tile;
+    let width = PANEL_Y_LABELS + cols as u32 * (tw + TILE_GAP) + PANEL_BAR;
+    let height = PANEL_TITLE + rows as u32 * (th + TILE_GAP) + PANEL_X_LABELS;
+    let band = maps.iter().find_map(|m| m.band);
+    let title = match band {
+        Some(b) => format!("{mirror}: beam maps, band {} ({:.1} GHz), one colour scale", b.index, b.frequency_ghz),
+        None => format!("{mirror}: beam maps (co-added), one colour scale; white = measured, red = predicted"),
     };
-    let pols: Vec<u32> = {
-        let mut p: Vec<u32> = maps.iter().map(|m| m.pol).collect();
-        p.sort_unstable();
-        p.dedup();
-        p
-    };
-    let (cols, rows) = (feeds.len().clamp(1, 8), pols.len() * feeds.len().div_ceil(8));
-    let size = 220u32;
-    render_png(path, (size * cols as u32, size * rows.max(1) as u32 + 30), |root| {
-        let root = root.titled(&format!("{mirror}: beam maps"), (FONT, 18)).map_err(drawing_error)?;
-        let areas = root.split_evenly((rows.max(1), cols));
+    draw_png(path, (width, height), |root| {
+        root.draw(&Text::new(title.as_str(), (PANEL_Y_LABELS as i32, 8), (FONT, crate::plot::TITLE_SIZE)))
+            .map_err(drawing_error)?;
+        let per_row = feeds.len().div_ceil(8).max(1);
         for map in maps {
             let f = feeds.iter().position(|&f| f == map.feed).unwrap_or(0);
             let p = pols.iter().position(|&p| p == map.pol).unwrap_or(0);
-            let index = (p * feeds.len().div_ceil(8) + f / 8) * cols + f % 8;
-            let Some(area) = areas.get(index) else { continue };
-            let ((x0, x1), (y0, y1)) = map.extent_mm();
+            let (row, col) = (p * per_row + f / 8, f % 8);
+            let (left, bottom) = (col == 0, row + 1 == rows);
+            let ylab = if left { PANEL_Y_LABELS } else { 0 };
+            let xlab = if bottom { PANEL_X_LABELS } else { 0 };
+            let origin = (
+                (PANEL_Y_LABELS - ylab + col as u32 * (tw + TILE_GAP)) as i32,
+                (PANEL_TITLE + row as u32 * (th + TILE_GAP)) as i32,
+            );
+            let area = root.clone().shrink(origin, (tw + ylab, th + xlab));
+            let mut chart = ChartBuilder::on(&area)
+                .x_label_area_size(xlab)
+                .y_label_area_size(ylab)
+                .build_cartesian_2d(layout.x.clone(), layout.y.clone())
+                .map_err(drawing_error)?;
+            let mut mesh = chart.configure_mesh();
+            mesh.disable_mesh()
+                .x_labels(4)
+                .y_labels(4)
+                .x_label_formatter(&|v| crate::plot::tick(*v))
+                .y_label_formatter(&|v| crate::plot::tick(*v))
+                .label_style((FONT, crate::plot::LABEL_SIZE));
+            if left {
+                mesh.y_desc("y (mm)");
+            }
+            if bottom {
+                mesh.x_desc("x (mm)");
+            }
+            mesh.draw().map_err(drawing_error)?;
             let result = results.iter().find(|r| r.feed == map.feed && r.pol == map.pol);
+            draw_map(&mut chart, map, result, layout.range, footprint, false)?;
             let edge = result.filter(|r| r.fit.status == FitStatus::Converged).and_then(|r| off_edge(&r.fit.beam, map));
             let note = match (has_data(map), edge) {
-                (false, _) => ": no data",
-                (true, Some(_)) => ": off edge",
+                (false, _) => " no data",
+                (true, Some(_)) => " off edge",
                 (true, None) => "",
             };
             let caption = format!("feed {} pol {}{note}", map.feed, map.pol);
-            let tile = area.titled(&caption, (FONT, 12)).map_err(drawing_error)?;
-            // Every tile at equal scale on both axes (its own millimetres per pixel).
-            let (w, h) = tile.dim_in_pixel();
-            let (x, y) = crate::plot::equal_aspect(x0..x1, y0..y1, (w.saturating_sub(8), h.saturating_sub(8)));
-            let mut chart = ChartBuilder::on(&tile)
-                .margin(4)
-                .build_cartesian_2d(crate::plot::axis_range(x), crate::plot::axis_range(y))
+            let at = (
+                layout.x.start + 0.03 * (layout.x.end - layout.x.start),
+                layout.y.end - 0.04 * (layout.y.end - layout.y.start),
+            );
+            let colour = if edge.is_some() { OFF_EDGE } else { WHITE };
+            chart
+                .draw_series(std::iter::once(Text::new(caption, at, (FONT, 13).into_font().color(&colour))))
                 .map_err(drawing_error)?;
-            draw_map(&mut chart, map, result, value_range(map), footprint)?;
+            if row == 0 && col == 0 {
+                let span = layout.x.end - layout.x.start;
+                let length = scale_bar_length(span);
+                let (x1, y) = (layout.x.end - 0.05 * span, layout.y.start + 0.08 * (layout.y.end - layout.y.start));
+                chart
+                    .draw_series(LineSeries::new([(x1 - length, y), (x1, y)], WHITE.stroke_width(3)))
+                    .map_err(drawing_error)?;
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        format!("{length:.0} mm"),
+                        (x1 - length, y + 0.1 * (layout.y.end - layout.y.start)),
+                        (FONT, 12).into_font().color(&WHITE),
+                    )))
+                    .map_err(drawing_error)?;
+            }
         }
-        Ok(())
+        let bar_left = (PANEL_Y_LABELS + cols as u32 * (tw + TILE_GAP)) as i32;
+        let bar = root.clone().shrink((bar_left, 0), (PANEL_BAR, height));
+        let scale = ColourScale::Sequential(layout.range.0, layout.range.1);
+        crate::plot::colour_bar(&bar, scale, "on-off step (adu)", (PANEL_TITLE, PANEL_X_LABELS))
     })
 }
 
@@ -379,5 +473,73 @@ mod tests {
         assert!(found[0].0.contains("\"MASK\""), "{}", found[0].0);
         let expected: Vec<u8> = (0..12).map(|k| u8::from(k == 5)).collect();
         assert_eq!(found[0].1, expected);
+    }
+
+    /// Two maps of different extents and value ranges, the panel's layout and PNG.
+    fn two_maps() -> Vec<MapImage> {
+        let map = |feed: u32, x0: f64, peak: f64| {
+            let (cols, rows) = (20, 12);
+            let values = (0..cols * rows)
+                .map(|k| peak * (-(((k % cols) as f64 - 10.0).powi(2)) / 8.0).exp())
+                .collect::<Vec<_>>();
+            MapImage {
+                feed,
+                pol: 0,
+                band: None,
+                cols,
+                rows,
+                x0,
+                y0: 0.2,
+                dx: 0.01,
+                dy: 0.01,
+                sigmas: vec![1.0; cols * rows],
+                values,
+            }
+        };
+        vec![map(3, 0.10, 500.0), map(4, 0.15, 900.0)]
+    }
+
+    #[test]
+    fn the_panel_shares_axes_at_equal_scale_and_one_colour_scale_with_its_bar() {
+        let maps = two_maps();
+        let layout = panel_layout(&maps);
+        // The union of both maps' extents (pixel edges, mm) and of their value ranges.
+        assert!(layout.x.start <= 95.0 + 1e-9 && layout.x.end >= 345.0 - 1e-9, "{layout:?}");
+        assert!(layout.y.start <= 195.0 + 1e-9 && layout.y.end >= 315.0 - 1e-9, "{layout:?}");
+        assert!((layout.range.1 - 900.0).abs() < 1e-9 && layout.range.0 < 0.01, "{:?}", layout.range);
+        // Equal scale: as many mm per pixel along x as along y.
+        let per_x = (layout.x.end - layout.x.start) / f64::from(layout.tile.0);
+        let per_y = (layout.y.end - layout.y.start) / f64::from(layout.tile.1);
+        assert!((per_x / per_y - 1.0).abs() < 0.01, "{per_x} vs {per_y} mm/px");
+        let png = panel_png(Path::new("panel.png"), &maps, &[], "K1", None).unwrap();
+        let picture = image::load_from_memory(&png).unwrap().to_rgb8();
+        // The colour bar: a column at the right whose colours run from the bottom of
+        // viridis to its top.
+        let (w, h) = picture.dimensions();
+        let RGBColor(r, g, b) = crate::plot::colour(1.0, 0.0, 1.0);
+        let near = |p: [u8; 3], q: [u8; 3]| p.iter().zip(q).all(|(a, b)| a.abs_diff(b) < 8);
+        let column = (w - 40..w).find(|&x| (0..h).any(|y| near(picture.get_pixel(x, y).0, [r, g, b])));
+        let x = column.expect("the top of viridis in the colour bar");
+        let top = (0..h).find(|&y| near(picture.get_pixel(x, y).0, [r, g, b])).unwrap();
+        let colourful = |y: u32| {
+            let p = picture.get_pixel(x, y).0;
+            p.iter().max().unwrap() - p.iter().min().unwrap() > 20
+        };
+        let bottom = (0..h).rev().find(|&y| colourful(y)).unwrap();
+        let colour =
+            |y: u32| RGBColor(picture.get_pixel(x, y).0[0], picture.get_pixel(x, y).0[1], picture.get_pixel(x, y).0[2]);
+        assert!((top..=bottom).all(colourful), "one unbroken strip");
+        assert!(
+            bottom - top > layout.tile.1 * 3 / 4,
+            "a bar {} px tall beside {} px tiles",
+            bottom - top,
+            layout.tile.1
+        );
+        let low = crate::plot::colour(layout.range.0, layout.range.0, layout.range.1);
+        let c = colour(bottom);
+        assert!(
+            c.0.abs_diff(low.0) < 8 && c.1.abs_diff(low.1) < 8 && c.2.abs_diff(low.2) < 8,
+            "bar bottom {c:?} vs {low:?}"
+        );
     }
 }
