@@ -101,8 +101,8 @@ pub fn tick(value: f64) -> String {
     }
 }
 
-/// Colour bar: a vertical strip of `scale`'s colours in `area`, its axis labelled
-/// `label` (the quantity and its unit) with [`tick`] labels.
+/// Colour bar: a vertical strip of `scale`'s colours in `area`, its axis on the right
+/// labelled `label` (the quantity and its unit) with [`tick`] labels.
 pub fn colour_bar<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     scale: ColourScale,
@@ -114,8 +114,9 @@ pub fn colour_bar<DB: DrawingBackend>(
     let mut bar = ChartBuilder::on(area)
         .margin_top(top)
         .margin_bottom(bottom)
-        .margin_right(8)
-        .y_label_area_size(BAR_LABELS)
+        .margin_left(8)
+        .margin_right(16)
+        .right_y_label_area_size(BAR_LABELS)
         .build_cartesian_2d(0.0..1.0, range.clone())
         .map_err(drawing_error)?;
     bar.configure_mesh()

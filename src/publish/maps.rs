@@ -284,7 +284,7 @@ const TILE_GAP: u32 = 6;
 const PANEL_Y_LABELS: u32 = 58;
 const PANEL_X_LABELS: u32 = 44;
 const PANEL_TITLE: u32 = 34;
-const PANEL_BAR: u32 = 110;
+const PANEL_BAR: u32 = 130;
 
 /// The shared layout of the panel: the tiles' common ranges (mm) and pixel sizes.
 #[derive(Debug, Clone, PartialEq)]
@@ -518,7 +518,7 @@ mod tests {
         let (w, h) = picture.dimensions();
         let RGBColor(r, g, b) = crate::plot::colour(1.0, 0.0, 1.0);
         let near = |p: [u8; 3], q: [u8; 3]| p.iter().zip(q).all(|(a, b)| a.abs_diff(b) < 8);
-        let column = (w - 40..w).find(|&x| (0..h).any(|y| near(picture.get_pixel(x, y).0, [r, g, b])));
+        let column = (w - PANEL_BAR..w).find(|&x| (0..h).any(|y| near(picture.get_pixel(x, y).0, [r, g, b])));
         let x = column.expect("the top of viridis in the colour bar");
         let top = (0..h).find(|&y| near(picture.get_pixel(x, y).0, [r, g, b])).unwrap();
         let colourful = |y: u32| {
