@@ -326,12 +326,22 @@ fn predict_writes_the_gridded_contract_that_the_fitter_reads() {
         "--png",
     ]);
     assert!(output.status.success(), "{}", stderr(&output));
-    assert!(String::from_utf8_lossy(&output.stdout).contains("pairs/s"));
+    let stdout = String::from_utf8_lossy(&output.stdout).to_string();
+    assert!(stdout.contains("pairs/s"));
     let text = std::fs::read_to_string(&out).unwrap();
     assert_eq!(text.lines().next().unwrap(), "feed,pol,freq_ghz,x_m,y_m,intensity");
     assert_eq!(text.lines().count(), 1 + 61 * 51);
-    let png = image::open(out.with_extension("png")).unwrap();
-    assert_eq!((png.width(), png.height()), (760, 680));
+    if let Ok(keep) = std::env::var("HOTSPOT_KEEP_PNG") {
+        std::fs::copy(out.with_extension("png"), keep).unwrap();
+    }
+    let png = image::open(out.with_extension("png")).unwrap().to_rgb8();
+    assert_eq!((png.width(), png.height()), (860, 680));
+    // A colour bar beside the map (viridis' top in the strip right of x = 760) and the
+    // fitted ellipse in red.
+    let top = hotspot::plot::colour(1.0, 0.0, 1.0);
+    let near = |p: [u8; 3]| p[0].abs_diff(top.0) < 10 && p[1].abs_diff(top.1) < 10 && p[2].abs_diff(top.2) < 10;
+    assert!((760..860).any(|x| (0..680).any(|y| near(png.get_pixel(x, y).0))), "a colour bar");
+    assert!(png.pixels().filter(|p| p.0 == [255, 0, 0]).count() > 50, "the fitted ellipse");
     // The fitter reads the grid: centred on the mirror origin, stretched by 1/cos 30° along u.
     let entries = hotspot::beam::predicted::read_predicted(&out).unwrap();
     let beam = entries[0].beam;
@@ -344,6 +354,15 @@ fn predict_writes_the_gridded_contract_that_the_fitter_reads() {
     assert!((beam.fwhm_major / (fwhm / 30f64.to_radians().cos()) - 1.0).abs() < 0.01, "{beam:?} vs {fwhm}");
     assert!((beam.fwhm_minor / fwhm - 1.0).abs() < 0.01, "{beam:?} vs {fwhm}");
     assert!(beam.theta.abs() < 1e-3 || (beam.theta - PI).abs() < 1e-3, "{beam:?}");
+    // `predict` printed the same beam as the fitter reads from the file.
+    let said = format!(
+        "predicted beam centroid ({:.2}, {:.2}) mm, FWHM {:.2} × {:.2} mm",
+        beam.center.x * 1e3,
+        beam.center.y * 1e3,
+        beam.fwhm_major * 1e3,
+        beam.fwhm_minor * 1e3
+    );
+    assert!(stdout.contains(&said), "{said} in {stdout}");
 }
 
 #[test]

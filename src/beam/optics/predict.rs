@@ -313,7 +313,48 @@ pub fn write_prediction(path: &Path, predictions: &[(f64, Prediction)], spec: &S
     write_csv(path, &["feed", "pol", "freq_ghz", "x_m", "y_m", "intensity"], rows)
 }
 
-/// The intensity in mapper millimetres with its half-intensity contour.
+/// The Gaussian the measurement's fitter finds in a prediction's grid (mapper frame), or
+/// the fitter's status when it finds none.
+pub fn predicted_beam(
+    prediction: &Prediction,
+    spec: &SurfaceSpec,
+) -> std::result::Result<crate::beam::GaussianBeam, crate::beam::fit::FitStatus> {
+    let points: Vec<(crate::geometry::Point, f64)> = prediction
+        .intensity
+        .indexed_iter()
+        .map(|((iv, iu), &value)| {
+            let (u, v) = prediction.grid.local(iu, iv);
+            let (x, y) = spec.mirror_xy(u, v);
+            (crate::geometry::Point::new(x, y), value)
+        })
+        .collect();
+    crate::beam::predicted::fit_intensity(&points)
+}
+
+/// One line saying what the prediction is as a beam: its fitted centroid and FWHMs.
+fn beam_line(
+    spec: &SurfaceSpec,
+    ghz: f64,
+    beam: &std::result::Result<crate::beam::GaussianBeam, crate::beam::fit::FitStatus>,
+) -> String {
+    let which = format!("feed {} pol {} at {ghz:.3} GHz", spec.output.feed, spec.output.pol);
+    match beam {
+        Ok(b) => format!(
+            "{which}: predicted beam centroid ({:.2}, {:.2}) mm, FWHM {:.2} × {:.2} mm, major axis at {:.1}° from +x",
+            b.center.x * 1e3,
+            b.center.y * 1e3,
+            b.fwhm_major * 1e3,
+            b.fwhm_minor * 1e3,
+            if b.theta.is_finite() { b.theta.to_degrees() } else { 0.0 }
+        ),
+        Err(status) => {
+            format!("{which}: the predicted intensity could not be fitted with a Gaussian (status {status})")
+        }
+    }
+}
+
+/// The intensity in mapper millimetres with its half-intensity contour (white), the
+/// fitted Gaussian's half-maximum ellipse (red, dashed) and a colour bar.
 pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec) -> Result<()> {
     let grid = &prediction.grid;
     let mm = |iu: f64, iv: f64| {
@@ -331,9 +372,20 @@ pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec)
     let (x0, x1) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.0), b.max(c.0)));
     let (y0, y1) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.1), b.max(c.1)));
     let segments = contour_segments(&prediction.intensity, 0.5);
-    render_png(path, (760, 680), |root| {
+    let fitted = predicted_beam(prediction, spec).ok();
+    let peak = prediction.intensity.iter().copied().filter(|v| v.is_finite()).fold(0.0, f64::max);
+    let peak = if peak > 0.0 { peak } else { 1.0 };
+    render_png(path, (860, 680), |root| {
+        let (root, bar) = root.split_horizontally(760);
+        crate::plot::colour_bar(
+            &bar,
+            crate::plot::ColourScale::Sequential(0.0, peak),
+            "intensity (relative)",
+            (36, 48),
+        )?;
+        let root = &root;
         let title = format!(
-            "feed {} pol {} at {:.1} GHz: predicted intensity, white = half maximum",
+            "feed {} pol {} at {:.1} GHz: predicted intensity; white half maximum, red fit",
             spec.output.feed,
             spec.output.pol,
             SPEED_OF_LIGHT / prediction.wavelength_m / 1e9
@@ -341,13 +393,21 @@ pub fn plot_prediction(path: &Path, prediction: &Prediction, spec: &SurfaceSpec)
         let mut chart = mm_chart(root, &title, x0..x1, y0..y1)?;
         let cells = prediction.intensity.indexed_iter().map(|((iv, iu), &value)| {
             let (a, b) = (mm(iu as f64 - 0.5, iv as f64 - 0.5), mm(iu as f64 + 0.5, iv as f64 + 0.5));
-            Rectangle::new([a, b], crate::plot::colour(value, 0.0, 1.0).filled())
+            Rectangle::new([a, b], crate::plot::colour(value, 0.0, peak).filled())
         });
         chart.draw_series(cells).map_err(drawing_error)?;
         for [a, b] in &segments {
             chart
                 .draw_series(LineSeries::new([mm(a.0, a.1), mm(b.0, b.1)], WHITE.stroke_width(2)))
                 .map_err(drawing_error)?;
+        }
+        if let Some(b) = fitted {
+            let ellipse = crate::plot::ellipse(
+                (b.center.x * 1e3, b.center.y * 1e3),
+                (b.fwhm_major * 1e3, b.fwhm_minor * 1e3),
+                b.theta,
+            );
+            chart.draw_series(DashedLineSeries::new(ellipse, 6, 4, RED.stroke_width(2))).map_err(drawing_error)?;
         }
         Ok(())
     })
@@ -452,6 +512,7 @@ pub fn predict(
             prediction.seconds,
             prediction.pairs as f64 / prediction.seconds.max(1e-9),
         ));
+        lines.push(beam_line(&spec, job.ghz, &predicted_beam(&prediction, &spec)));
         predictions.push((job.ghz, prediction));
     }
     write_prediction(out, &predictions, &spec)?;
