@@ -185,6 +185,9 @@ fn accuracy_command_writes_tables_figures_and_the_requirement_table() {
     ] {
         assert!(text.contains(expected), "missing {expected:?}:\n{text}");
     }
+    if let Ok(keep) = std::env::var("HOTSPOT_KEEP_PNG") {
+        std::fs::copy(out.join("z_deviation.png"), keep).unwrap();
+    }
     for png in ["quiver.png", "error_magnitude.png", "z_deviation.png", "corner.png"] {
         let bytes = std::fs::read(out.join(png)).unwrap();
         assert_eq!(&bytes[1..4], b"PNG", "{png}");

@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use crate::accuracy::AccuracyReport;
 use crate::error::Result;
-use crate::plot::{drawing_error, mm_chart, render_png, FONT};
+use crate::plot::{drawing_error, mm_chart, render_png, ColourScale, FONT};
 
 /// Arrow exaggeration of the quiver plot.
 pub const QUIVER_SCALE: f64 = 10.0;
@@ -51,48 +51,45 @@ pub fn quiver(path: &Path, report: &AccuracyReport, title: &str) -> Result<()> {
     })
 }
 
-/// A scalar per grid point as coloured squares with a colour bar.
+/// A scalar per grid point as coloured discs with a colour bar labelled `label`: a
+/// `signed` quantity on the diverging map centred on zero (±its largest magnitude), else
+/// on the sequential map over its range.
 pub fn scalar_map(
     path: &Path,
     report: &AccuracyReport,
     title: &str,
     label: &str,
+    signed: bool,
     value: impl Fn(usize) -> f64,
 ) -> Result<()> {
     let values: Vec<f64> = (0..report.points.len()).map(&value).collect();
-    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max).max(lo + 1e-12);
+    let scale = scalar_scale(&values, signed);
     render_png(path, (1000, 700), |root| {
         let (main, bar) = root.split_horizontally(860);
         let mut chart = mirror_chart(&main, report, title)?;
-        let squares = report.points.iter().zip(&values).map(|(p, v)| {
-            let color = crate::plot::colour(*v, lo, hi);
-            Circle::new((p.target.x * 1e3, p.target.y * 1e3), 7, color.filled())
-        });
+        let squares = report
+            .points
+            .iter()
+            .zip(&values)
+            .map(|(p, v)| Circle::new((p.target.x * 1e3, p.target.y * 1e3), 7, scale.colour(*v).filled()));
         chart.draw_series(squares).map_err(drawing_error)?;
-        let mut scale = ChartBuilder::on(&bar)
-            .margin_top(40)
-            .margin_bottom(52)
-            .margin_right(10)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0.0..1.0, crate::plot::axis_range(lo..hi))
-            .map_err(drawing_error)?;
-        scale
-            .configure_mesh()
-            .disable_x_axis()
-            .disable_mesh()
-            .y_desc(label)
-            .label_style((FONT, 12))
-            .draw()
-            .map_err(drawing_error)?;
-        let steps = 100;
-        let cells = (0..steps).map(|k| {
-            let (a, b) = (lo + (hi - lo) * k as f64 / steps as f64, lo + (hi - lo) * (k + 1) as f64 / steps as f64);
-            Rectangle::new([(0.0, a), (1.0, b)], crate::plot::colour(a, lo, hi).filled())
-        });
-        scale.draw_series(cells).map_err(drawing_error)?;
-        Ok(())
+        crate::plot::colour_bar(&bar, scale, label, (40, 52))
     })
+}
+
+/// The colour scale of [`scalar_map`]'s values.
+pub fn scalar_scale(values: &[f64], signed: bool) -> ColourScale {
+    let finite = values.iter().copied().filter(|v| v.is_finite());
+    if signed {
+        let limit = finite.fold(0.0f64, |m, v| m.max(v.abs()));
+        return ColourScale::Diverging(if limit > 0.0 { limit } else { 1.0 });
+    }
+    let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    if lo.is_finite() && hi > lo {
+        ColourScale::Sequential(lo, hi)
+    } else {
+        ColourScale::Sequential(0.0, 1.0)
+    }
 }
 
 /// Corner plot of the residuals (dx, dy, z deviation, mm): histograms on the diagonal,
@@ -155,4 +152,19 @@ pub fn corner(path: &Path, report: &AccuracyReport, title: &str) -> Result<()> {
         }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn signed_deviations_take_the_diverging_map_centred_on_zero() {
+        // A one-sided set (the "−0.0" tick came from a viridis bar over it).
+        let z = [-0.02, -0.3, -0.11, 0.05];
+        assert_eq!(scalar_scale(&z, true), ColourScale::Diverging(0.3));
+        assert_eq!(scalar_scale(&z, true).colour(0.0), RGBColor(255, 255, 255));
+        assert_eq!(scalar_scale(&[0.0, 0.0], true), ColourScale::Diverging(1.0));
+        assert_eq!(scalar_scale(&[1.0, f64::NAN, 3.0], false), ColourScale::Sequential(1.0, 3.0));
+    }
 }

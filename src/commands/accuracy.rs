@@ -76,12 +76,16 @@ pub fn accuracy(
     report.write_points(&out.join("accuracy_points.csv"))?;
     let measured = read_measured(&run.measured, run.origin)?;
     ErrorSamples::of_run(&plan, &measured).write(&out.join("error_field.csv"))?;
-    let title = run.plan.file_stem().map_or_else(|| "run".to_string(), |s| s.to_string_lossy().into_owned());
+    // Titles say what is plotted and for which plan and measurement, not a bare file stem.
+    let stem = |p: &Path| p.file_name().map_or_else(|| "?".to_string(), |s| s.to_string_lossy().into_owned());
+    let title = format!("positioning accuracy, plan {}, measured {}", stem(&run.plan), stem(&run.measured));
     plots::quiver(&out.join("quiver.png"), &report, &title)?;
-    plots::scalar_map(&out.join("error_magnitude.png"), &report, &format!("{title}: |in-plane error|"), "mm", |i| {
+    let magnitude = format!("{title}: |in-plane error|");
+    plots::scalar_map(&out.join("error_magnitude.png"), &report, &magnitude, "|in-plane error| (mm)", false, |i| {
         report.points[i].error.norm() * 1e3
     })?;
-    plots::scalar_map(&out.join("z_deviation.png"), &report, &format!("{title}: out-of-plane deviation"), "mm", |i| {
+    let z = format!("{title}: signed out-of-plane deviation");
+    plots::scalar_map(&out.join("z_deviation.png"), &report, &z, "z deviation (mm)", true, |i| {
         report.points[i].z_dev * 1e3
     })?;
     plots::corner(&out.join("corner.png"), &report, &title)?;
