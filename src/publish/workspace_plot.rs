@@ -16,8 +16,23 @@ const UNREACHABLE: RGBColor = RGBColor(215, 215, 215);
 /// Draws the map in millimetres with a legend.
 pub fn plot_workspace(path: &Path, geometry: &Geometry, map: &WorkspaceMap) -> Result<()> {
     let mm = |v: f64| v * 1e3;
-    let (x0, x1) = (mm(map.xs[0]), mm(*map.xs.last().unwrap_or(&map.xs[0])));
-    let (y0, y1) = (mm(map.ys[0]), mm(*map.ys.last().unwrap_or(&map.ys[0])));
+    // The axes hold the map, the frame's eyelets and the mirror's envelope (which may lie
+    // beyond the map), and below them a band for the legend, clear of every eyelet.
+    let mut points: Vec<(f64, f64)> = vec![
+        (mm(map.xs[0]), mm(map.ys[0])),
+        (mm(*map.xs.last().unwrap_or(&map.xs[0])), mm(*map.ys.last().unwrap_or(&map.ys[0]))),
+    ];
+    points.extend(geometry.frame_ring().iter().map(|p| (mm(p.x), mm(p.y))));
+    if let Some(mirror) = &geometry.mirror {
+        points.extend([(0.0, 0.0), (mm(mirror.width_m), mm(mirror.height_m))]);
+    }
+    let (x0, x1, y0, y1) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |(a, b, c, d), &(x, y)| {
+            (a.min(x), b.max(x), c.min(y), d.max(y))
+        });
+    let legend_band = 0.3 * (y1 - y0).max(1.0);
+    let y0 = y0 - legend_band;
     let pad = 20.0;
     let aspect = (y1 - y0 + 2.0 * pad) / (x1 - x0 + 2.0 * pad);
     let width = 900u32;
@@ -77,7 +92,7 @@ pub fn plot_workspace(path: &Path, geometry: &Geometry, map: &WorkspaceMap) -> R
             .label_font((FONT, 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
+            .position(SeriesLabelPosition::LowerMiddle)
             .draw()
             .map_err(drawing_error)?;
         Ok(())
