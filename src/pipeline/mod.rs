@@ -49,12 +49,19 @@ pub struct FitSet {
 
 /// Fits every map once — co-adds against the predictions co-added with their channel
 /// weights, then each band's against the prediction at its frequency — and writes
-/// `fits.csv` (co-adds first).
-pub fn fit_maps(maps: &Maps, predicted: &[BeamEntry], snr_min: f64, fits_csv: &Path) -> Result<FitSet> {
+/// `fits.csv` (co-adds first). `images` are the co-adds gridded (the caller's, so that a
+/// reduction grids its maps once), against whose edges each fit is checked.
+pub fn fit_maps(
+    maps: &Maps,
+    images: &[MapImage],
+    predicted: &[BeamEntry],
+    snr_min: f64,
+    fits_csv: &Path,
+) -> Result<FitSet> {
     let coadds = fit_all(&maps.samples(), predicted, &maps.weights, snr_min);
     let bands = fit_bands(&maps.band_samples(), &maps.bands, predicted, &maps.weights, snr_min);
     let mut notes: Vec<String> = uncompared_note(&[coadds.uncompared, bands.uncompared].concat()).into_iter().collect();
-    notes.extend(crate::assess::edge_warnings(&coadds.results, &maps.images()));
+    notes.extend(crate::assess::edge_warnings(&coadds.results, images));
     let (results, bands) = (coadds.results, bands.results);
     write_fits(fits_csv, &[results.as_slice(), bands.as_slice()].concat())?;
     let summary = summarise(&results);
@@ -436,10 +443,10 @@ pub fn reduce_report_publish_logging(
     record_prediction(&paths, &mut reduction, hashed)?;
     set.finish(Stage::Reduce, &paths.reduction_files())?;
     let mut timings = reduction.outcome.timings.clone();
-    let fits = timings.time("fit", || fit_maps(&reduction.maps, &beams, DETECTION_SNR, &paths.fits()))?;
-    keep_prediction(&paths, given)?;
-    // Gridded once for the figures, the FITS files and the recording.
+    // Gridded once for the fits' edge check, the figures, the FITS files and the recording.
     let images = reduction.maps.images();
+    let fits = timings.time("fit", || fit_maps(&reduction.maps, &images, &beams, DETECTION_SNR, &paths.fits()))?;
+    keep_prediction(&paths, given)?;
     let so_far = timings.clone();
     let report = timings.time("report", || {
         let bands = reduction.maps.band_images();
@@ -493,9 +500,9 @@ pub fn report(
     });
     // The stages known here: the reduction's (from its provenance) and this fit.
     let mut timings = provenance.as_ref().map(|p| p.results.stage_seconds.clone()).unwrap_or_default();
-    let fits = timings.time("fit", || fit_maps(&maps, &beams, DETECTION_SNR, &paths.fits()))?;
-    keep_prediction(&paths, given)?;
     let (images, bands) = (maps.images(), maps.band_images());
+    let fits = timings.time("fit", || fit_maps(&maps, &images, &beams, DETECTION_SNR, &paths.fits()))?;
+    keep_prediction(&paths, given)?;
     let known = Known { run, provenance: provenance.as_ref(), timings: &timings, model: None };
     let outcome = write_report_files(&paths, (&images, &bands), &fits, &known, progress)?;
     set.finish(Stage::Report, &outcome.files)?;
@@ -507,7 +514,7 @@ pub fn fit(maps: &Path, predicted: Option<&Path>, snr_min: f64, out: &Path) -> R
     let maps = Maps::read(maps)?;
     let beams = predicted.map(read_predicted).transpose()?.unwrap_or_default();
     std::fs::create_dir_all(out).map_err(|e| Error::writing(out, e))?;
-    fit_maps(&maps, &beams, snr_min, &ReductionPaths::new(out).fits())
+    fit_maps(&maps, &maps.images(), &beams, snr_min, &ReductionPaths::new(out).fits())
 }
 
 /// The fits of an existing reduction: its `fits.csv` when its report finished, else fitted
