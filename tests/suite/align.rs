@@ -3,7 +3,7 @@
 //! known noise, and through the timestream simulator and the reduction — with honest σ,
 //! named degeneracies and located errors.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
@@ -18,7 +18,7 @@ use hotspot::beam::GaussianBeam;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-use common::{hotspot, path_str, stderr};
+use crate::common::{hotspot, path_str, stderr};
 
 /// Millimetre-wave wavelength of the test feeds (250 GHz).
 const LAMBDA: f64 = 1.2e-3;

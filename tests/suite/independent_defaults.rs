@@ -11,8 +11,6 @@
 //! use the automatic offset; `HOTSPOT_INDEPENDENT_KEEP=1` keeps the realisations (their
 //! folder is printed).
 
-mod common;
-
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -20,7 +18,7 @@ use std::process::Command;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-use common::reduction::{f64s, fit_rows, read_frame};
+use crate::common::reduction::{f64s, fit_rows, read_frame};
 use hotspot_measurement::write::Written;
 use hotspot_measurement::{Config, GainDrift, Glitches, Measurement, Role, Tie};
 

@@ -3,12 +3,12 @@
 //! directory, a channel map and the truth, sharing nothing with hotspot but the formats)
 //! reduce to their true beams, with honest errors at the paper's SNR.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::reduction::{assert_pulls_are_honest, f64s, fit_rows, pixel_pulls, read_frame, reduce_measurement};
-use common::{path_str, stderr};
+use crate::common::reduction::{assert_pulls_are_honest, f64s, fit_rows, pixel_pulls, read_frame, reduce_measurement};
+use crate::common::{path_str, stderr};
 use hotspot::beam::read_beam_table;
 
 /// Runs the independent generator (`tests/independent/beam_map_truth.py`) into `out`.
@@ -88,7 +88,10 @@ fn at_the_papers_snr_an_independent_measurement_has_honest_errors() {
     // the independent generator, over three noise realisations (12 maps, 972 pixels).
     let dir = tempfile::tempdir().unwrap();
     let (mut centroid, mut pixels) = (Vec::new(), Vec::new());
-    for seed in ["11", "12", "13"] {
+    // The long tier (HOTSPOT_LONG_TESTS=1) pools twelve realisations.
+    let seeds: Vec<String> = (11..if crate::common::long_tests() { 23 } else { 14 }).map(|s| s.to_string()).collect();
+    for seed in &seeds {
+        let seed = seed.as_str();
         let data = dir.path().join(format!("measured{seed}"));
         if !independent_measurement("at_the_papers_snr_an_independent_measurement_has_honest_errors", &data, "1", seed)
         {

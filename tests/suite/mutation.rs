@@ -7,7 +7,7 @@
 //! same cases every time; `HOTSPOT_MUTATIONS=N` multiplies their number and
 //! `HOTSPOT_MUTATION_SEED` changes them, for longer sweeps.
 
-mod common;
+use crate::common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::io::Write;
@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use common::mutate::{mutants, scaled, seed, Shape};
-use common::path_str;
+use crate::common::mutate::{mutants, scaled, seed, Shape};
+use crate::common::path_str;
 
 /// Largest single allocation and largest total live heap a case may ask for. Every input
 /// here is under a few MB; a parser that sizes a buffer from a corrupt header must refuse

@@ -2,9 +2,9 @@
 //! every file it leaves reads back, through its one typed reader, to what was handed
 //! along in memory. (One test in this binary: the fit counter is process-wide.)
 
-mod common;
+use crate::common;
 
-use common::{path_str, stderr};
+use crate::common::{path_str, stderr};
 use hotspot::beam::fit::fits_performed;
 use hotspot::beam::results::read_fits;
 use hotspot::pipeline::reduce_report_publish;

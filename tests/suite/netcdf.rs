@@ -4,13 +4,13 @@
 //! and masked, gives the same lock-ins as the same measurement as an MCE flat file, and
 //! inspect/convert/bad input behave as for the other sources.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use common::reduction::{assert_pulls_are_honest, fit_rows, pixel_pulls, read_frame, reduce_measurement};
-use common::{fixture, hotspot, path_str, stderr, stdout};
+use crate::common::reduction::{assert_pulls_are_honest, fit_rows, pixel_pulls, read_frame, reduce_measurement};
+use crate::common::{fixture, hotspot, path_str, stderr, stdout};
 use hotspot::beam::read_beam_table;
 use hotspot::instrument::netcdf::{Archive, TimeSource};
 use hotspot::reduce::products::{read_lockin, LockinRow};

@@ -2,11 +2,11 @@
 //! line and value, with nothing written — instead of panicking, hanging or "succeeding"
 //! (reproductions from the input-mutation sweep of issue 15).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{hotspot, path_str, stderr};
+use crate::common::{hotspot, path_str, stderr};
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.29,0.23,0.10,0.08,0.4\n";
 

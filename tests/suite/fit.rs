@@ -2,11 +2,11 @@
 //! noisy maps), the orientation convention, no-detection maps, agreement with an
 //! independent fitter, and the fits.csv contract.
 
-mod common;
+use crate::common;
 
 use std::f64::consts::PI;
 
-use common::{hotspot, path_str, repo_file, stderr};
+use crate::common::{hotspot, path_str, repo_file, stderr};
 use hotspot::beam::fit::{fit_map, FitStatus, Sample};
 use hotspot::beam::GaussianBeam;
 use hotspot::geometry::Point;

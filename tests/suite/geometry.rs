@@ -1,9 +1,7 @@
 //! Geometry: every field fixture loads, presets carry the paper's envelopes, and bad
 //! CSV input is reported with file, line and column (exit code 2).
 
-mod common;
-
-use common::{fixture, hotspot, path_str, stderr};
+use crate::common::{fixture, hotspot, path_str, stderr};
 use hotspot::geometry::{Corner, Geometry, Point};
 
 const FIXTURE_GEOMETRIES: [&str; 8] = [

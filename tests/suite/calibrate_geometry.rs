@@ -6,11 +6,11 @@
 //! against the truth the simulator was given (pulls over 8 noise realisations), the
 //! thin-plate spline beaten on poses outside the measured ones, and refused inputs.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{assert_exit, hotspot, path_str, stderr};
+use crate::common::{assert_exit, hotspot, path_str, stderr};
 use hotspot::accuracy::field::{ErrorField, ErrorSamples};
 use hotspot::calibration::{calibrate, CalibrationPose, Mechanism, Prior, N_PARAMETERS, PARAMETER_NAMES};
 use hotspot::geometry::{Geometry, Point};

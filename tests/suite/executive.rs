@@ -1,7 +1,7 @@
 //! The run executive against the simulator: full runs, faults and resume, durability
 //! after kills, homing accuracy, the console, and a run through real pseudo-terminals.
 
-mod common;
+use crate::common;
 
 use std::collections::HashSet;
 use std::io::{BufRead, BufReader, Write};
@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{hotspot, path_str, stderr, stdout};
+use crate::common::{hotspot, path_str, stderr, stdout};
 use hotspot::executive::{Executive, HardwareSpec, StderrEvents};
 use hotspot::hardware::sim::faults::FaultSpec;
 use hotspot::hardware::sim::SimConfig;

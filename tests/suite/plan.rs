@@ -2,9 +2,9 @@
 //! profiles loaded with inferred roles and grid indices, refusals with reasons, and the
 //! committed plans passing `plan check`.
 
-mod common;
+use crate::common;
 
-use common::{fixture, hotspot, path_str, repo_file, stderr, stdout};
+use crate::common::{fixture, hotspot, path_str, repo_file, stderr, stdout};
 use hotspot::geometry::Point;
 use hotspot::plan::io::{read_plan, write_plan};
 use hotspot::plan::patterns::{snake, GridSpec, TieEvery};

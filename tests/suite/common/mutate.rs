@@ -241,7 +241,10 @@ fn number_tokens(text: &str) -> Vec<(usize, usize)> {
 /// The number of cases per input, scaled by `HOTSPOT_MUTATIONS` (a multiplier, default 1):
 /// `HOTSPOT_MUTATIONS=50 cargo test --release --test mutation` is the long sweep.
 pub fn scaled(base: usize) -> usize {
-    let factor: f64 = std::env::var("HOTSPOT_MUTATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
+    let factor: f64 = std::env::var("HOTSPOT_MUTATIONS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(if super::long_tests() { 10.0 } else { 1.0 });
     ((base as f64) * factor).round().max(1.0) as usize
 }
 

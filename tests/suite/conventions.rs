@@ -2,9 +2,9 @@
 //! angle of a beam's major axis, measured − predicted, detector − mapper clock offset,
 //! the corners rasters start from, and where a Zemax grid's centre sample lies.
 
-mod common;
+use crate::common;
 
-use common::{path_str, stderr};
+use crate::common::{path_str, stderr};
 use hotspot::beam::fit::{fit_map, Sample};
 use hotspot::beam::optics::field::{Placement, SampledField};
 use hotspot::beam::optics::Complex64;

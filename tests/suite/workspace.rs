@@ -1,9 +1,9 @@
 //! Workspace and statics: equilibrium of the reported tensions, symmetry, limits, the
 //! reachable region's edges, and the `workspace` command's outputs.
 
-mod common;
+use crate::common;
 
-use common::{hotspot, path_str, stderr, stdout};
+use crate::common::{hotspot, path_str, stderr, stdout};
 use hotspot::geometry::{Corner, Geometry, Point};
 use hotspot::rig::Rig;
 use hotspot::workspace::{check_pose, static_tensions, structure_matrix, Violation, STANDARD_GRAVITY};

@@ -1,5 +1,4 @@
 //! Helpers shared by the integration tests: fixture paths and running the binary.
-#![allow(dead_code)] // each test crate uses its own subset
 
 pub mod mutate;
 pub mod reduction;
@@ -20,6 +19,13 @@ pub fn fixture(relative: &str) -> PathBuf {
 /// so a skip reported that way would pass unseen.
 pub fn skipped(test: &str, why: &str) {
     let _ = writeln!(std::io::stderr(), "SKIPPED: {test}: {why}");
+}
+
+/// Whether the long studies run too (`HOTSPOT_LONG_TESTS=1`): hundreds of realisations and
+/// full-size photographs, each the same assertion as its everyday form with more statistics.
+/// `cargo test` alone runs every behavioural check at the size the assertion needs.
+pub fn long_tests() -> bool {
+    std::env::var_os("HOTSPOT_LONG_TESTS").is_some_and(|v| !v.is_empty() && v != "0")
 }
 
 /// A `python3` command for the independent implementations in `tests/independent/`

@@ -1,9 +1,9 @@
 //! Photogrammetry: the printable board and targets are OpenCV's, pixel for pixel (up to
 //! the rounding of cell edges), and print at their true size.
 
-mod common;
+use crate::common;
 
-use common::{assert_exit, hotspot, path_str, stderr, stdout};
+use crate::common::{assert_exit, hotspot, path_str, stderr, stdout};
 use hotspot::photo::board::{render_board, render_target, BoardSpec};
 
 fn grey(path: &std::path::Path) -> image::GrayImage {
@@ -158,7 +158,8 @@ fn calibration_from_rendered_photographs_recovers_the_camera() {
     let book = CodeBook::new(&Dictionary::dict_4x4_1000());
     let board = BoardGeometry::new(&BoardSpec::default());
     let truth_corners = scene::board_corners();
-    let views: usize = std::env::var("VIEWS").ok().and_then(|v| v.parse().ok()).unwrap_or(20);
+    let default_views = if crate::common::long_tests() { 60 } else { 20 };
+    let views: usize = std::env::var("VIEWS").ok().and_then(|v| v.parse().ok()).unwrap_or(default_views);
     use rayon::prelude::*;
     let observed: Vec<(ViewInput, Vec<Vector2<f64>>)> = (0..views)
         .into_par_iter()

@@ -2,11 +2,11 @@
 //! arrival, segmentation, FK(IK(x)) = x, and agreement with an independent Python
 //! implementation of the paper's equations over whole plans.
 
-mod common;
+use crate::common;
 
 use std::f64::consts::PI;
 
-use common::{fixture, hotspot, path_str, repo_file, stderr};
+use crate::common::{fixture, hotspot, path_str, repo_file, stderr};
 use hotspot::geometry::{Geometry, Point};
 use hotspot::kinematics::{segment_endpoints, synchronised_move, Kinematics};
 use hotspot::rig::Rig;

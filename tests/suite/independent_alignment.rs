@@ -17,15 +17,13 @@
 //! `[target]` `rotation_deg` are Rz·Ry·Rx (about x first), and `mirror_rotation_deg` turns
 //! (u, v) counter-clockwise into (x, y) — both confirmed against `hotspot predict` below.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::Mutex;
 
-use common::{hotspot, path_str, skipped, stderr};
+use crate::common::{hotspot, path_str, skipped, stderr};
 use hotspot_alignment::{
     axis_difference, centre_of, fit, mapper_view, noisy, shifted, write_fits, Beam, Misalignment, Scene, Sigmas,
 };
@@ -70,7 +68,8 @@ fn workdir() -> Work {
 }
 
 fn realisations() -> usize {
-    std::env::var("HOTSPOT_ALIGN_REALISATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(8)
+    let default = if crate::common::long_tests() { 64 } else { 8 };
+    std::env::var("HOTSPOT_ALIGN_REALISATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
 /// One `alignment.json`, as the interface describes it.

@@ -3,11 +3,9 @@
 //! energy conservation, the paper's plane-parallel aperture case against POPPY, the
 //! geometric shift on tilted planes, and `hotspot predict` through to the fitted beam.
 
-mod common;
-
 use std::f64::consts::PI;
 
-use common::{assert_exit, hotspot, path_str, repo_file, stderr};
+use crate::common::{assert_exit, hotspot, path_str, repo_file, stderr};
 use hotspot::beam::optics::angular;
 use hotspot::beam::optics::field::{Placement, SampledField};
 use hotspot::beam::optics::gaussian::GaussianMode;

@@ -3,11 +3,11 @@
 //! archive measurement of `tests/fixtures/netcdf/`): imported as a run directory it
 //! reduces with the archive to the true beams; mismatches and old logs are refused.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{fixture, hotspot, path_str, stderr};
+use crate::common::{fixture, hotspot, path_str, stderr};
 use hotspot::rundir::{read_run_log, RunMeta};
 
 fn logs() -> Vec<PathBuf> {

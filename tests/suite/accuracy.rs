@@ -2,11 +2,11 @@
 //! an independent computation on a measured file built like the paper's test, the
 //! paper's requirement figures, and the correct → run loop on the simulator with sag.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 
-use common::{hotspot, path_str, stderr, stdout};
+use crate::common::{hotspot, path_str, stderr, stdout};
 use hotspot::accuracy::field::{ErrorField, ErrorSamples};
 use hotspot::accuracy::requirements::{RequirementInputs, Requirements};
 use hotspot::accuracy::{analyse, read_measured};

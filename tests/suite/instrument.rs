@@ -2,11 +2,11 @@
 //! reader (modes 1, 2, 10), bad-frame reporting, the TIME channel map from the real
 //! layout, and Parquet conversion.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{fixture, hotspot, path_str, repo_file, stderr, stdout};
+use crate::common::{fixture, hotspot, path_str, repo_file, stderr, stdout};
 use hotspot::instrument::channels::ChannelMap;
 use hotspot::instrument::mce::{data_mode_fields, FlatFile, FlatWriter, Layout};
 use hotspot::instrument::parquet::read_parquet;

@@ -1,12 +1,12 @@
 //! Rerun publishing: the recording decodes and holds the documented entity paths with
 //! images, scalars, points, line strips and the report text.
 
-mod common;
+use crate::common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use common::{hotspot, path_str, stderr};
+use crate::common::{hotspot, path_str, stderr};
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.27,0.24,0.10,0.08,0.4\n5,*,0.32,0.22,0.11,0.10,1.1\n";
 

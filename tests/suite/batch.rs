@@ -2,9 +2,9 @@
 //! are unchanged (their summary then comes from the fits.csv they left), and run again
 //! when an input changes; a bad job file is refused naming its line.
 
-mod common;
+use crate::common;
 
-use common::{hotspot, path_str, stderr};
+use crate::common::{hotspot, path_str, stderr};
 
 const BEAMS: &str = "feed,pol,x0_m,y0_m,fwhm_major_m,fwhm_minor_m,theta_rad\n0,*,0.27,0.24,0.10,0.08,0.4\n5,*,0.32,0.22,0.11,0.10,1.1\n";
 

@@ -1,11 +1,11 @@
 //! The synthetic TIME instrument: a noiseless dwell demodulates to the set amplitude, the
 //! noise RMS follows --snr, and spikes, dropped frames and dead channels appear as asked.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{hotspot, path_str, stderr, stdout};
+use crate::common::{hotspot, path_str, stderr, stdout};
 use hotspot::beam::GaussianBeam;
 use hotspot::geometry::Point;
 use hotspot::hardware::emitter::lit_emitters;

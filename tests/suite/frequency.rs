@@ -4,11 +4,11 @@
 //! channel weights), the `freq_ghz` column's refusals, and `hotspot predict --freqs`
 //! against the analytic Gaussian beam.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 
-use common::{assert_exit, hotspot, path_str, stderr};
+use crate::common::{assert_exit, hotspot, path_str, stderr};
 use hotspot::beam::optics::field::Placement;
 use hotspot::beam::optics::gaussian::GaussianMode;
 use hotspot::beam::optics::zbf::BeamFile;

@@ -3,12 +3,12 @@
 //! clock offset is recovered; noise-only dwells average to zero in phase; a bright source
 //! is not a spike; bad inputs are refused.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
-use common::{hotspot, path_str, stderr};
+use crate::common::reduction::{assert_pulls_are_honest, f64s, pixel_pulls, read_frame};
+use crate::common::{hotspot, path_str, stderr};
 use hotspot::beam::{read_beam_table, GaussianBeam};
 use hotspot::hardware::emitter::lit_emitters;
 use polars::prelude::*;
@@ -339,7 +339,9 @@ fn at_the_papers_snr_the_errors_match_the_reported_uncertainties() {
     let beams = dir.path().join("pull_beams.csv");
     std::fs::write(&beams, PULL_BEAMS).unwrap();
     let (mut centroid, mut width, mut pixels) = (Vec::new(), Vec::new(), Vec::new());
-    for seed in 1..=8 {
+    // The long tier (HOTSPOT_LONG_TESTS=1) pools 32 realisations: 512 maps.
+    let realisations = if crate::common::long_tests() { 32 } else { 8 };
+    for seed in 1..=realisations {
         let data = dir.path().join(format!("synth{seed}"));
         let seed = seed.to_string();
         let args = [
