@@ -193,10 +193,24 @@ pub(crate) struct ReduceArgs {
     /// mirror's headline, warnings) instead of the tables.
     #[arg(long)]
     pub(crate) json: bool,
+    /// Reduce the run while it is being made: each dwell is demodulated as soon as the
+    /// timestreams cover it (one `live:` line per dwell), and when the plan is complete or
+    /// the run records its end (or on Ctrl-C, marked partial) the products of `reduce` are
+    /// written. MCE flat files and netCDF archive folders can be followed; Parquet cannot.
+    #[arg(long)]
+    pub(crate) follow: bool,
+    /// With --follow: seconds without a new frame or dwell after which the reduction stops
+    /// waiting and writes what it has, marked partial (default: wait until the run ends).
+    #[arg(long, value_name = "S", requires = "follow")]
+    pub(crate) give_up_after: Option<f64>,
 }
 
 impl ReduceArgs {
     pub(crate) fn run(&self) -> hotspot::Result<String> {
+        if self.follow {
+            // Before anything else is read: a file that cannot grow cannot be followed.
+            hotspot::pipeline::follow::refuse_static_inputs(&self.timestreams)?;
+        }
         let clock_offset = match self.clock_offset.as_str() {
             "auto" => ClockOffset::auto(),
             text => {
@@ -254,6 +268,16 @@ impl ReduceArgs {
             channels_to_log: &self.channels_to_log,
             model: self.model.as_deref(),
         };
+        if self.follow {
+            let settings =
+                hotspot::pipeline::follow::FollowSettings { give_up_s: self.give_up_after, ..Default::default() };
+            if settings.give_up_s.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+                return Err(hotspot::Error::Rejected("--give-up-after must be a positive number of seconds".into()));
+            }
+            let stop = crate::stop_flag();
+            let say = |line: &str| crate::cli::output::out_line(format_args!("{line}"));
+            return commands::beams::reduce_follow(&inputs, &config, choice, &settings, &stop, &say, &TerminalProgress);
+        }
         commands::beams::reduce(&inputs, &config, choice, printing, &TerminalProgress)
     }
 }

@@ -209,6 +209,37 @@ pub fn reduce(
         .map_or(Ok(text.clone()), |why| Err(crate::error::Error::Rejected(format!("{text}\n{why}"))))
 }
 
+/// `hotspot reduce --follow`: the live reduction, then `reduce`'s products and summary.
+/// Products that do not cover the plan (Ctrl-C, given up) are written, and the command
+/// fails saying so.
+pub fn reduce_follow(
+    inputs: &ReduceInputs,
+    config: &ReduceConfig,
+    choice: ReduceChoice<'_>,
+    settings: &crate::pipeline::follow::FollowSettings,
+    stop: &std::sync::atomic::AtomicBool,
+    say: &dyn Fn(&str),
+    progress: &dyn Progress,
+) -> Result<String> {
+    let extras = pipeline::Extras { channels_to_log: choice.channels_to_log, model: choice.model };
+    let clock = crate::clock::WallClock;
+    let followed =
+        pipeline::follow::follow(inputs, config, choice.predicted, &extras, settings, &clock, stop, say, progress)?;
+    let text = reduction_summary(&followed.outcome, &inputs.out);
+    let record = &followed.record;
+    if !record.complete {
+        return Err(crate::error::Error::Runtime(format!(
+            "{text}\npartial: {} of {} planned dwells ({:?}); {} records how the live reduction ended",
+            record.dwells_logged,
+            record.dwells_planned,
+            record.ended_by,
+            inputs.out.join(crate::pipeline::follow::FOLLOW_RECORD).display()
+        )));
+    }
+    nothing_detected(&followed.outcome.fits, &inputs.out, &inputs.run)
+        .map_or(Ok(text.clone()), |why| Err(crate::error::Error::Rejected(format!("{text}\n{why}"))))
+}
+
 /// Why a reduction whose maps all failed is no result, or None when a map converged. The
 /// reduction's files are kept for inspection; the command still fails.
 fn nothing_detected(fits: &FitSet, out: &Path, run: &Path) -> Option<String> {

@@ -104,6 +104,12 @@ impl StreamSet {
         StreamSet::open_files(paths, None, archive_t0, false)
     }
 
+    /// What the files hold now, while they may still be growing (a live reduction): the
+    /// complete frames only, nothing hashed (the final reduction hashes what it reads).
+    pub fn open_snapshot(paths: &[PathBuf], runfile: Option<&Path>, archive_t0: Option<f64>) -> Result<StreamSet> {
+        StreamSet::open_files(paths, runfile, archive_t0, false)
+    }
+
     fn open_files(paths: &[PathBuf], runfile: Option<&Path>, archive_t0: Option<f64>, hash: bool) -> Result<StreamSet> {
         let (archives, paths): (Vec<PathBuf>, Vec<PathBuf>) = paths.iter().cloned().partition(|p| is_archive(p));
         let mut set: Option<StreamSet> = None;

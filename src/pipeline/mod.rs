@@ -5,6 +5,7 @@
 
 pub mod align;
 pub mod batch;
+pub mod follow;
 
 use std::path::{Path, PathBuf};
 

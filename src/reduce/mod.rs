@@ -18,6 +18,7 @@ pub mod coadd;
 mod config;
 pub mod despike;
 pub mod drift;
+pub mod live;
 pub mod lockin;
 pub mod output_set;
 mod parquet_writer;
@@ -113,29 +114,11 @@ struct Selection {
 /// settings ask for; refuses inputs that cannot make a map.
 fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
     let run_files = RunFiles::new(&inputs.run);
-    let log = read_run_log(&inputs.run)?;
-    let mut windows = dwell_windows(&log);
-    if config.pixel.is_none() {
-        // A run whose log carries no grid indices (a hand-written or imported profile) maps
-        // as it is when its grid points lie on a regular lattice: the pitch gives them.
-        index_by_pitch(windows.iter_mut().filter(|w| w.role != "tie").map(|w| (w.position, &mut w.row, &mut w.col)));
-    }
-    let ungridded = windows.iter().any(|w| w.role != "tie" && (w.row < 0 || w.col < 0));
-    if config.pixel.is_none() && ungridded {
-        return Err(Error::input(
-            Location::file(&run_files.dwells()).at_column("row"),
-            "the plan has points without a grid row/col: give a pixel size (DX, DY) to bin them to a regular grid",
-        ));
-    }
+    let windows = run_windows(&read_run_log(&inputs.run)?, &inputs.run, config)?;
     let map = ChannelMap::read(&inputs.channels)?;
     let set = StreamSet::open_with_start(&inputs.timestreams, inputs.runfile.as_deref(), inputs.archive_t0)?;
     let source = inputs.timestreams.first().cloned().unwrap_or_default();
-    let (specs, pols) = (config.specs.as_deref(), config.pols.as_deref());
-    if let Some((key, problem)) = map.selection_problem(specs, pols) {
-        return Err(Error::input(Location::file(&inputs.channels).at_column(key), problem));
-    }
-    let subset = map.selected(specs, pols);
-    subset.check_against(&set.channels, &inputs.channels, &source)?;
+    let (channels, columns) = choose_channels(&map, &set, inputs, config)?;
     if set.frames() < 2 {
         return Err(Error::input(Location::file(&source), "fewer than two samples: nothing to reduce"));
     }
@@ -166,24 +149,60 @@ fn select(inputs: &ReduceInputs, config: &ReduceConfig) -> Result<Selection> {
             ),
         ));
     }
+    Ok(Selection { windows, set, channels, columns })
+}
+
+/// The run log's dwells as windows, grid indices given by the lattice where the log has
+/// none; refuses ungridded points without a pixel size.
+fn run_windows(log: &crate::rundir::RunLog, run: &std::path::Path, config: &ReduceConfig) -> Result<Vec<DwellWindow>> {
+    let mut windows = dwell_windows(log);
+    if config.pixel.is_none() {
+        // A run whose log carries no grid indices (a hand-written or imported profile) maps
+        // as it is when its grid points lie on a regular lattice: the pitch gives them.
+        index_by_pitch(windows.iter_mut().filter(|w| w.role != "tie").map(|w| (w.position, &mut w.row, &mut w.col)));
+    }
+    let ungridded = windows.iter().any(|w| w.role != "tie" && (w.row < 0 || w.col < 0));
+    if config.pixel.is_none() && ungridded {
+        return Err(Error::input(
+            Location::file(&RunFiles::new(run).dwells()).at_column("row"),
+            "the plan has points without a grid row/col: give a pixel size (DX, DY) to bin them to a regular grid",
+        ));
+    }
+    Ok(windows)
+}
+
+/// The channels the settings select, in file order (so each file's block is decoded
+/// straight into its rows), with each one's column in the stream set.
+fn choose_channels(
+    map: &ChannelMap,
+    set: &StreamSet,
+    inputs: &ReduceInputs,
+    config: &ReduceConfig,
+) -> Result<(Vec<ChannelInfo>, Vec<usize>)> {
+    let source = inputs.timestreams.first().cloned().unwrap_or_default();
+    let (specs, pols) = (config.specs.as_deref(), config.pols.as_deref());
+    if let Some((key, problem)) = map.selection_problem(specs, pols) {
+        return Err(Error::input(Location::file(&inputs.channels).at_column(key), problem));
+    }
+    let subset = map.selected(specs, pols);
+    subset.check_against(&set.channels, &inputs.channels, &source)?;
     let index: BTreeMap<&str, usize> = set.channels.iter().enumerate().map(|(i, c)| (c.as_str(), i)).collect();
-    // Channels in file order, so each file's block is decoded straight into its rows.
     let mut channels = subset.channels;
     channels.sort_by_key(|c| index[c.channel.as_str()]);
     let columns: Vec<usize> = channels.iter().map(|c| index[c.channel.as_str()]).collect();
-    Ok(Selection { windows, set, channels, columns })
+    Ok((channels, columns))
 }
 
 /// Blocks long enough for the memory budget, overlapping by a whole (widened) window and
 /// by the flux-jump context.
-fn plan_blocks(selection: &Selection, config: &ReduceConfig) -> Segments {
-    let rate = median_rate(&selection.set.times);
+fn plan_blocks(set: &StreamSet, windows: &[DwellWindow], columns: &[usize], config: &ReduceConfig) -> Segments {
+    let rate = median_rate(&set.times);
     // The wide clock search streams sub-block sums only; the blocks need to hold a window
     // and the fine search's reach about it.
     let range = config.clock_offset.fine_range();
-    let longest = selection.windows.iter().map(|w| w.end - w.start).fold(0.0, f64::max);
+    let longest = windows.iter().map(|w| w.end - w.start).fold(0.0, f64::max);
     let overlap_frames = (((longest + 2.0 * range + 1.0) * rate).ceil() as usize).max(qa::JUMP_WINDOW + 2);
-    Segments::plan(selection.set.frames(), selection.columns.len(), overlap_frames, config.memory_mb)
+    Segments::plan(set.frames(), columns.len(), overlap_frames, config.memory_mb)
 }
 
 /// The channels' final QA: the streamed statistics, the array-wide noise outliers, and
@@ -439,6 +458,62 @@ fn provenance(
     })
 }
 
+/// The clock offset: given, or found by the wide search (when its reach is beyond the
+/// fine one's) and then the fine pass; with the first block's samples the fine pass read.
+struct ClockFound {
+    estimate: clock::OffsetEstimate,
+    wide: Option<clock_search::WideSearch>,
+    first_samples: Option<Vec<f32>>,
+}
+
+fn estimate_offset(
+    pass: &Pass<'_>,
+    windows: &[DwellWindow],
+    channels: &[ChannelInfo],
+    progress: &dyn Progress,
+) -> Result<ClockFound> {
+    let (config, columns) = (pass.config, pass.columns);
+    let mut first_samples = None;
+    let mut wide = None;
+    let estimate = match config.clock_offset {
+        ClockOffset::Fixed(s) => clock::OffsetEstimate { offset: s, interval: None },
+        ClockOffset::Auto { range } => {
+            let chosen: Vec<&ChannelInfo> = channels.iter().collect();
+            let candidates = clock_candidates(&chosen, columns);
+            (|| -> Result<_> {
+                // Wide and coarse first, where the search reaches beyond the fine one.
+                let centre = if range > ClockOffset::FINE_RANGE {
+                    let found = wide_clock_pass(pass, windows, &candidates, range, progress)?;
+                    let centre = clock_search::judge(found.as_ref(), range)?;
+                    wide = found;
+                    centre
+                } else {
+                    0.0
+                };
+                let placed: Vec<DwellWindow> = windows
+                    .iter()
+                    .map(|w| DwellWindow {
+                        start: w.start + centre,
+                        end: w.end + centre,
+                        t_on: w.t_on + centre,
+                        ..w.clone()
+                    })
+                    .collect();
+                let mut first = Vec::new();
+                pass.read_samples(0, &mut first)?;
+                let fine = config.clock_offset.fine_range();
+                let estimate = clock_pass(pass, &placed, &candidates, &first, fine, progress)?;
+                first_samples = Some(first);
+                Ok(clock::OffsetEstimate {
+                    offset: estimate.offset + centre,
+                    interval: estimate.interval.map(|(low, high)| (low + centre, high + centre)),
+                })
+            })()?
+        }
+    };
+    Ok(ClockFound { estimate, wide, first_samples })
+}
+
 /// Runs the whole reduction, writes its outputs, and returns the maps for the next stages.
 pub fn reduce(inputs: &ReduceInputs, config: &ReduceConfig, progress: &dyn Progress) -> Result<Reduction> {
     reduce_with(inputs, config, progress, &|| Ok(())).map(|(reduction, _)| reduction)
@@ -459,8 +534,8 @@ pub fn reduce_with(
     // Wall time per stage; QA is streamed with the lock-in, so its time is in that stage.
     let mut timings = Timings::default();
     let selection = timings.time("read", || select(inputs, config))?;
-    let segments = plan_blocks(&selection, config);
     let Selection { windows, set, channels, columns } = &selection;
+    let segments = plan_blocks(set, windows, columns, config);
     // Bands are settled before the passes, so an impossible binning costs nothing.
     let present: Vec<u32> = channels.iter().map(|c| c.spec).collect();
     let bands = config.spec_bands.as_ref().map(|b| b.resolve(&present)).transpose()?.unwrap_or_default();
@@ -469,44 +544,12 @@ pub fn reduce_with(
     // for both passes (its time counts in the clock stage): a run that fits one block is
     // then read once in all.
     let pass = Pass { set, segments: &segments, columns, config, chop_windows: true };
-    let mut first_samples = None;
-    let mut wide = None;
-    let estimate = match config.clock_offset {
-        ClockOffset::Fixed(s) => clock::OffsetEstimate { offset: s, interval: None },
-        ClockOffset::Auto { range } => {
-            let chosen: Vec<&ChannelInfo> = channels.iter().collect();
-            let candidates = clock_candidates(&chosen, columns);
-            timings.time("clock", || -> Result<_> {
-                // Wide and coarse first, where the search reaches beyond the fine one.
-                let centre = if range > ClockOffset::FINE_RANGE {
-                    let found = wide_clock_pass(&pass, windows, &candidates, range, progress)?;
-                    let centre = clock_search::judge(found.as_ref(), range)?;
-                    wide = found;
-                    centre
-                } else {
-                    0.0
-                };
-                let placed: Vec<DwellWindow> = windows
-                    .iter()
-                    .map(|w| DwellWindow {
-                        start: w.start + centre,
-                        end: w.end + centre,
-                        t_on: w.t_on + centre,
-                        ..w.clone()
-                    })
-                    .collect();
-                let mut first = Vec::new();
-                pass.read_samples(0, &mut first)?;
-                let fine = config.clock_offset.fine_range();
-                let estimate = clock_pass(&pass, &placed, &candidates, &first, fine, progress)?;
-                first_samples = Some(first);
-                Ok(clock::OffsetEstimate {
-                    offset: estimate.offset + centre,
-                    interval: estimate.interval.map(|(low, high)| (low + centre, high + centre)),
-                })
-            })?
-        }
+    // Only a search is timed (a given offset costs nothing).
+    let found = match config.clock_offset {
+        ClockOffset::Auto { .. } => timings.time("clock", || estimate_offset(&pass, windows, channels, progress))?,
+        ClockOffset::Fixed(_) => estimate_offset(&pass, windows, channels, progress)?,
     };
+    let ClockFound { estimate, wide, first_samples } = found;
     let offset = estimate.offset;
 
     let streamed = timings.time("lock-in", || main_pass(&pass, windows, offset, first_samples, progress))?;

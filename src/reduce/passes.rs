@@ -84,6 +84,19 @@ impl Pass<'_> {
         self.masked(segment, windows, offset, (samples, masks))
     }
 
+    /// Frames `rows` (any range, not a planned block) read and masked like a block: what a
+    /// live reduction demodulates one dwell from as soon as its window is recorded.
+    pub(crate) fn read_rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        windows: &[&DwellWindow],
+        offset: f64,
+    ) -> Result<ChannelBlock> {
+        let mut samples = Vec::new();
+        self.set.read_into(rows.clone(), self.columns, &mut samples)?;
+        self.masked_rows(rows, windows, offset, (samples, Vec::new()))
+    }
+
     /// Block `segment`'s samples of the pass's channels (channel-major), unmasked.
     pub(crate) fn read_samples(&self, segment: usize, samples: &mut Vec<f32>) -> Result<()> {
         self.set.read_into(self.segments.extended(segment), self.columns, samples)
@@ -96,10 +109,20 @@ impl Pass<'_> {
         segment: usize,
         windows: &[&DwellWindow],
         offset: f64,
+        buffers: (Vec<f32>, Vec<bool>),
+    ) -> Result<ChannelBlock> {
+        self.masked_rows(self.segments.extended(segment), windows, offset, buffers)
+    }
+
+    /// Frames `rows` from their samples already read, spikes masked in the spans of `windows`.
+    fn masked_rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        windows: &[&DwellWindow],
+        offset: f64,
         (samples, masks): (Vec<f32>, Vec<bool>),
     ) -> Result<ChannelBlock> {
-        let Pass { set, segments, columns, config, chop_windows } = *self;
-        let rows = segments.extended(segment);
+        let Pass { set, columns, config, chop_windows, .. } = *self;
         let times = &set.times[rows];
         let rate = median_rate(times);
         let mut spans: Vec<MaskSpan> = windows

@@ -13,6 +13,7 @@ mod calibrate_geometry;
 mod conventions;
 mod executive;
 mod fit;
+mod follow;
 mod frequency;
 mod geometry;
 mod hardware;
