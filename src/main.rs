@@ -4,8 +4,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 /// `println!`/`eprintln!` for the binary: a closed pipe is not a panic (`cli::output`).
 macro_rules! println {
@@ -311,15 +309,7 @@ enum Command {
     },
 }
 
-/// Ctrl-C asks for a stop after the current dwell.
-fn stop_flag() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
-        eprintln!("warning: Ctrl-C will not stop cleanly: {e}");
-    }
-    stop
-}
+use cli::stop_flag;
 
 fn run(cli: Cli) -> hotspot::Result<ExitCode> {
     match cli.command {

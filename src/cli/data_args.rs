@@ -274,7 +274,7 @@ impl ReduceArgs {
             if settings.give_up_s.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
                 return Err(hotspot::Error::Rejected("--give-up-after must be a positive number of seconds".into()));
             }
-            let stop = crate::stop_flag();
+            let stop = crate::cli::stop_flag();
             let say = |line: &str| crate::cli::output::out_line(format_args!("{line}"));
             return commands::beams::reduce_follow(&inputs, &config, choice, &settings, &stop, &say, &TerminalProgress);
         }
