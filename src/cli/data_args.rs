@@ -203,6 +203,16 @@ pub(crate) struct ReduceArgs {
     /// waiting and writes what it has, marked partial (default: wait until the run ends).
     #[arg(long, value_name = "S", requires = "follow")]
     pub(crate) give_up_after: Option<f64>,
+    /// With --follow: stream the live view (maps filling, ellipses converging, the raft,
+    /// progress) to a running Rerun viewer or server, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long, value_name = "URL", requires = "follow", conflicts_with_all = ["spawn", "live_rrd"])]
+    pub(crate) connect: Option<String>,
+    /// With --follow: start a Rerun viewer for the live view.
+    #[arg(long, requires = "follow", conflicts_with = "live_rrd")]
+    pub(crate) spawn: bool,
+    /// With --follow: record the live view to FILE.rrd (beside the final beammap.rrd).
+    #[arg(long, value_name = "FILE", requires = "follow")]
+    pub(crate) live_rrd: Option<PathBuf>,
 }
 
 impl ReduceArgs {
@@ -269,8 +279,15 @@ impl ReduceArgs {
             model: self.model.as_deref(),
         };
         if self.follow {
+            use hotspot::publish::rerun_log::RerunTarget;
+            let view = match (&self.connect, self.spawn, &self.live_rrd) {
+                (Some(url), _, _) => Some(RerunTarget::Connect(url.clone())),
+                (None, true, _) => Some(RerunTarget::Spawn),
+                (None, false, Some(file)) => Some(RerunTarget::Save(file.clone())),
+                (None, false, None) => None,
+            };
             let settings =
-                hotspot::pipeline::follow::FollowSettings { give_up_s: self.give_up_after, ..Default::default() };
+                hotspot::pipeline::follow::FollowSettings { give_up_s: self.give_up_after, view, ..Default::default() };
             if settings.give_up_s.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
                 return Err(hotspot::Error::Rejected("--give-up-after must be a positive number of seconds".into()));
             }

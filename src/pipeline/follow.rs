@@ -21,6 +21,8 @@ use crate::error::{Error, Location, Result};
 use crate::instrument::channels::{ChannelInfo, ChannelMap};
 use crate::instrument::stream::StreamSet;
 use crate::progress::Progress;
+use crate::publish::live_view::LiveView;
+use crate::publish::rerun_log::RerunTarget;
 use crate::reduce::lockin::LockIn;
 use crate::reduce::products::ReductionPaths;
 use crate::reduce::{live, ClockOffset, DwellWindow, ReduceConfig, ReduceInputs};
@@ -29,7 +31,7 @@ use crate::rundir::{read_run_log, RunFiles, RunMeta};
 use super::{Extras, PipelineOutcome, DETECTION_SNR};
 
 /// How a live reduction polls and when it gives up waiting.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FollowSettings {
     /// Seconds between looks at the files.
     pub poll_s: f64,
@@ -40,11 +42,13 @@ pub struct FollowSettings {
     pub give_up_s: Option<f64>,
     /// Dwells between refits of the maps for the headline.
     pub headline_every: usize,
+    /// Where the live view streams (None: no live view).
+    pub view: Option<RerunTarget>,
 }
 
 impl Default for FollowSettings {
     fn default() -> Self {
-        FollowSettings { poll_s: 0.25, stall_s: 30.0, give_up_s: None, headline_every: 10 }
+        FollowSettings { poll_s: 0.25, stall_s: 30.0, give_up_s: None, headline_every: 10, view: None }
     }
 }
 
@@ -128,6 +132,9 @@ struct Live {
     /// Dwells said on stdout (a refined offset demodulates the done ones again, silently).
     reported: usize,
     latencies: Vec<f64>,
+    /// The live view, when one was asked for, and the latest headline for its progress.
+    view: Option<LiveView>,
+    headline: String,
 }
 
 impl Live {
@@ -229,6 +236,8 @@ pub fn follow(
                             next_estimate_at,
                             reported: 0,
                             latencies: vec![],
+                            view: settings.view.as_ref().map(|t| LiveView::open(t, &inputs.run)).transpose()?,
+                            headline: String::new(),
                         })
                     }
                 };
@@ -352,10 +361,29 @@ fn advance(
             window.position.x * 1e3,
             window.position.y * 1e3
         );
-        if n.is_multiple_of(settings.headline_every.max(1)) {
+        let refit = n.is_multiple_of(settings.headline_every.max(1));
+        if refit || state.view.is_some() {
             let maps = live::maps(&state.lockins, &state.channels, &state.windows, config);
-            let fitted = fit_all(&maps.samples(), beams, &maps.weights, DETECTION_SNR);
-            line.push_str(&format!("; {}", headline(summarise(&fitted.results).as_ref(), fitted.results.len())));
+            let fitted = refit.then(|| fit_all(&maps.samples(), beams, &maps.weights, DETECTION_SNR));
+            if let Some(fitted) = &fitted {
+                state.headline = headline(summarise(&fitted.results).as_ref(), fitted.results.len());
+                line.push_str(&format!("; {}", state.headline));
+            }
+            if let Some(view) = state.view.as_mut() {
+                let planned = plan_points.max(windows.len());
+                let elapsed = window.end - state.windows[0].start;
+                let left = (planned - n) as f64 * elapsed / n as f64;
+                let progress = format!(
+                    "**dwell {n} of {planned}**, about {:.1} min left at the run's pace so far\n\n{}",
+                    left / 60.0,
+                    state.headline
+                );
+                view.dwell(n, window.start, window.position, &progress)?;
+                view.maps(n, window.start, &maps.images())?;
+                if let Some(fitted) = &fitted {
+                    view.fits(n, window.start, &fitted.results)?;
+                }
+            }
         }
         say(&line);
     }
@@ -445,6 +473,9 @@ fn finish(
         latency_p95_s,
         run_end: run_end(&inputs.run),
     };
+    if let Some(view) = live.and_then(|l| l.view) {
+        say(&format!("live: {}", view.close()?));
+    }
     say(&format!(
         "live: {followed} dwells followed; the batch reduction of the files as they now are writes the products"
     ));

@@ -3,6 +3,7 @@
 
 pub mod alignment;
 pub mod fits;
+pub mod live_view;
 pub mod maps;
 pub mod report;
 pub mod rerun_log;

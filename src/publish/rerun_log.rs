@@ -29,7 +29,7 @@ pub enum RerunTarget {
     Connect(String),
 }
 
-fn rerun_error(e: impl std::fmt::Display) -> Error {
+pub(crate) fn rerun_error(e: impl std::fmt::Display) -> Error {
     Error::Runtime(format!("Rerun: {e}"))
 }
 
@@ -106,7 +106,7 @@ pub fn publish(inputs: &PublishInputs<'_>, target: &RerunTarget) -> Result<Strin
 /// The viewer layout the recording opens with: left, the mirror (frame, plan, raft, every
 /// map and its ellipses, north up) over the timestreams; right, tabs of one view per map
 /// with its own ellipses, the lock-in values per dwell, and the report.
-fn layout(maps: &[MapImage]) -> rerun::blueprint::Blueprint {
+pub(crate) fn layout(maps: &[MapImage]) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
         Blueprint, Grid, Horizontal, Spatial2DView, Tabs, TextDocumentView, TimeSeriesView, Vertical,
     };
@@ -257,86 +257,109 @@ fn record(rec: &rerun::RecordingStream, inputs: &PublishInputs<'_>) -> Result<()
     }
 
     for map in inputs.maps {
-        let base = format!("maps/feed{:02}/pol{}", map.feed, map.pol);
-        // The values themselves (f32, adu), coloured by the viewer (viridis over the map's
-        // range, adjustable there; hovering shows a pixel's value — the viewer labels depth
-        // values in metres, these are adu). Rows go top to bottom, so the northernmost
-        // row comes first; NaN pixels (no data) stay empty.
-        let (lo, hi) = value_range(map);
-        let north_first: Vec<usize> =
-            if map.dy >= 0.0 { (0..map.rows).rev().collect() } else { (0..map.rows).collect() };
-        let mut bytes = Vec::with_capacity(map.values.len() * 4);
-        for &row in &north_first {
-            for v in &map.values[row * map.cols..(row + 1) * map.cols] {
-                bytes.extend((*v as f32).to_le_bytes());
-            }
-        }
-        let image = rerun::DepthImage::from_data_type_and_bytes(
-            bytes,
-            [map.cols as u32, map.rows as u32],
-            rerun::datatypes::ChannelDatatype::F32,
-        )
-        .with_colormap(rerun::components::Colormap::Viridis)
-        .with_depth_range([lo, hi]);
-        let (dx, dy) = (map.dx.abs(), map.dy.abs());
-        let north_edge = map.y0.max(map.y0 + (map.rows as f64 - 1.0) * map.dy) + dy / 2.0;
-        let transform = rerun::Transform3D::from_translation_scale(
-            [mm(map.x0 - map.dx / 2.0), -mm(north_edge), 0.0],
-            rerun::Scale3D::from([mm(dx), mm(dy), 1.0]),
-        );
-        rec.log_static(base.as_str(), &transform).map_err(rerun_error)?;
-        rec.log_static(base.as_str(), &image).map_err(rerun_error)?;
+        log_map(rec, map, true)?;
     }
     for r in inputs.results {
-        let base = format!("fits/feed{:02}/pol{}", r.feed, r.pol);
-        let strip = |beam: &crate::beam::GaussianBeam| -> Vec<[f32; 2]> {
-            // The contour is in mm already; north up like every other entity.
-            half_max_contour(beam).iter().map(|&(x, y)| [x as f32, -(y as f32)]).collect()
-        };
-        let b = &r.fit.beam;
-        let converged = r.fit.status == crate::beam::fit::FitStatus::Converged;
-        // A round beam has no axis angle; a fit that did not converge measured nothing.
-        let angle = if b.theta.is_finite() { format!("{:.1}°", b.theta.to_degrees()) } else { "n/a (round)".into() };
-        if converged {
-            let label =
-                format!("feed {} pol {}: {:.1} × {:.1} mm", r.feed, r.pol, b.fwhm_major * 1e3, b.fwhm_minor * 1e3);
-            let measured = rerun::LineStrips2D::new([strip(b)])
-                .with_colors([rerun::Color::from_rgb(255, 255, 255)])
-                .with_labels([label]);
-            rec.log_static(format!("{base}/measured"), &measured).map_err(rerun_error)?;
-        }
-        if let Some(p) = &r.predicted {
-            let predicted = rerun::LineStrips2D::new([strip(p)])
-                .with_colors([rerun::Color::from_rgb(230, 40, 40)])
-                .with_labels([format!("predicted {:.1} × {:.1} mm", p.fwhm_major * 1e3, p.fwhm_minor * 1e3)]);
-            rec.log_static(format!("{base}/predicted"), &predicted).map_err(rerun_error)?;
-        }
-        let text = if converged {
-            format!(
-                "**feed {} pol {}** — {}\n\nx0 = {:.2} ± {:.2} mm, y0 = {:.2} ± {:.2} mm\n\nFWHM = {:.1} ± {:.1} × {:.1} ± {:.1} mm, θ = {angle}\n\npeak = {:.1} ± {:.1} adu, χ²_red = {:.2}",
-                r.feed,
-                r.pol,
-                r.fit.status,
-                b.center.x * 1e3,
-                r.fit.x0_err * 1e3,
-                b.center.y * 1e3,
-                r.fit.y0_err * 1e3,
-                b.fwhm_major * 1e3,
-                r.fit.fwhm_major_err * 1e3,
-                b.fwhm_minor * 1e3,
-                r.fit.fwhm_minor_err * 1e3,
-                r.fit.peak,
-                r.fit.peak_err,
-                r.fit.chi2_red
-            )
-        } else {
-            format!("**feed {} pol {}** — {}: no measurement", r.feed, r.pol, r.fit.status)
-        };
-        rec.log_static(format!("{base}/values"), &rerun::TextDocument::from_markdown(text)).map_err(rerun_error)?;
+        log_fit(rec, r, true)?;
     }
     if let Some(report) = inputs.report {
         rec.log_static("report", &rerun::TextDocument::from_markdown(report)).map_err(rerun_error)?;
     }
+    Ok(())
+}
+
+/// Logs `archetype` at `entity`: for all time (`fixed`) or at the stream's current time
+/// (a live reduction's maps and fits change as the dwells arrive).
+pub(crate) fn log(
+    rec: &rerun::RecordingStream,
+    entity: &str,
+    archetype: &impl rerun::AsComponents,
+    fixed: bool,
+) -> Result<()> {
+    if fixed { rec.log_static(entity, archetype) } else { rec.log(entity, archetype) }.map_err(rerun_error)
+}
+
+/// One map as a colour image placed in mirror coordinates (`maps/feed{FF}/pol{P}`).
+pub(crate) fn log_map(rec: &rerun::RecordingStream, map: &MapImage, fixed: bool) -> Result<()> {
+    let mm = |x: f64| (x * 1e3) as f32;
+    let base = format!("maps/feed{:02}/pol{}", map.feed, map.pol);
+    // The values themselves (f32, adu), coloured by the viewer (viridis over the map's
+    // range, adjustable there; hovering shows a pixel's value — the viewer labels depth
+    // values in metres, these are adu). Rows go top to bottom, so the northernmost
+    // row comes first; NaN pixels (no data) stay empty.
+    let (lo, hi) = value_range(map);
+    let north_first: Vec<usize> = if map.dy >= 0.0 { (0..map.rows).rev().collect() } else { (0..map.rows).collect() };
+    let mut bytes = Vec::with_capacity(map.values.len() * 4);
+    for &row in &north_first {
+        for v in &map.values[row * map.cols..(row + 1) * map.cols] {
+            bytes.extend((*v as f32).to_le_bytes());
+        }
+    }
+    let image = rerun::DepthImage::from_data_type_and_bytes(
+        bytes,
+        [map.cols as u32, map.rows as u32],
+        rerun::datatypes::ChannelDatatype::F32,
+    )
+    .with_colormap(rerun::components::Colormap::Viridis)
+    .with_depth_range([lo, hi]);
+    let (dx, dy) = (map.dx.abs(), map.dy.abs());
+    let north_edge = map.y0.max(map.y0 + (map.rows as f64 - 1.0) * map.dy) + dy / 2.0;
+    let transform = rerun::Transform3D::from_translation_scale(
+        [mm(map.x0 - map.dx / 2.0), -mm(north_edge), 0.0],
+        rerun::Scale3D::from([mm(dx), mm(dy), 1.0]),
+    );
+    log(rec, base.as_str(), &transform, fixed)?;
+    log(rec, base.as_str(), &image, fixed)?;
+    Ok(())
+}
+
+/// One fit's half-maximum ellipses (measured white, predicted red) and its values as text
+/// (`fits/feed{FF}/pol{P}/…`).
+pub(crate) fn log_fit(rec: &rerun::RecordingStream, r: &FeedResult, fixed: bool) -> Result<()> {
+    let base = format!("fits/feed{:02}/pol{}", r.feed, r.pol);
+    let strip = |beam: &crate::beam::GaussianBeam| -> Vec<[f32; 2]> {
+        // The contour is in mm already; north up like every other entity.
+        half_max_contour(beam).iter().map(|&(x, y)| [x as f32, -(y as f32)]).collect()
+    };
+    let b = &r.fit.beam;
+    let converged = r.fit.status == crate::beam::fit::FitStatus::Converged;
+    // A round beam has no axis angle; a fit that did not converge measured nothing.
+    let angle = if b.theta.is_finite() { format!("{:.1}°", b.theta.to_degrees()) } else { "n/a (round)".into() };
+    if converged {
+        let label = format!("feed {} pol {}: {:.1} × {:.1} mm", r.feed, r.pol, b.fwhm_major * 1e3, b.fwhm_minor * 1e3);
+        let measured = rerun::LineStrips2D::new([strip(b)])
+            .with_colors([rerun::Color::from_rgb(255, 255, 255)])
+            .with_labels([label]);
+        log(rec, &format!("{base}/measured"), &measured, fixed)?;
+    }
+    if let Some(p) = &r.predicted {
+        let predicted = rerun::LineStrips2D::new([strip(p)])
+            .with_colors([rerun::Color::from_rgb(230, 40, 40)])
+            .with_labels([format!("predicted {:.1} × {:.1} mm", p.fwhm_major * 1e3, p.fwhm_minor * 1e3)]);
+        log(rec, &format!("{base}/predicted"), &predicted, fixed)?;
+    }
+    let text = if converged {
+        format!(
+            "**feed {} pol {}** — {}\n\nx0 = {:.2} ± {:.2} mm, y0 = {:.2} ± {:.2} mm\n\nFWHM = {:.1} ± {:.1} × {:.1} ± {:.1} mm, θ = {angle}\n\npeak = {:.1} ± {:.1} adu, χ²_red = {:.2}",
+            r.feed,
+            r.pol,
+            r.fit.status,
+            b.center.x * 1e3,
+            r.fit.x0_err * 1e3,
+            b.center.y * 1e3,
+            r.fit.y0_err * 1e3,
+            b.fwhm_major * 1e3,
+            r.fit.fwhm_major_err * 1e3,
+            b.fwhm_minor * 1e3,
+            r.fit.fwhm_minor_err * 1e3,
+            r.fit.peak,
+            r.fit.peak_err,
+            r.fit.chi2_red
+        )
+    } else {
+        format!("**feed {} pol {}** — {}: no measurement", r.feed, r.pol, r.fit.status)
+    };
+    log(rec, &format!("{base}/values"), &rerun::TextDocument::from_markdown(text), fixed)?;
     Ok(())
 }
 

@@ -200,7 +200,8 @@ fn a_run_followed_as_it_grows_reports_every_dwell_and_ends_with_the_batch_produc
         replay.write_dwell(k, &run, &flats, &mut written, false);
     }
     let out = live.join("reduced");
-    let child = follow(&m, &run, &flats, &out, &[]);
+    let live_rrd = live.join("live.rrd");
+    let child = follow(&m, &run, &flats, &out, &["--live-rrd", path_str(&live_rrd)]);
     for k in late..replay.dwells() {
         std::thread::sleep(Duration::from_millis(40));
         replay.write_dwell(k, &run, &flats, &mut written, k % 3 == 0);
@@ -237,6 +238,36 @@ fn a_run_followed_as_it_grows_reports_every_dwell_and_ends_with_the_batch_produc
     }
     use hotspot::reduce::products::Maps;
     assert_eq!(Maps::read(&out.join("maps.parquet")).unwrap(), Maps::read(&batch.join("maps.parquet")).unwrap());
+
+    // The live recording: every map logged at many dwells (it grows), the raft at each,
+    // fitted ellipses at the headline dwells, and the progress document.
+    let updates = entity_dwells(&live_rrd);
+    for feed in [0, 5] {
+        for pol in [0, 1] {
+            let map = updates.get(&format!("maps/feed{feed:02}/pol{pol}")).map_or(0, |d| d.len());
+            assert!(map >= m_total / 2, "map feed {feed} pol {pol} updated at {map} dwells of {m_total}");
+        }
+    }
+    assert_eq!(updates["mapper/raft/commanded"].len(), m_total);
+    assert_eq!(updates["progress"].len(), m_total);
+    assert!(updates["fits/feed00/pol0/measured"].len() >= 2, "ellipses as the fits converge");
+}
+
+/// Entity → the `dwell` times it was logged at, from a recording.
+fn entity_dwells(rrd: &Path) -> std::collections::BTreeMap<String, std::collections::BTreeSet<i64>> {
+    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
+    let mut found: std::collections::BTreeMap<String, std::collections::BTreeSet<i64>> = Default::default();
+    for message in re_log_encoding::DecoderApp::decode_lazy(reader) {
+        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = message.expect("a valid recording") {
+            let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).expect("chunk");
+            let entity = chunk.entity_path().to_string().trim_start_matches('/').to_string();
+            let entry = found.entry(entity).or_default();
+            if let Some(column) = chunk.timelines().get(&"dwell".into()) {
+                entry.extend(column.times_raw().iter().copied());
+            }
+        }
+    }
+    found
 }
 
 #[test]
