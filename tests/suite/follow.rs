@@ -186,20 +186,38 @@ fn dwell_numbers(stdout: &str) -> Vec<(usize, usize)> {
         .collect()
 }
 
-#[test]
-fn a_run_followed_as_it_grows_reports_every_dwell_and_ends_with_the_batch_products() {
-    let dir = tempfile::tempdir().unwrap();
-    let m = measurement(dir.path());
+/// A measurement made, its replay started in `DIR/live/` with its first `already(dwells)`
+/// dwells written.
+struct Started {
+    m: Measurement,
+    replay: Replay,
+    live: PathBuf,
+    run: PathBuf,
+    flats: Vec<PathBuf>,
+    /// Bytes written of each flat file.
+    written: Vec<usize>,
+    out: PathBuf,
+}
+
+fn started(dir: &Path, already: impl Fn(usize) -> usize) -> Started {
+    let m = measurement(dir);
     let replay = Replay::new(&m);
-    let live = dir.path().join("live");
+    let live = dir.join("live");
     let (run, flats) = replay.start(&m, &live);
     let mut written = vec![0; flats.len()];
-    // Started late: the first third of the run is already there.
-    let late = replay.dwells() / 3;
-    for k in 0..late {
+    for k in 0..already(replay.dwells()) {
         replay.write_dwell(k, &run, &flats, &mut written, false);
     }
     let out = live.join("reduced");
+    Started { m, replay, live, run, flats, written, out }
+}
+
+#[test]
+fn a_run_followed_as_it_grows_reports_every_dwell_and_ends_with_the_batch_products() {
+    let dir = tempfile::tempdir().unwrap();
+    // Started late: the first third of the run is already there.
+    let Started { m, replay, live, run, flats, mut written, out } = started(dir.path(), |dwells| dwells / 3);
+    let late = replay.dwells() / 3;
     let live_rrd = live.join("live.rrd");
     let child = follow(&m, &run, &flats, &out, &["--live-rrd", path_str(&live_rrd)]);
     for k in late..replay.dwells() {
@@ -273,16 +291,8 @@ fn entity_dwells(rrd: &Path) -> std::collections::BTreeMap<String, std::collecti
 #[test]
 fn a_stalled_run_is_said_and_given_up_on_with_partial_products() {
     let dir = tempfile::tempdir().unwrap();
-    let m = measurement(dir.path());
-    let replay = Replay::new(&m);
-    let live = dir.path().join("live");
-    let (run, flats) = replay.start(&m, &live);
-    let mut written = vec![0; flats.len()];
+    let Started { m, replay, run, flats, out, .. } = started(dir.path(), |dwells| dwells / 2);
     let arrived = replay.dwells() / 2;
-    for k in 0..arrived {
-        replay.write_dwell(k, &run, &flats, &mut written, false);
-    }
-    let out = live.join("reduced");
     let child = follow(&m, &run, &flats, &out, &["--give-up-after", "2", "--clock-offset", "0"]);
     let output = finished(child);
     let stdout = String::from_utf8_lossy(&output.stdout);
