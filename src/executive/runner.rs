@@ -15,7 +15,7 @@ use crate::plan::check::check_plan;
 use crate::plan::io::read_plan;
 use crate::plan::Plan;
 use crate::progress::{Progress, Stage};
-use crate::rundir::{sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
+use crate::rundir::{run_end, sha256_file, utc_string, ChopMeta, DwellRecord, HardwareMeta, RunDir, RunMeta};
 use crate::setup::Setup;
 use crate::workspace::check_pose;
 
@@ -154,14 +154,14 @@ pub fn run_plan(
     };
     let mut prepared = prepare(setup, hardware_meta(spec), simulated, request, now)?;
     if prepared.remaining.is_empty() {
-        prepared.run_dir.sink().event(now, "nothing left to do");
+        prepared.run_dir.sink().event(now, run_end::NOTHING_LEFT);
         return Ok(prepared.outcome);
     }
     let spec = &resumed_clock(spec, prepared.run_dir.last_time())?;
     let mut executive = match Executive::connect(spec, &setup.geometry, &setup.rig, request.spool_correction) {
         Ok(executive) => executive,
         Err(e) => {
-            prepared.run_dir.sink().event(crate::clock::unix_now(), &format!("FAULT: {e}"));
+            prepared.run_dir.sink().event(crate::clock::unix_now(), &format!("{} {e}", run_end::FAULT));
             return Err(e);
         }
     };
@@ -219,16 +219,18 @@ fn execute(
     match result {
         Ok(()) if outcome.status == RunStatus::Stopped => {
             executive.safe_stop(&mut run_dir.sink());
-            run_dir.sink().event(t, &format!("stopped on request after {} dwells; {summary}", outcome.dwells_total));
+            run_dir
+                .sink()
+                .event(t, &format!("{} after {} dwells; {summary}", run_end::STOPPED_ON_REQUEST, outcome.dwells_total));
         }
         Ok(()) => {
             executive.emitters.set(0).ok();
-            run_dir.sink().event(t, &format!("run complete: {} dwells; {summary}", outcome.dwells_total));
+            run_dir.sink().event(t, &format!("{} {} dwells; {summary}", run_end::COMPLETE, outcome.dwells_total));
         }
         Err(Stop::Fault(fault)) => {
-            run_dir.sink().event(t, &format!("FAULT: {fault}"));
+            run_dir.sink().event(t, &format!("{} {fault}", run_end::FAULT));
             executive.safe_stop(&mut run_dir.sink());
-            run_dir.sink().event(t, &format!("run stopped after {} dwells; {summary}", outcome.dwells_total));
+            run_dir.sink().event(t, &format!("{} {} dwells; {summary}", run_end::STOPPED, outcome.dwells_total));
             outcome.status = RunStatus::Faulted(fault.0);
         }
         Err(Stop::Io(error)) => {

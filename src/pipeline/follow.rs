@@ -111,9 +111,7 @@ pub fn refuse_static_inputs(timestreams: &[PathBuf]) -> Result<()> {
 fn run_end(run: &Path) -> Option<String> {
     let text = std::fs::read_to_string(RunFiles::new(run).events()).ok()?;
     let last = text.lines().rev().find(|l| !l.trim().is_empty())?;
-    const ENDS: [&str; 5] =
-        ["run complete:", "stopped on request", "run stopped after", "FAULT:", "nothing left to do"];
-    ENDS.iter().any(|e| last.contains(e)).then(|| last.trim().to_string())
+    crate::rundir::run_end::ALL.iter().any(|e| last.contains(e)).then(|| last.trim().to_string())
 }
 
 /// The live state: each dwell demodulated once, in the order the run logged them.

@@ -46,6 +46,17 @@ pub const DWELL_COLUMNS: [&str; 16] = [
 pub const EDGE_COLUMNS: [&str; 3] = ["point_id", "t", "state"];
 pub const TRUTH_COLUMNS: [&str; 3] = ["point_id", "x_true_m", "y_true_m"];
 
+/// The opening words of the `events.log` messages that end a run: the executive writes them,
+/// a live reduction reads them to know the run is over.
+pub mod run_end {
+    pub const COMPLETE: &str = "run complete:";
+    pub const STOPPED_ON_REQUEST: &str = "stopped on request";
+    pub const STOPPED: &str = "run stopped after";
+    pub const FAULT: &str = "FAULT:";
+    pub const NOTHING_LEFT: &str = "nothing left to do";
+    pub const ALL: [&str; 5] = [COMPLETE, STOPPED_ON_REQUEST, STOPPED, FAULT, NOTHING_LEFT];
+}
+
 /// Where each file of a run directory lives.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunFiles {
